@@ -1,0 +1,250 @@
+"""regionform FMU slave: FMI 2.0 co-simulation of a swarm under region following control.
+
+This file is a template: the build replaces the upper-case placeholders with this build's
+unique names (FMI 2.0 has no arrays, so the robot count is fixed per build, and two FMUs
+in one process must not share a Python module). The slave only declares variables and
+delegates: the numbers come from the same ``Engine`` the in-process backend uses, built
+from a scenario document that the ordinary scenario validation checks.
+"""
+
+import importlib
+import json
+import os
+import pickle
+
+import numpy as np
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+N_ROBOTS = __N_ROBOTS__
+MODEL_NAME = "__MODEL_NAME__"
+rf = importlib.import_module("__PACKAGE__")
+from __PACKAGE__ import fmi_variables as fv  # noqa: E402
+from __PACKAGE__.engine import Engine  # noqa: E402
+from __PACKAGE__.errors import RegionformError  # noqa: E402
+from __PACKAGE__.scenario import parse_scenario  # noqa: E402
+from __PACKAGE__.dynamics import make_model  # noqa: E402
+
+_TYPES = {"Real": (Real, 0), "Integer": (Integer, 1), "Boolean": (Boolean, 2)}
+_CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input, "output": Fmi2Causality.output}
+_VARIABILITY = {
+    "fixed": Fmi2Variability.fixed,
+    "tunable": Fmi2Variability.tunable,
+    "discrete": Fmi2Variability.discrete,
+    "continuous": Fmi2Variability.continuous,
+}
+_MODEL = make_model(MODEL_NAME)
+_VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL)
+_KIND = np.array([_TYPES[v.type][1] for v in _VARIABLES], dtype=np.int8)
+_SLOT = np.zeros(len(_VARIABLES), dtype=np.intp)
+for _k in range(3):
+    _SLOT[_KIND == _k] = np.arange(int(np.count_nonzero(_KIND == _k)))
+_PARAMETER = np.array([v.causality == "parameter" for v in _VARIABLES])
+_OUTPUT = np.array([v.causality == "output" for v in _VARIABLES])
+_VR = {v.name: vr for vr, v in enumerate(_VARIABLES)}
+_TYPE_NAMES = ("Real", "Integer", "Boolean")
+
+
+def _slots(names):
+    return np.array([_SLOT[_VR[n]] for n in names], dtype=np.intp)
+
+
+_ROBOT_OUT = _slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1) for a in ("x", "y", "vx", "vy")]).reshape(N_ROBOTS, 4)
+_ACTIVE = _slots([f"robot[{i}].active" for i in range(1, N_ROBOTS + 1)])
+_ENTRY = _slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in ("x", "y")]).reshape(N_ROBOTS, 2)
+_REF = _slots([f"reference.{a}" for a in ("x", "y", "vx", "vy", "ax", "ay")])
+
+
+class __CLASS_NAME__(Fmi2Slave):
+
+    author = "regionform"
+    description = f"Region following formation control (Cheah, Hou, Slotine) of {N_ROBOTS} robots"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._values = [np.zeros(int(np.count_nonzero(_KIND == k)), dtype=t) for k, t in enumerate((float, np.int32, bool))]
+        defaults = _read_defaults(kwargs.get("resources"))
+        for vr, var in enumerate(_VARIABLES):
+            start = defaults.get(var.name, var.start)
+            if start is not None:
+                self._values[_KIND[vr]][_SLOT[vr]] = start
+            cls = _TYPES[var.type][0]
+            self.register_variable(
+                cls(
+                    var.name,
+                    causality=_CAUSALITY[var.causality],
+                    variability=_VARIABILITY[var.variability],
+                    description=f"[{var.unit}] {var.description}" if var.unit else var.description,
+                    getter=self._getter(vr),
+                    setter=self._setter(vr),
+                ),
+                nested=False,
+            )
+        self._engine = None
+        self._phase = "instantiated"
+        self._start_time = 0.0
+        self._failed = None
+
+    # ---- declarations: pythonfmu reads start values through these -----------------
+    def _getter(self, vr):
+        kind, slot = _KIND[vr], _SLOT[vr]
+        return lambda: self._values[kind][slot].item()
+
+    def _setter(self, vr):
+        return lambda value: self._set([vr], [value], _KIND[vr])
+
+    # ---- FMI value access, vectorised ---------------------------------------------
+    def _get(self, vrs, kind):
+        vrs = np.asarray(vrs, dtype=np.intp)
+        self._check_refs(vrs, kind)
+        return self._values[kind][_SLOT[vrs]].tolist()
+
+    def _set(self, vrs, values, kind):
+        vrs = np.asarray(vrs, dtype=np.intp)
+        self._check_refs(vrs, kind)
+        if _OUTPUT[vrs].any():
+            raise RegionformError(f"{_VARIABLES[vrs[_OUTPUT[vrs]][0]].name} is an output and cannot be set")
+        if self._phase in ("stepping", "terminated") and _PARAMETER[vrs].any():
+            name = _VARIABLES[vrs[_PARAMETER[vrs]][0]].name
+            raise RegionformError(f"{name} is a fixed parameter and cannot be set after initialisation")
+        self._values[kind][_SLOT[vrs]] = values
+
+    def _check_refs(self, vrs, kind):
+        if len(vrs) and (vrs.min() < 0 or vrs.max() >= len(_VARIABLES)):
+            raise RegionformError(f"unknown value reference {int(vrs.max() if vrs.max() >= len(_VARIABLES) else vrs.min())}")
+        wrong = _KIND[vrs] != kind
+        if wrong.any():
+            vr = int(vrs[wrong][0])
+            raise RegionformError(f"{_VARIABLES[vr].name} (vr {vr}) is a {_VARIABLES[vr].type}, not a {_TYPE_NAMES[kind]}")
+
+    def get_real(self, vrs):
+        return self._get(vrs, 0)
+
+    def get_integer(self, vrs):
+        return self._get(vrs, 1)
+
+    def get_boolean(self, vrs):
+        return self._get(vrs, 2)
+
+    def set_real(self, vrs, values):
+        self._set(vrs, values, 0)
+
+    def set_integer(self, vrs, values):
+        self._set(vrs, values, 1)
+
+    def set_boolean(self, vrs, values):
+        self._set(vrs, values, 2)
+
+    # ---- life cycle ----------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._phase != "instantiated":
+            raise RegionformError(f"fmi2SetupExperiment called in state '{self._phase}'")
+        self._start_time = float(start_time)
+
+    def enter_initialization_mode(self):
+        if self._phase != "instantiated":
+            raise RegionformError(f"fmi2EnterInitializationMode called in state '{self._phase}'")
+        self._phase = "initialization"
+
+    def exit_initialization_mode(self):
+        if self._phase != "initialization":
+            raise RegionformError(f"fmi2ExitInitializationMode called in state '{self._phase}'")
+        try:
+            values = self._parameter_values()
+            doc = fv.document_from_parameters(
+                values, N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
+            )
+            active = self._values[2][_ACTIVE]
+            doc["robots"]["inactive"] = [int(i) + 1 for i in np.flatnonzero(~active)]
+            scenario = parse_scenario(doc, source="FMU parameters")
+            self._engine = Engine(scenario)
+        except RegionformError as exc:
+            self.log(f"invalid parameters: {exc}", Fmi2Status.error)
+            raise
+        self._phase = "stepping"
+        self._publish()
+
+    def do_step(self, current_time, step_size):
+        if self._phase != "stepping":
+            raise RegionformError(f"fmi2DoStep called in state '{self._phase}' (initialise the FMU first)")
+        if self._failed:
+            raise RegionformError(f"the simulation already failed: {self._failed}")
+        if not step_size > 0:
+            raise RegionformError(f"communication step size must be positive, got {step_size!r}")
+        engine = self._engine
+        reals, bools = self._values[0], self._values[2]
+        engine.apply_inputs(bools[_ACTIVE], reals[_ENTRY])
+        ref = reals[_REF]
+        engine.set_external_reference(bool(bools[_SLOT[_VR["reference.use_external"]]]), ref[0:2], ref[2:4], ref[4:6])
+        try:
+            engine.advance(current_time, step_size)
+        except rf.errors.DivergenceError as exc:
+            self._failed = str(exc)
+            self._publish()
+            self.log(str(exc), Fmi2Status.error)
+            return False
+        self._publish()
+        return True
+
+    def terminate(self):
+        self._phase = "terminated"
+
+    def _parameter_values(self):
+        return {v.name: self._values[_KIND[vr]][_SLOT[vr]].item() for vr, v in enumerate(_VARIABLES) if _PARAMETER[vr]}
+
+    def _publish(self):
+        """Copy the engine's state and metrics into the output variables."""
+        e = self._engine
+        reals, ints = self._values[0], self._values[1]
+        reals[_ROBOT_OUT[:, 0:2]] = e.q[:, 0:2]
+        reals[_ROBOT_OUT[:, 2:4]] = e.v[:, 0:2]
+        m = e.measure()
+        spacing = m["min_spacing"] if np.isfinite(m["min_spacing"]) else fv.NO_PAIR_SPACING
+        for name, value in (("V", m["V"]), ("max_violation", m["max_violation"]), ("min_spacing", spacing)):
+            reals[_SLOT[_VR[name]]] = value
+        for name in ("n_inside", "n_active"):
+            ints[_SLOT[_VR[name]]] = m[name]
+
+    # ---- FMU state: the engine's arrays and every variable value --------------------
+    def _get_fmu_state(self):
+        return {
+            "values": [a.copy() for a in self._values],
+            "phase": self._phase,
+            "start_time": self._start_time,
+            "failed": self._failed,
+            "engine": None if self._engine is None else self._engine.get_state(),
+        }
+
+    def _set_fmu_state(self, state):
+        self._values = [a.copy() for a in state["values"]]
+        self._phase = state["phase"]
+        self._start_time = state["start_time"]
+        self._failed = state["failed"]
+        if state["engine"] is None:
+            self._engine = None
+        else:
+            if self._engine is None:
+                # A state saved after initialisation, set into a fresh instance.
+                doc = fv.document_from_parameters(
+                    self._parameter_values(), N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
+                )
+                self._engine = Engine(parse_scenario(doc, source="FMU parameters"))
+            self._engine.set_state(state["engine"])
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        return pickle.loads(data)
+
+
+def _read_defaults(resources):
+    if not resources:
+        return {}
+    path = os.path.join(resources, "defaults.json")
+    if not os.path.exists(path):
+        return {}
+    with open(path, encoding="utf-8") as fh:
+        return json.load(fh)

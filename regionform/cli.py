@@ -1,0 +1,237 @@
+"""The ``regionform`` command line.
+
+Exit status: 0 success; 1 a comparison found differences; 2 bad input (the message names
+the file and key); 3 the run diverged or was interrupted (what was computed is kept and
+marked incomplete); 4 an FMU could not be built or run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+
+from .errors import DivergenceError, FMUError, RegionformError, ScenarioError
+
+EXIT_MISMATCH, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_FMU = 1, 2, 3, 4
+
+
+class _ArgumentParser(argparse.ArgumentParser):
+    def error(self, message):  # one line and exit 2, like every other input error
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def _parse_set(items) -> dict:
+    """``--set controller.kp=20`` pairs; values are read as TOML (numbers, lists, strings)."""
+    import tomllib
+
+    overrides = {}
+    for item in items or ():
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ScenarioError(f"--set expects KEY=VALUE, got '{item}'")
+        try:
+            overrides[key.strip()] = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            overrides[key.strip()] = text
+    return overrides
+
+
+def cmd_run(args) -> int:
+    from .master import simulate
+    from .plots import plot_metrics, plot_snapshots
+    from .scenario import load_scenario
+
+    overrides = _parse_set(args.set)
+    if args.robots is not None:
+        overrides["robots.count"] = args.robots
+    scenario = load_scenario(args.scenario, overrides=overrides or None)
+    for w in scenario.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    out = Path(args.out) if args.out else Path("results") / scenario.name
+    result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet)
+    result.write_csv(out / "result.csv")
+    summary = result.summary()
+    (out / "summary.json").parent.mkdir(parents=True, exist_ok=True)
+    from .results import atomic_write_text
+
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    if not args.no_figures:
+        plot_snapshots(result, out / "snapshots.png")
+        plot_metrics(result, out / "metrics.png", summary)
+    if not args.quiet:
+        _print_summary(summary, out)
+    if result.status != "complete":
+        print(f"regionform: run incomplete: {result.message}", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    return 0
+
+
+def _print_summary(s: dict, out: Path) -> None:
+    tc = s["convergence_time"]
+    spacing = s["final_min_spacing"]
+    print(f"{s['scenario_name']} ({s['backend']}, {s['n_robots']} robots): "
+          + (f"converged at {tc:.2f} s" if tc is not None else "not converged")
+          + (f" (first at {s['first_convergence_time']:.2f} s)" if s["first_convergence_time"] is not None else ""))
+    print(f"  final max violation {s['final_max_violation']:.3g} m, min spacing "
+          + (f"{spacing:.3f} m" if spacing is not None else "n/a")
+          + f", V {s['V_initial']:.4g} -> {s['V_final']:.4g}, max relative rise of V {s['lyapunov_max_relative_increase']:.2g}")
+    print(f"  wrote {out}/result.csv, summary.json" + ("" if not (out / "snapshots.png").exists() else ", snapshots.png, metrics.png")
+          + f" in {s['wall_time']:.1f} s")
+
+
+def cmd_build(args) -> int:
+    from .fmu_build import build_fmu
+
+    path = build_fmu(args.robots, args.output, model=args.model)
+    print(path)
+    return 0
+
+
+def cmd_info(args) -> int:
+    from fmpy import read_model_description
+
+    path = Path(args.fmu)
+    if not path.is_file():
+        raise RegionformError(f"{path}: no such file")
+    try:
+        md = read_model_description(str(path))
+    except Exception as exc:  # fmpy raises plain exceptions on malformed FMUs
+        raise RegionformError(f"{path}: not a readable FMU ({exc})") from None
+    print(f"{md.modelName}  ({md.coSimulation.modelIdentifier}, FMI {md.fmiVersion}, {md.generationTool})")
+    print(md.description or "")
+    rows = [("name", "causality", "type", "start", "unit", "description")]
+    for v in md.modelVariables:
+        if args.all or not (v.name.startswith("robot[") and not v.name.startswith("robot[1]")):
+            rows.append((v.name, v.causality, v.type, "" if v.start is None else str(v.start), v.unit or "", v.description or ""))
+    widths = [max(len(r[k]) for r in rows) for k in range(5)]
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
+    if not args.all:
+        print("(robot[2..N] variables repeat robot[1]'s; --all lists them)")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .compare import compare_files, format_report
+
+    reports = compare_files(args.result, args.reference, dx=args.dx, dy=args.dy, signals=args.signals)
+    print(format_report(reports))
+    return 0 if all(r.passed for r in reports) else EXIT_MISMATCH
+
+
+def cmd_animate(args) -> int:
+    from .plots import animate
+    from .results import load_result
+
+    result = load_result(args.result)
+    folder = Path(args.result) if Path(args.result).is_dir() else Path(args.result).parent
+    out = Path(args.output) if args.output else folder / "animation.gif"
+    print(animate(result, out, fps=args.fps))
+    return 0
+
+
+def cmd_crosscheck(args) -> int:
+    from .crosscheck import write_cross_check
+
+    for path in write_cross_check(args.out, args.scenarios, backend=args.backend):
+        print(path)
+    return 0
+
+
+def cmd_scenarios(args) -> int:
+    from .scenario import list_scenarios, load_scenario
+
+    for name in list_scenarios():
+        sc = load_scenario(name)
+        print(f"{name:14s} {sc.n_robots:5d} robots  {sc.region.shape:10s} {sc.description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _ArgumentParser(prog="regionform", description="Region following formation control: FMU, master, results.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
+
+    r = sub.add_parser("run", help="run a scenario and write result.csv, summary.json and figures")
+    r.add_argument("scenario", help="scenario file or name (see `regionform scenarios`)")
+    r.add_argument("--out", help="output folder (default results/<scenario name>)")
+    r.add_argument("--backend", choices=("fmu", "engine"), default="fmu")
+    r.add_argument("--robots", type=int, help="override robots.count")
+    r.add_argument("--fmu", help="use this FMU instead of building/reusing dist/<id>.fmu")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. controller.kp=20")
+    r.add_argument("--no-figures", action="store_true")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_run)
+
+    b = sub.add_parser("build", help="build the FMU (robot count fixed at build time)")
+    b.add_argument("--robots", type=int, default=100)
+    b.add_argument("--output", help="FMU file or folder (default dist/)")
+    b.add_argument("--model", default="point_mass", choices=("point_mass",))
+    b.set_defaults(func=cmd_build)
+
+    i = sub.add_parser("info", help="list an FMU's parameters, inputs and outputs")
+    i.add_argument("fmu")
+    i.add_argument("--all", action="store_true", help="list every robot's variables")
+    i.set_defaults(func=cmd_info)
+
+    c = sub.add_parser("compare", help="compare a result CSV with a reference (FMI cross-check bands)")
+    c.add_argument("result")
+    c.add_argument("reference")
+    c.add_argument("--dx", type=int, default=20, help="band half-width in samples of the resampled reference")
+    c.add_argument("--dy", type=float, default=0.1, help="band height as a fraction of the signal's range")
+    c.add_argument("--signals", nargs="+", help="only these signals")
+    c.set_defaults(func=cmd_compare)
+
+    a = sub.add_parser("animate", help="write a GIF or MP4 of a result folder")
+    a.add_argument("result", help="result folder (or its result.csv)")
+    a.add_argument("--output", help="animation file, .gif or .mp4 (default RESULT/animation.gif)")
+    a.add_argument("--fps", type=int, default=20)
+    a.set_defaults(func=cmd_animate)
+
+    x = sub.add_parser("crosscheck", help="write the paper's scenarios in the FMI cross-check layout")
+    x.add_argument("--out", default="crosscheck")
+    x.add_argument("scenarios", nargs="*", default=["ring", "crescent"])
+    x.add_argument("--backend", choices=("fmu", "engine"), default="fmu")
+    x.set_defaults(func=cmd_crosscheck)
+
+    s = sub.add_parser("scenarios", help="list the shipped scenarios")
+    s.set_defaults(func=cmd_scenarios)
+
+    from .campaign import add_parser as add_campaign_parser
+
+    add_campaign_parser(sub)
+    return p
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt  # the master turns it into an incomplete, but consistent, result
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return args.func(args)
+    except (ScenarioError, FileNotFoundError) as exc:
+        print(f"regionform: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except DivergenceError as exc:
+        print(f"regionform: {exc}", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    except FMUError as exc:
+        print(f"regionform: {exc}", file=sys.stderr)
+        return EXIT_FMU
+    except RegionformError as exc:
+        print(f"regionform: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("regionform: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

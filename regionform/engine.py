@@ -1,0 +1,246 @@
+"""The swarm engine: state, right-hand side and fixed-step RK4 over a communication step.
+
+One engine, two drivers: the in-process backend and the FMU slave both create an
+:class:`Engine` from a :class:`~regionform.scenario.Scenario` and call :meth:`Engine.advance`
+with the master's communication points, so both produce the same numbers by construction.
+
+Robots are never renumbered. An inactive robot (it left, or has not joined yet) is frozen
+where it is and takes no part in anyone's neighbour set, region metric or V; when it joins
+it starts at rest at its entry position (by default where it left).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .controller import Gains, control, lyapunov, reference_velocity, region_terms, spacing_terms
+from .errors import DivergenceError, RegionformError
+from .neighbours import VerletPairs, nearest_spacing
+
+# Relative tolerance when counting internal steps in a communication step: fmpy passes
+# step sizes such as 0.010000000000000009, which must still mean 10 steps of 1e-3.
+SUBSTEP_TOLERANCE = 1e-9
+
+
+def substep_count(interval: float, step: float) -> int:
+    """Number of RK4 steps of at most ``step`` covering ``interval`` (with a tolerance)."""
+    return max(1, math.ceil(interval / step * (1.0 - SUBSTEP_TOLERANCE)))
+
+
+class Engine:
+    """Integrates the closed loop of eqs. 1, 8-20 for one swarm."""
+
+    def __init__(self, scenario, *, skin: float | None = None):
+        self.scenario = scenario
+        self.model = scenario.model
+        self.region = scenario.region
+        self.path = scenario.path
+        self.dim = self.model.dim
+        self.dof = self.model.dof
+        self.n_robots = scenario.n_robots
+        self.step = float(scenario.step)
+        self.max_speed = float(scenario.max_speed)
+        self.theta = np.array(scenario.theta, dtype=float)
+        self.gains = Gains(
+            Ks=np.asarray(scenario.Ks, dtype=float),
+            kp=float(scenario.kp),
+            kij=float(scenario.kij),
+            kl=np.asarray(scenario.kl, dtype=float),
+            alpha=float(scenario.alpha),
+            gamma=float(scenario.gamma),
+            r=float(scenario.r),
+            adaptation_gain=np.asarray(scenario.adaptation_gain, dtype=float),
+            adapt=bool(scenario.adapt),
+        )
+        self.rN = float(scenario.rN)
+        self.pairs = VerletPairs(self.rN, 0.5 * self.rN if skin is None else skin)
+        self.time = float(scenario.start_time)
+        self.q = np.array(scenario.initial_positions, dtype=float)
+        self.v = np.array(scenario.initial_velocities, dtype=float)
+        self.theta_hat = np.array(scenario.theta_hat0, dtype=float)
+        self.active = np.array(scenario.initially_active, dtype=bool)
+        self._external = None  # (time, position, velocity, acceleration) when a host steers x_o
+        self._refresh_members()
+
+    # ------------------------------------------------------------------ inputs
+    def _refresh_members(self) -> None:
+        self._members = np.flatnonzero(self.active)
+        self._all_active = len(self._members) == self.n_robots
+        self.pairs.invalidate()
+
+    def apply_inputs(self, active: np.ndarray, entry_positions: np.ndarray | None = None) -> None:
+        """Switch robots on and off (joining and leaving) at the current time.
+
+        A robot switched on starts at rest at ``entry_positions[i]`` (when given) and keeps
+        its parameter estimate; a robot switched off is frozen and ignored by everyone.
+        """
+        active = np.asarray(active, dtype=bool)
+        if active.shape != (self.n_robots,):
+            raise RegionformError(f"active must hold {self.n_robots} flags, got shape {active.shape}")
+        if np.array_equal(active, self.active):
+            return
+        joining = active & ~self.active
+        if entry_positions is not None and joining.any():
+            entry = np.asarray(entry_positions, dtype=float)
+            if not np.all(np.isfinite(entry[joining])):
+                bad = int(np.flatnonzero(joining & ~np.all(np.isfinite(entry), axis=1))[0]) + 1
+                raise RegionformError(f"entry position of joining robot {bad} is not finite")
+            self.q[joining, : self.dim] = entry[joining]
+        self.v[joining] = 0.0
+        self.active = active.copy()
+        self._refresh_members()
+
+    def set_external_reference(self, enabled: bool, position=None, velocity=None, acceleration=None) -> None:
+        """Let a host steer the region: x_o(t) = p + v (t - t_c) + a (t - t_c)^2 / 2 from now on.
+
+        The reference is extrapolated consistently with its own velocity and acceleration
+        over a communication step, so eqs. 14-15 see a smooth x_o.
+        """
+        if not enabled:
+            self._external = None
+            return
+        values = [np.asarray(x, dtype=float).reshape(self.dim) for x in (position, velocity, acceleration)]
+        if not all(np.all(np.isfinite(x)) for x in values):
+            raise RegionformError("external region reference is not finite")
+        self._external = (self.time, *values)
+
+    def reference(self, t: float):
+        """Region reference x_o(t), its velocity and acceleration."""
+        if self._external is None:
+            return self.path(t)
+        tc, p, v, a = self._external
+        dt = t - tc
+        return p + v * dt + 0.5 * a * dt * dt, v + a * dt, a
+
+    # -------------------------------------------------------------- dynamics
+    def _rhs(self, t, q, v, theta_hat, theta, details=False):
+        """Time derivatives of (q, v, theta_hat) for the active robots (eqs. 1, 8-20)."""
+        dim = self.dim
+        xo, vo, ao = self.reference(t)
+        pos = q[:, :dim]
+        vel = v[:, :dim]
+        f, grad, hess = self.region.evaluate(pos, xo)
+        dxi, dxi_dot = region_terms(f, grad, hess, self.gains.kl, vel - vo)
+        drho, drho_dot = spacing_terms(pos, vel, self.pairs.i, self.pairs.j, self.gains.r, self.gains.kij, len(q))
+        xr_dot, xr_ddot = reference_velocity(
+            vo, ao, dxi, dxi_dot, drho, drho_dot, self.gains.alpha, self.gains.gamma, self.dof
+        )
+        s, u, theta_hat_dot = control(self.model, q, v, theta_hat, xr_dot, xr_ddot, dxi, drho, self.gains)
+        if details:
+            return {"f": f, "s": s, "u": u, "xo": xo}
+        return v, self.model.accel(q, v, u, theta), theta_hat_dot
+
+    def _rk4_step(self, t, h, q, v, th, theta):
+        k1 = self._rhs(t, q, v, th, theta)
+        half = 0.5 * h
+        k2 = self._rhs(t + half, q + half * k1[0], v + half * k1[1], th + half * k1[2], theta)
+        k3 = self._rhs(t + half, q + half * k2[0], v + half * k2[1], th + half * k2[2], theta)
+        k4 = self._rhs(t + h, q + h * k3[0], v + h * k3[1], th + h * k3[2], theta)
+        sixth = h / 6.0
+        q = q + sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+        v = v + sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+        th = th + sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+        return q, v, th
+
+    def _active_arrays(self):
+        if self._all_active:
+            return self.q, self.v, self.theta_hat, self.theta
+        m = self._members
+        return self.q[m], self.v[m], self.theta_hat[m], self.theta[m]
+
+    def _store(self, q, v, th) -> None:
+        if self._all_active:
+            self.q, self.v, self.theta_hat = q, v, th
+        else:
+            m = self._members
+            self.q[m], self.v[m], self.theta_hat[m] = q, v, th
+
+    def advance(self, t: float, interval: float) -> None:
+        """Integrate from communication point ``t`` over ``interval`` with RK4 substeps.
+
+        Raises :class:`DivergenceError` (naming time and robot) as soon as a state is
+        non-finite or a robot is faster than ``max_speed``; the state is then left at the
+        last good substep.
+        """
+        if not (interval > 0 and math.isfinite(interval)):
+            raise RegionformError(f"communication step must be a positive number, got {interval!r}")
+        if abs(t - self.time) > 1e-9 * max(1.0, abs(t)):
+            raise RegionformError(f"communication point t = {t!r} does not continue from t = {self.time!r}")
+        n = substep_count(interval, self.step)
+        h = interval / n
+        q, v, th, theta = self._active_arrays()
+        for k in range(n):
+            tk = t + k * h
+            if len(q):
+                self.pairs.update(q[:, : self.dim], np.arange(len(q)), margin=self._speed_bound(v) * h)
+                q_new, v_new, th_new = self._rk4_step(tk, h, q, v, th, theta)
+                self._guard(t + (k + 1) * h, q_new, v_new, th_new)
+                q, v, th = q_new, v_new, th_new
+                self._store(q, v, th)
+        self.time = t + interval
+
+    def _speed_bound(self, v) -> float:
+        speed2 = np.einsum("ij,ij->i", v[:, : self.dim], v[:, : self.dim])
+        return 1.5 * math.sqrt(float(speed2.max())) if len(speed2) else 0.0
+
+    def _guard(self, t, q, v, th) -> None:
+        finite = np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(th).all(axis=1)
+        if not finite.all():
+            robot = int(self._global_index(np.flatnonzero(~finite)[0])) + 1
+            raise DivergenceError(t, robot, "state is not finite")
+        speed = np.sqrt(np.einsum("ij,ij->i", v[:, : self.dim], v[:, : self.dim]))
+        worst = int(np.argmax(speed))
+        if speed[worst] > self.max_speed:
+            robot = int(self._global_index(worst)) + 1
+            raise DivergenceError(t, robot, f"speed {speed[worst]:.3g} m/s exceeds max_speed {self.max_speed:g} m/s")
+
+    def _global_index(self, local: int) -> int:
+        return int(self._members[local])
+
+    # ---------------------------------------------------------------- metrics
+    def measure(self) -> dict:
+        """Metrics of the current state: V (eq. 22), region violation, spacing, counts."""
+        q, v, th, theta = self._active_arrays()
+        n_active = len(q)
+        if n_active == 0:
+            return {"V": 0.0, "max_violation": 0.0, "min_spacing": float("inf"), "n_inside": 0, "n_active": 0}
+        pos = q[:, : self.dim]
+        self.pairs.update(pos, np.arange(n_active))
+        d = self._rhs(self.time, q, v, th, theta, details=True)
+        dx = pos[self.pairs.i] - pos[self.pairs.j]
+        pair_g = self.gains.r**2 - np.einsum("pk,pk->p", dx, dx)
+        distance = self.region.distance(pos, d["xo"])
+        return {
+            "V": lyapunov(self.model, q, d["s"], theta, th, d["f"], pair_g, self.gains),
+            "max_violation": float(distance.max()),
+            "min_spacing": nearest_spacing(pos),
+            "n_inside": int(np.count_nonzero(np.all(d["f"] <= 0.0, axis=1))),
+            "n_active": n_active,
+        }
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict:
+        """A deep copy of everything that determines the future (FMU state, replays)."""
+        return {
+            "time": self.time,
+            "q": self.q.copy(),
+            "v": self.v.copy(),
+            "theta_hat": self.theta_hat.copy(),
+            "active": self.active.copy(),
+            "external": None if self._external is None else tuple(np.copy(x) for x in self._external),
+            "pairs": self.pairs.get_state(),
+        }
+
+    def set_state(self, state: dict) -> None:
+        self.time = float(state["time"])
+        self.q = state["q"].copy()
+        self.v = state["v"].copy()
+        self.theta_hat = state["theta_hat"].copy()
+        self.active = state["active"].copy()
+        ext = state["external"]
+        self._external = None if ext is None else (float(ext[0]), *(np.copy(x) for x in ext[1:]))
+        self._members = np.flatnonzero(self.active)
+        self._all_active = len(self._members) == self.n_robots
+        self.pairs.set_state(state["pairs"])

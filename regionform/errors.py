@@ -1,0 +1,51 @@
+"""The project's own error types.
+
+Every mistake a user can make (a bad scenario key, an impossible region, a robot index
+that does not exist) is reported as a :class:`RegionformError`; the command line turns it
+into one line on stderr and a non-zero exit status. Anything else escaping is a bug.
+"""
+
+from __future__ import annotations
+
+
+class RegionformError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class ParameterError(RegionformError, ValueError):
+    """A parameter of a region, path, dynamics model or controller is invalid.
+
+    ``key`` names the offending parameter (for example ``"r2"``) so that the scenario
+    loader can report the full dotted key (``region.r2``).
+    """
+
+    def __init__(self, key: str, message: str):
+        super().__init__(f"{key}: {message}")
+        self.key = key
+        self.message = message
+
+
+class ScenarioError(RegionformError):
+    """A scenario or sweep file is malformed. ``str()`` is the one-line user message."""
+
+    def __init__(self, message: str, *, source: str | None = None, key: str | None = None):
+        self.source = source
+        self.key = key
+        self.message = message
+        parts = [p for p in (source, key) if p]
+        super().__init__(": ".join(parts + [message]))
+
+
+class DivergenceError(RegionformError):
+    """The simulation left the range where its numbers mean anything."""
+
+    def __init__(self, time: float, robot: int | None, reason: str, *, message: str | None = None):
+        self.time = time
+        self.robot = robot  # 1-based index as users see it, or None
+        self.reason = reason
+        who = f"robot {robot}" if robot is not None else "the swarm"
+        super().__init__(message or f"simulation diverged at t = {time:.6g} s ({who}): {reason}")
+
+
+class FMUError(RegionformError):
+    """Building, loading or stepping the FMU failed."""

@@ -1,0 +1,307 @@
+"""The FMU's variables and their mapping to and from scenario documents.
+
+FMI 2.0 has scalars only, so a scenario's lists become numbered variables
+(``controller.Ks[1]``, ``robot[3].x0``, ``region.vertex[2].x``) and enumerated choices become
+Integers (``region.shape``, ``path.kind``). This module knows FMI naming but not pythonfmu:
+the slave declares what :func:`fmu_variables` lists, the master sets start values from
+:func:`parameters_from_scenario`, and the slave turns parameter values back into a
+scenario document with :func:`document_from_parameters`, which the ordinary scenario
+validation then checks - so a bad FMU parameter gets the same message as a bad scenario key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import RegionformError
+
+SHAPE_CODES = {"ring": 1, "crescent": 2, "circle": 3, "ellipse": 4, "rectangle": 5, "square": 6, "triangle": 7, "polygon": 8}
+SHAPE_KEYS = {
+    "ring": ("r1", "r2", "center"),
+    "crescent": ("r1", "r2", "offset"),
+    "circle": ("radius", "center"),
+    "ellipse": ("a", "b", "angle", "center"),
+    "rectangle": ("width", "height", "angle", "center"),
+    "square": ("side", "angle"),
+    "triangle": ("vertices",),
+    "polygon": ("vertices",),
+}
+PATH_CODES = {"paper": 1, "static": 2, "line": 3, "circle": 4}
+PATH_KEYS = {
+    "paper": ("start",),
+    "static": ("position",),
+    "line": ("start", "velocity"),
+    "circle": ("center", "radius", "period", "phase", "clockwise"),
+}
+MAX_VERTICES = 8
+MAX_OBJECTIVES = 8
+VECTOR_KEYS = {"center", "offset", "start", "position", "velocity"}
+UNITS = {"r1": "m", "r2": "m", "radius": "m", "a": "m", "b": "m", "angle": "deg", "width": "m", "height": "m",
+         "side": "m", "period": "s", "phase": "deg"}
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    type: str  # "Real", "Integer", "Boolean"
+    causality: str  # "parameter", "input", "output"
+    variability: str  # "fixed", "tunable", "discrete", "continuous"
+    start: object
+    unit: str
+    description: str
+
+
+def _enum_doc(codes):
+    return ", ".join(f"{v} = {k}" for k, v in codes.items())
+
+
+def fmu_variables(n_robots: int, model) -> list[Variable]:
+    """Every variable of an FMU for ``n_robots`` robots of ``model``, in value-reference order.
+
+    Start values are placeholders here (zeros); the build fills them from the paper's ring.
+    """
+    V = []
+
+    def par(name, unit, desc, type_="Real", start=0.0):
+        V.append(Variable(name, type_, "parameter", "fixed", start, unit, desc))
+
+    par("simulation.step", "s", "internal RK4 step; each communication step is split into ceil(h/step) equal steps")
+    par("simulation.max_speed", "m/s", "divergence guard: a robot faster than this stops the run with fmi2Error")
+    dof, p = model.dof, len(model.param_names)
+    for k in range(1, dof + 1):
+        par(f"controller.Ks[{k}]", "N.s/m", f"K_s diagonal entry {k} (eq. 19)")
+    par("controller.kp", "1/s", "k_p, gain of the region and spacing errors in u (eq. 19)")
+    par("controller.kij", "1/m^3", "k_ij, weight of the spacing potential (eqs. 12-13)")
+    for k in range(1, MAX_OBJECTIVES + 1):
+        par(f"controller.kl[{k}]", "1", f"k_l of objective {k} (eq. 6); unused beyond the region's objectives")
+    par("controller.alpha", "1/s", "alpha, weight of the region force in x_r' (eq. 14)")
+    par("controller.gamma", "1/s", "gamma, weight of the spacing force in x_r' (eq. 14)")
+    par("controller.r", "m", "r, minimum distance between robots (eq. 9)")
+    par("controller.rN", "m", "r_N > r, neighbour (communication) radius")
+    par("controller.adapt", "", "adapt the parameter estimates (eq. 20); false: fixed estimates", "Boolean", True)
+    for k, pname in enumerate(model.param_names, start=1):
+        par(f"controller.adaptation_gain[{k}]", "", f"L diagonal entry for {pname} (eq. 20)")
+    par("region.shape", "", "region shape: " + _enum_doc(SHAPE_CODES), "Integer", 1)
+    for key in ("r1", "r2", "radius", "a", "b", "angle", "width", "height", "side"):
+        par(f"region.{key}", UNITS[key], f"region parameter {key} (used by the shapes that have it)")
+    for key in ("center", "offset"):
+        for axis in ("x", "y"):
+            par(f"region.{key}_{axis}", "m", f"region {key}, {axis} (relative to the reference point)")
+    par("region.n_vertices", "", f"number of vertices of a triangle/polygon (3..{MAX_VERTICES})", "Integer", 3)
+    for k in range(1, MAX_VERTICES + 1):
+        for axis in ("x", "y"):
+            par(f"region.vertex[{k}].{axis}", "m", f"polygon vertex {k}, {axis}, relative to the reference point")
+    par("path.kind", "", "built-in path of the region reference x_o(t): " + _enum_doc(PATH_CODES), "Integer", 1)
+    for key in ("start", "position", "velocity", "center"):
+        for axis in ("x", "y"):
+            unit = "m/s" if key == "velocity" else "m"
+            par(f"path.{key}_{axis}", unit, f"path {key}, {axis}")
+    par("path.radius", "m", "circle path radius")
+    par("path.period", "s", "circle path period")
+    par("path.phase", "deg", "circle path phase")
+    par("path.clockwise", "", "circle path direction", "Boolean", False)
+    for i in range(1, n_robots + 1):
+        par(f"robot[{i}].x0", "m", f"initial x of robot {i}")
+        par(f"robot[{i}].y0", "m", f"initial y of robot {i}")
+        for pname in model.param_names:
+            par(f"robot[{i}].{pname}", "", f"true {pname} of robot {i} (eq. 2)")
+        for pname in model.param_names:
+            par(f"robot[{i}].{pname}_hat0", "", f"initial estimate of {pname} for robot {i} (eq. 20)")
+
+    def inp(name, unit, desc, type_="Real", start=0.0):
+        V.append(Variable(name, type_, "input", "discrete" if type_ == "Boolean" else "continuous", start, unit, desc))
+
+    inp("reference.use_external", "", "true: the region follows the reference.* inputs instead of path.*", "Boolean", False)
+    for key, unit in (("x", "m"), ("y", "m"), ("vx", "m/s"), ("vy", "m/s"), ("ax", "m/s2"), ("ay", "m/s2")):
+        inp(f"reference.{key}", unit, f"external region reference {key}, extrapolated over the step")
+    for i in range(1, n_robots + 1):
+        inp(f"robot[{i}].active", "", f"robot {i} takes part (false: left / not joined yet)", "Boolean", True)
+        inp(f"robot[{i}].x_entry", "m", f"x where robot {i} appears when it joins")
+        inp(f"robot[{i}].y_entry", "m", f"y where robot {i} appears when it joins")
+
+    def out(name, unit, desc, type_="Real"):
+        V.append(Variable(name, type_, "output", "continuous" if type_ == "Real" else "discrete", None, unit, desc))
+
+    for i in range(1, n_robots + 1):
+        out(f"robot[{i}].x", "m", f"x position of robot {i}")
+        out(f"robot[{i}].y", "m", f"y position of robot {i}")
+        out(f"robot[{i}].vx", "m/s", f"x velocity of robot {i}")
+        out(f"robot[{i}].vy", "m/s", f"y velocity of robot {i}")
+    out("V", "", "Lyapunov-like function of eq. 22 over the active robots")
+    out("max_violation", "m", "largest distance of an active robot outside the region")
+    out("min_spacing", "m", "smallest distance between two active robots (1e300 with fewer than two)")
+    out("n_inside", "", "active robots inside the region", "Integer")
+    out("n_active", "", "active robots", "Integer")
+    return V
+
+
+# Finite stand-in for "no pair" in FMU outputs (FMI reals should stay finite).
+NO_PAIR_SPACING = 1e300
+
+
+def _xy(prefix, key, values):
+    return [float(values[f"{prefix}.{key}_x"]), float(values[f"{prefix}.{key}_y"])]
+
+
+def parameters_from_scenario(scenario) -> dict:
+    """Start values (name -> value) that make the FMU run ``scenario``.
+
+    Raises :class:`RegionformError` naming the key when the scenario uses something the
+    FMU's scalar interface cannot express (a waypoint path, raw primitives, a 3-D model).
+    """
+    raw = scenario.raw
+    model = scenario.model
+    values: dict[str, object] = {
+        "simulation.step": scenario.step,
+        "simulation.max_speed": scenario.max_speed,
+        "controller.kp": scenario.kp,
+        "controller.kij": scenario.kij,
+        "controller.alpha": scenario.alpha,
+        "controller.gamma": scenario.gamma,
+        "controller.r": scenario.r,
+        "controller.rN": scenario.rN,
+        "controller.adapt": bool(scenario.adapt),
+    }
+    for k, x in enumerate(np.broadcast_to(scenario.Ks, (model.dof,)), start=1):
+        values[f"controller.Ks[{k}]"] = float(x)
+    kl = np.asarray(scenario.kl, dtype=float)
+    if len(kl) > MAX_OBJECTIVES:
+        raise RegionformError(f"region: the FMU holds at most {MAX_OBJECTIVES} objectives, this region has {len(kl)}")
+    for k in range(1, MAX_OBJECTIVES + 1):
+        values[f"controller.kl[{k}]"] = float(kl[k - 1]) if k <= len(kl) else 1.0
+    for k, x in enumerate(np.broadcast_to(scenario.adaptation_gain, (len(model.param_names),)), start=1):
+        values[f"controller.adaptation_gain[{k}]"] = float(x)
+
+    region = dict(raw["region"])
+    shape = region.pop("shape")
+    if shape not in SHAPE_CODES:
+        raise RegionformError(f"region.shape: '{shape}' cannot be expressed as FMU parameters; use --backend engine")
+    values["region.shape"] = SHAPE_CODES[shape]
+    for key, x in region.items():
+        if key == "vertices":
+            if len(x) > MAX_VERTICES:
+                raise RegionformError(f"region.vertices: the FMU holds at most {MAX_VERTICES} vertices")
+            values["region.n_vertices"] = len(x)
+            for k, (vx, vy) in enumerate(x, start=1):
+                values[f"region.vertex[{k}].x"], values[f"region.vertex[{k}].y"] = float(vx), float(vy)
+        elif key in VECTOR_KEYS:
+            values[f"region.{key}_x"], values[f"region.{key}_y"] = float(x[0]), float(x[1])
+        else:
+            values[f"region.{key}"] = float(x)
+
+    path = dict(raw["path"])
+    kind = path.pop("kind")
+    if kind not in PATH_CODES:
+        raise RegionformError(f"path.kind: '{kind}' cannot be expressed as FMU parameters; use --backend engine")
+    values["path.kind"] = PATH_CODES[kind]
+    for key, x in path.items():
+        if key in VECTOR_KEYS:
+            values[f"path.{key}_x"], values[f"path.{key}_y"] = float(x[0]), float(x[1])
+        elif key == "clockwise":
+            values["path.clockwise"] = bool(x)
+        else:
+            values[f"path.{key}"] = float(x)
+
+    if model.dof != model.dim:
+        raise RegionformError(f"robots.model: '{model.name}' is not available in the FMU yet; use --backend engine")
+    pos = scenario.initial_positions
+    for i in range(scenario.n_robots):
+        n = i + 1
+        values[f"robot[{n}].x0"], values[f"robot[{n}].y0"] = float(pos[i, 0]), float(pos[i, 1])
+        values[f"robot[{n}].x_entry"], values[f"robot[{n}].y_entry"] = float(pos[i, 0]), float(pos[i, 1])
+        values[f"robot[{n}].active"] = bool(scenario.initially_active[i])
+        for k, pname in enumerate(model.param_names):
+            values[f"robot[{n}].{pname}"] = float(scenario.theta[i, k])
+            values[f"robot[{n}].{pname}_hat0"] = float(scenario.theta_hat0[i, k])
+    return values
+
+
+def document_from_parameters(values, n_robots: int, model, *, start_time: float, stop_time: float) -> dict:
+    """The scenario document that FMU parameter ``values`` (name -> value) describe."""
+    shape_code = int(values["region.shape"])
+    shapes = {v: k for k, v in SHAPE_CODES.items()}
+    if shape_code not in shapes:
+        raise RegionformError(f"region.shape: {shape_code} is not one of {_enum_doc(SHAPE_CODES)}")
+    shape = shapes[shape_code]
+    region: dict = {"shape": shape}
+    for key in SHAPE_KEYS[shape]:
+        if key == "vertices":
+            nv = int(values["region.n_vertices"])
+            if not 3 <= nv <= MAX_VERTICES:
+                raise RegionformError(f"region.n_vertices: {nv} is not in 3..{MAX_VERTICES}")
+            region["vertices"] = [
+                [float(values[f"region.vertex[{k}].x"]), float(values[f"region.vertex[{k}].y"])] for k in range(1, nv + 1)
+            ]
+        elif key in VECTOR_KEYS:
+            region[key] = _xy("region", key, values)
+        else:
+            region[key] = float(values[f"region.{key}"])
+
+    kind_code = int(values["path.kind"])
+    kinds = {v: k for k, v in PATH_CODES.items()}
+    if kind_code not in kinds:
+        raise RegionformError(f"path.kind: {kind_code} is not one of {_enum_doc(PATH_CODES)}")
+    kind = kinds[kind_code]
+    path: dict = {"kind": kind}
+    for key in PATH_KEYS[kind]:
+        if key in VECTOR_KEYS:
+            path[key] = _xy("path", key, values)
+        elif key == "clockwise":
+            path[key] = bool(values["path.clockwise"])
+        else:
+            path[key] = float(values[f"path.{key}"])
+
+    params = model.param_names
+    theta = {pn: [float(values[f"robot[{i}].{pn}"]) for i in range(1, n_robots + 1)] for pn in params}
+    hat0 = [[float(values[f"robot[{i}].{pn}_hat0"]) for pn in params] for i in range(1, n_robots + 1)]
+    step = float(values["simulation.step"])
+    return {
+        "name": "fmu",
+        "simulation": {
+            "start_time": start_time,
+            "stop_time": stop_time,
+            "step": step,
+            "output_interval": step,
+            "max_speed": float(values["simulation.max_speed"]),
+        },
+        "robots": {
+            "count": n_robots,
+            "model": model.name,
+            **theta,
+            "initial": {
+                "kind": "list",
+                "positions": [[float(values[f"robot[{i}].x0"]), float(values[f"robot[{i}].y0"])] for i in range(1, n_robots + 1)],
+            },
+        },
+        "controller": {
+            "Ks": [float(values[f"controller.Ks[{k}]"]) for k in range(1, model.dof + 1)],
+            "kp": float(values["controller.kp"]),
+            "kij": float(values["controller.kij"]),
+            "kl": _kl_for(region, values),
+            "alpha": float(values["controller.alpha"]),
+            "gamma": float(values["controller.gamma"]),
+            "r": float(values["controller.r"]),
+            "rN": float(values["controller.rN"]),
+            "adapt": bool(values["controller.adapt"]),
+            "adaptation_gain": [float(values[f"controller.adaptation_gain[{k}]"]) for k in range(1, len(params) + 1)],
+            "theta_hat0": hat0,
+        },
+        "region": region,
+        "path": path,
+    }
+
+
+def _kl_for(region: dict, values) -> list[float]:
+    """k_l for as many objectives as the region has (an invalid region keeps one value, so
+    that the scenario validation reports the region's own error)."""
+    from .errors import ParameterError
+    from .regions import make_region
+
+    params = {k: v for k, v in region.items() if k != "shape"}
+    try:
+        n_objectives = make_region(region["shape"], **params).n_objectives
+    except ParameterError:
+        n_objectives = 1
+    return [float(values[f"controller.kl[{k}]"]) for k in range(1, min(n_objectives, MAX_OBJECTIVES) + 1)]

@@ -1,0 +1,260 @@
+"""Build the regionform FMU: pythonfmu for the slave and the model description, then our
+own post-processing (units, InitialUnknowns, default experiment, documentation, the
+native FMI wrapper).
+
+Every build gets a model identifier ``regionform_n<N>_<hash>`` where the hash covers the
+package sources, the slave template, the robot count and the dynamics model: FMUs of
+different sizes (or versions) never share a Python module in one process, and an FMU in
+``dist/`` is reused exactly when nothing that went into it has changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import html
+import json
+import os
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from .errors import FMUError, RegionformError
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+BUILD_VERSION = "1"  # bump to force rebuilds when the build itself changes
+
+
+def _fmu_src_dir() -> Path:
+    try:
+        from . import _fmu_src  # installed (non-editable) layout
+
+        return Path(_fmu_src.__file__).resolve().parent
+    except ImportError:
+        return PACKAGE_DIR.parent / "fmu_src"
+
+
+def _source_files():
+    files = sorted(p for p in PACKAGE_DIR.rglob("*.py") if "__pycache__" not in p.parts and "_fmu_src" not in p.parts)
+    src = _fmu_src_dir()
+    files += sorted(p for p in src.rglob("*") if p.is_file() and p.suffix in (".py", ".c", ".h") and "__pycache__" not in p.parts)
+    return files
+
+
+def _native_default() -> bool:
+    return os.environ.get("REGIONFORM_FMU_NATIVE", "1") != "0"
+
+
+def model_identifier(n_robots: int, model: str = "point_mass", native: bool | None = None) -> str:
+    native = _native_default() if native is None else native
+    digest = hashlib.sha256(f"{BUILD_VERSION}|{n_robots}|{model}|{native}".encode())
+    for path in _source_files():
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return f"regionform_n{n_robots}_{digest.hexdigest()[:10]}"
+
+
+def default_fmu_path(n_robots: int, model: str = "point_mass", dist: Path | None = None) -> Path:
+    return Path(dist or Path.cwd() / "dist") / f"{model_identifier(n_robots, model)}.fmu"
+
+
+def ensure_fmu(n_robots: int, model: str = "point_mass", dist: Path | None = None, *, quiet: bool = True) -> Path:
+    """The FMU for ``n_robots`` in ``dist`` (default ``./dist``), built if missing or stale."""
+    path = default_fmu_path(n_robots, model, dist)
+    if not path.exists():
+        if not quiet:
+            print(f"building {path.name} ({n_robots} robots) ...", file=sys.stderr)
+        build_fmu(n_robots, path, model=model)
+    return path
+
+
+def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", native: bool | None = None) -> Path:
+    """Build the FMU for ``n_robots`` robots; ``output`` is a .fmu path or a folder (default dist/).
+
+    ``native`` (default: true unless the environment sets REGIONFORM_FMU_NATIVE=0) replaces
+    pythonfmu's binary by our own FMI wrapper, which also runs in non-Python hosts.
+    """
+    if native is None:
+        native = _native_default()
+    from .dynamics import make_model
+    from .fmi_variables import fmu_variables, parameters_from_scenario
+    from .scenario import load_scenario
+
+    if not isinstance(n_robots, int) or n_robots < 1:
+        raise RegionformError(f"--robots must be a positive integer, got {n_robots!r}")
+    ident = model_identifier(n_robots, model, native)
+    output = Path(output) if output is not None else Path.cwd() / "dist"
+    target = output if output.suffix == ".fmu" else output / f"{ident}.fmu"
+    dyn = make_model(model)
+    try:
+        defaults_scenario = load_scenario("ring", overrides={"robots.count": n_robots})
+    except RegionformError as exc:
+        raise FMUError(f"cannot derive the FMU's start values from the paper's ring: {exc}") from None
+    defaults = parameters_from_scenario(defaults_scenario)
+    variables = fmu_variables(n_robots, dyn)
+    package_name = f"regionform_{ident.rsplit('_', 1)[1]}"
+    class_name = ident  # pythonfmu uses the class name as the model identifier
+
+    with tempfile.TemporaryDirectory(prefix="regionform_build_") as tmp:
+        tmp = Path(tmp)
+        shutil.copytree(PACKAGE_DIR, tmp / package_name, ignore=shutil.ignore_patterns("__pycache__", "_fmu_src"))
+        template = (_fmu_src_dir() / "slave_template.py").read_text()
+        script = tmp / f"{ident}.py"
+        script.write_text(
+            template.replace("__N_ROBOTS__", str(n_robots))
+            .replace("__MODEL_NAME__", model)
+            .replace("__PACKAGE__", package_name)
+            .replace("__CLASS_NAME__", class_name)
+        )
+        (tmp / "defaults.json").write_text(json.dumps(defaults))
+        (tmp / "requirements.txt").write_text(_requirements())
+        doc_dir = tmp / "doc"
+        doc_dir.mkdir()
+        (doc_dir / "index.html").write_text(documentation_html(ident, n_robots, variables, defaults))
+        raw = tmp / "raw.fmu"
+        _run_pythonfmu(script, raw, [tmp / package_name, tmp / "defaults.json", tmp / "requirements.txt"], doc_dir, package_name, ident)
+        final = tmp / "final.fmu"
+        _postprocess(raw, final, variables, defaults, ident)
+        if native:
+            _install_native_wrapper(final, ident)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        staged = target.with_name(f".{target.name}.tmp")
+        shutil.copyfile(final, staged)
+        os.replace(staged, target)
+    return target
+
+
+def _requirements() -> str:
+    from importlib import metadata
+
+    lines = []
+    for name in ("numpy", "scipy"):
+        try:
+            lines.append(f"{name}>={metadata.version(name).split('+')[0]}")
+        except metadata.PackageNotFoundError:
+            lines.append(name)
+    return "\n".join(lines) + "\n"
+
+
+def _run_pythonfmu(script, dest, project_files, doc_dir, package_name, ident) -> None:
+    from pythonfmu import FmuBuilder
+
+    saved_path = list(sys.path)
+    saved_modules = set(sys.modules)
+    try:
+        FmuBuilder.build_FMU(
+            script,
+            dest=dest,
+            project_files=project_files,
+            documentation_folder=doc_dir,
+            canGetAndSetFMUstate=True,
+            canSerializeFMUstate=True,
+            canHandleVariableCommunicationStepSize=True,
+            needsExecutionTool=True,
+        )
+    except RegionformError:
+        raise
+    except Exception as exc:  # pythonfmu raises plain exceptions: give them a name and a cause
+        raise FMUError(f"pythonfmu failed to build {ident}: {type(exc).__name__}: {exc}") from exc
+    finally:
+        # The builder imports the slave from the temporary folder; forget it, so that a later
+        # load of the real FMU in this process imports its own copy.
+        sys.path[:] = saved_path
+        for name in set(sys.modules) - saved_modules:
+            if name == ident or name == package_name or name.startswith(package_name + "."):
+                del sys.modules[name]
+
+
+def _postprocess(raw: Path, final: Path, variables, defaults, ident) -> None:
+    """Units, exact start values, InitialUnknowns and the default experiment."""
+    with zipfile.ZipFile(raw) as zin:
+        root = ET.fromstring(zin.read("modelDescription.xml"))
+        root.set("description", f"Region following formation control of a swarm ({ident})")
+        units = sorted({v.unit for v in variables if v.unit})
+        unit_defs = ET.Element("UnitDefinitions")
+        for u in units:
+            ET.SubElement(unit_defs, "Unit", name=u)
+        root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_defs)
+        experiment = root.find("DefaultExperiment")
+        if experiment is None:
+            experiment = ET.Element("DefaultExperiment")
+            root.insert(list(root).index(root.find("ModelVariables")), experiment)
+        experiment.attrib.update(startTime="0", stopTime="20", stepSize="0.01")
+        for sv, var in zip(root.find("ModelVariables"), variables):
+            if sv.get("name") != var.name:
+                raise FMUError(f"model description out of order at {sv.get('name')} / {var.name}")
+            typed = sv[0]
+            if var.type == "Real" and var.unit:
+                typed.set("unit", var.unit)
+            if var.name in defaults and "start" in typed.attrib:
+                value = defaults[var.name]
+                typed.set("start", ("true" if value else "false") if var.type == "Boolean" else repr(value))
+        structure = root.find("ModelStructure")
+        initial = ET.SubElement(structure, "InitialUnknowns")
+        for vr, var in enumerate(variables, start=1):
+            if var.causality == "output":
+                ET.SubElement(initial, "Unknown", index=str(vr))
+        ET.indent(root)
+        xml = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+        with zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as zout:
+            for item in zin.infolist():
+                data = xml if item.filename == "modelDescription.xml" else zin.read(item.filename)
+                zout.writestr(item, data)
+
+
+def _install_native_wrapper(fmu: Path, ident: str) -> None:
+    try:
+        from ._fmu_src.native.build_native import install_wrapper
+    except ImportError:
+        sys.path.insert(0, str(_fmu_src_dir().parent))
+        try:
+            from fmu_src.native.build_native import install_wrapper  # type: ignore[no-redef]
+        except ImportError:
+            return  # no native wrapper in this tree: the FMU keeps pythonfmu's
+        finally:
+            sys.path.pop(0)
+    install_wrapper(fmu, ident)
+
+
+def documentation_html(ident, n_robots, variables, defaults) -> str:
+    rows = []
+    for vr, v in enumerate(variables):
+        start = defaults.get(v.name, v.start)
+        rows.append(
+            "<tr>" + "".join(
+                f"<td>{html.escape(str(x))}</td>"
+                for x in (vr, v.name, v.type, v.causality, v.unit, "" if start is None else start, v.description)
+            ) + "</tr>"
+        )
+    py = sys.version_info
+    return f"""<!DOCTYPE html>
+<html><head><meta charset="utf-8"><title>{ident}</title>
+<style>body{{font-family:sans-serif;max-width:70em;margin:auto}} td,th{{border-bottom:1px solid #ccc;padding:2px 6px}}</style>
+</head><body>
+<h1>{ident}: region following formation control, {n_robots} robots</h1>
+<p>FMI 2.0 co-simulation FMU of the controller of Cheah, Hou and Slotine, "Region following formation control
+for multi-robot systems" (eqs. 1-20): {n_robots} fully actuated point-mass robots move as a group inside a moving
+region while keeping a minimum distance r from each other. Start values reproduce the paper's ring (sec. IV-A).</p>
+<h2>What the host machine needs</h2>
+<ul>
+<li>CPython {py.major}.{py.minor} (64-bit Linux), the version that built this FMU, with numpy and scipy installed
+(see <code>resources/requirements.txt</code>); no other package, pythonfmu and regionform travel inside the FMU.</li>
+<li>In a Python host (fmpy) the host's interpreter is used. In any other host the FMU loads libpython itself:
+by default the one recorded at build time in <code>resources/python_env.json</code>; override with the
+environment variables <code>REGIONFORM_LIBPYTHON</code> (path of libpython3.x.so), <code>REGIONFORM_PYTHONHOME</code>
+(the interpreter's prefix) and <code>REGIONFORM_PYTHONPATH</code> (extra folders holding numpy and scipy, separated
+by <code>:</code>). When Python cannot start, fmi2Instantiate logs what it tried and returns NULL.</li>
+</ul>
+<h2>Using it</h2>
+<p>Set parameters before initialisation; they are validated in fmi2ExitInitializationMode, which returns fmi2Error
+with a message naming the parameter when one is out of range. Each communication step is split into
+ceil(h / simulation.step) equal RK4 steps. A diverging run returns fmi2Discard from fmi2DoStep with a message naming
+time and robot; outputs then hold the last finite state. The FMU supports fmi2GetFMUstate/SetFMUstate and
+serialisation (replays are bit-identical), fmi2Reset and variable communication step sizes.</p>
+<h2>Variables</h2>
+<table><tr><th>vr</th><th>name</th><th>type</th><th>causality</th><th>unit</th><th>start</th><th>meaning</th></tr>
+{chr(10).join(rows)}
+</table></body></html>
+"""

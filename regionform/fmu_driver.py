@@ -1,0 +1,169 @@
+"""The fmpy side of the master: run a scenario on the FMU through fmpy's FMU2Slave."""
+
+from __future__ import annotations
+
+import shutil
+from ctypes import byref
+
+import numpy as np
+
+from .errors import DivergenceError, FMUError, RegionformError
+from .fmi_variables import NO_PAIR_SPACING, parameters_from_scenario
+
+STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+def robot_capacity(model_description) -> int:
+    """How many robots an FMU holds (its ``robot[i].x`` outputs)."""
+    return sum(1 for v in model_description.modelVariables if v.causality == "output" and v.name.endswith("].x"))
+
+
+class FMUDriver:
+    """Instantiates the FMU, sets the scenario as start values, steps it."""
+
+    name = "fmu"
+
+    def __init__(self, scenario, fmu_path=None):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+        if fmu_path is None:
+            from .fmu_build import ensure_fmu
+
+            fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False)
+        self.messages: list[tuple[str, str]] = []
+        try:
+            md = read_model_description(str(fmu_path))
+        except Exception as exc:  # fmpy raises plain exceptions for unreadable files
+            raise FMUError(f"{fmu_path}: not a readable FMU ({exc})") from None
+        capacity = robot_capacity(md)
+        if capacity != scenario.n_robots:
+            raise FMUError(
+                f"robots.count: the scenario has {scenario.n_robots} robots but {fmu_path} holds {capacity}; "
+                f"build one with `regionform build --robots {scenario.n_robots}` or omit --fmu"
+            )
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.types = {v.name: v.type for v in md.modelVariables}
+        values = parameters_from_scenario(scenario)
+        n, dim = scenario.n_robots, scenario.model.dim
+        axes = ("x", "y", "z")[:dim]
+        self._pos_vr = [self.vr[f"robot[{i}].{a}"] for i in range(1, n + 1) for a in axes]
+        self._vel_vr = [self.vr[f"robot[{i}].v{a}"] for i in range(1, n + 1) for a in axes]
+        self._real_out = self._pos_vr + self._vel_vr + [self.vr[m] for m in ("V", "max_violation", "min_spacing")]
+        self._int_out = [self.vr["n_inside"], self.vr["n_active"]]
+        self._active_vr = [self.vr[f"robot[{i}].active"] for i in range(1, n + 1)]
+        self._entry_vr = [self.vr[f"robot[{i}].{a}_entry"] for i in range(1, n + 1) for a in axes]
+        self.n, self.dim = n, dim
+
+        self.unzip_dir = extract(str(fmu_path))
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        self._callbacks.freeMemory = defaultCallbacks.freeMemory
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(byref(self._callbacks))  # formats the FMU's printf-style messages
+        except ImportError:
+            pass
+        self.fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=self.unzip_dir,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="regionform",
+        )
+        self._instantiated = False
+        try:
+            self._call("instantiate", lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=False))
+            self._instantiated = True
+            self._set_values(values)
+            self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=scenario.start_time))
+            self._call("enterInitializationMode", self.fmu.enterInitializationMode)
+            self._call("exitInitializationMode", self.fmu.exitInitializationMode)
+        except BaseException:
+            self.close()
+            raise
+
+    def _log(self, component, instance, status, category, message):
+        self.messages.append((STATUS[status] if 0 <= status < len(STATUS) else str(status), message.decode("utf-8", "replace")))
+
+    def _last_error(self) -> str:
+        for status, msg in reversed(self.messages):
+            if status in ("ERROR", "FATAL", "DISCARD"):
+                return msg
+        return ""
+
+    def _call(self, what, fn):
+        try:
+            return fn()
+        except RegionformError:
+            raise
+        except Exception as exc:  # fmpy's FMICallException, or "Failed to instantiate model"
+            detail = self._last_error()
+            raise FMUError(f"FMU {what} failed: {detail or exc}") from None
+
+    def _set_values(self, values: dict) -> None:
+        groups: dict[str, tuple[list, list]] = {"Real": ([], []), "Integer": ([], []), "Boolean": ([], [])}
+        for name, value in values.items():
+            if name not in self.vr:
+                raise FMUError(f"the FMU has no variable '{name}' (built by another regionform version?)")
+            vrs, vals = groups[self.types[name]]
+            vrs.append(self.vr[name])
+            vals.append(value)
+        if groups["Real"][0]:
+            self.fmu.setReal(*groups["Real"])
+        if groups["Integer"][0]:
+            self.fmu.setInteger(groups["Integer"][0], [int(v) for v in groups["Integer"][1]])
+        if groups["Boolean"][0]:
+            self.fmu.setBoolean(groups["Boolean"][0], [bool(v) for v in groups["Boolean"][1]])
+
+    def set_active(self, active, entry_positions) -> None:
+        self._call("setBoolean", lambda: self.fmu.setBoolean(self._active_vr, [bool(a) for a in active]))
+        entry = np.asarray(entry_positions, dtype=float).ravel().tolist()
+        self._call("setReal", lambda: self.fmu.setReal(self._entry_vr, entry))
+
+    def do_step(self, t: float, h: float) -> None:
+        try:
+            self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except Exception as exc:
+            detail = self._last_error()
+            if "diverged" in detail:
+                raise DivergenceError(t, None, detail, message=detail) from None
+            raise FMUError(f"FMU doStep at t = {t:.6g} failed: {detail or exc}") from None
+
+    def read_positions(self):
+        return np.array(self.fmu.getReal(self._pos_vr)).reshape(self.n, self.dim)
+
+    def read(self):
+        reals = np.array(self.fmu.getReal(self._real_out))
+        ints = self.fmu.getInteger(self._int_out)
+        k = self.n * self.dim
+        spacing = float(reals[2 * k + 2])
+        metrics = {
+            "V": float(reals[2 * k]),
+            "max_violation": float(reals[2 * k + 1]),
+            "min_spacing": float("inf") if spacing >= NO_PAIR_SPACING else spacing,
+            "n_inside": int(ints[0]),
+            "n_active": int(ints[1]),
+        }
+        return reals[:k].reshape(self.n, self.dim), reals[k : 2 * k].reshape(self.n, self.dim), metrics
+
+    def close(self) -> None:
+        fmu = getattr(self, "fmu", None)
+        if fmu is not None and self._instantiated:
+            try:
+                fmu.terminate()
+            except Exception:  # terminating a failed instance may fail again; freeing is what matters
+                pass
+            try:
+                fmu.freeInstance()
+            except Exception:
+                pass
+            self._instantiated = False
+        elif fmu is not None:
+            try:
+                fmu.freeLibrary()
+            except Exception:
+                pass
+        self.fmu = None
+        shutil.rmtree(getattr(self, "unzip_dir", "") or "/nonexistent", ignore_errors=True)

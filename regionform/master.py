@@ -1,0 +1,172 @@
+"""The co-simulation master: one loop, two backends.
+
+The loop maps a scenario onto a driver, applies events (robots leaving and joining) at
+communication points, steps with ``t = t0 + (k + 1) h`` (never by summing steps), and reads
+outputs at the output interval. The ``engine`` driver advances an in-process
+:class:`~regionform.engine.Engine`; the ``fmu`` driver advances the same engine inside the
+FMU through fmpy. Both see the same communication points, so they agree to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+import time as wallclock
+
+import numpy as np
+
+from .engine import Engine
+from .errors import DivergenceError, RegionformError
+from .results import Result
+
+BACKENDS = ("fmu", "engine")
+TIME_TOLERANCE = 1e-9  # relative to the output interval
+
+
+def output_times(start: float, stop: float, interval: float) -> np.ndarray:
+    """Output grid t_k = start + k * interval up to ``stop`` (``stop`` itself always included)."""
+    span = (stop - start) / interval
+    n = round(span)
+    if abs(span - n) > TIME_TOLERANCE * max(1.0, span):
+        n = math.floor(span)
+    times = start + np.arange(n + 1) * interval
+    if stop - times[-1] > TIME_TOLERANCE * interval:
+        times = np.append(times, stop)
+    else:
+        times[-1] = stop if n else times[-1]
+    return times
+
+
+def communication_points(scenario) -> tuple[np.ndarray, np.ndarray]:
+    """All communication points (outputs and events) and a mask of those that are outputs."""
+    outputs = output_times(scenario.start_time, scenario.stop_time, scenario.output_interval)
+    tol = TIME_TOLERANCE * scenario.output_interval
+    extra = [e.time for e in scenario.events if np.min(np.abs(outputs - e.time)) > tol]
+    points = np.unique(np.concatenate([outputs, np.asarray(extra, dtype=float)]))
+    is_output = np.min(np.abs(points[:, None] - outputs[None, :]), axis=1) <= tol
+    return points, is_output
+
+
+class EngineDriver:
+    """Runs the scenario on an in-process engine."""
+
+    name = "engine"
+
+    def __init__(self, scenario):
+        self.engine = Engine(scenario)
+
+    def set_active(self, active, entry_positions) -> None:
+        self.engine.apply_inputs(active, entry_positions)
+
+    def do_step(self, t: float, h: float) -> None:
+        self.engine.advance(t, h)
+
+    def read_positions(self):
+        return self.engine.q[:, : self.engine.dim].copy()
+
+    def read(self):
+        e = self.engine
+        return e.q[:, : e.dim].copy(), e.v[:, : e.dim].copy(), e.measure()
+
+    def close(self) -> None:
+        pass
+
+
+def make_driver(scenario, backend: str, fmu_path=None):
+    if backend == "engine":
+        if fmu_path is not None:
+            raise RegionformError("--fmu only applies to the fmu backend")
+        return EngineDriver(scenario)
+    if backend == "fmu":
+        from .fmu_driver import FMUDriver
+
+        return FMUDriver(scenario, fmu_path)
+    raise RegionformError(f"unknown backend '{backend}': choose one of {', '.join(BACKENDS)}")
+
+
+def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool = False) -> Result:
+    """Run ``scenario`` on ``backend`` ("engine" or "fmu") and return its :class:`Result`.
+
+    A run that diverges or is interrupted (Ctrl-C) returns the series up to the last good
+    output point with ``status = "incomplete"`` and a message naming time (and robot).
+    """
+    if isinstance(scenario, (str,)) or hasattr(scenario, "__fspath__"):
+        from .scenario import load_scenario
+
+        scenario = load_scenario(scenario)
+    started = wallclock.perf_counter()
+    points, is_output = communication_points(scenario)
+    n_out = int(is_output.sum())
+    N, dim = scenario.n_robots, scenario.model.dim
+    positions = np.empty((n_out, N, dim))
+    velocities = np.empty((n_out, N, dim))
+    active_series = np.empty((n_out, N), dtype=bool)
+    metrics = {m: np.empty(n_out) for m in ("V", "max_violation", "min_spacing", "n_inside", "n_active")}
+    events = list(scenario.events)
+    tol = TIME_TOLERANCE * scenario.output_interval
+    active = np.array(scenario.initially_active, dtype=bool)
+    status, message, recorded = "complete", None, 0
+    bar = _progress_bar(scenario, progress)
+    driver = make_driver(scenario, backend, fmu_path)
+    try:
+        for k, t in enumerate(points):
+            due = [e for e in events if e.time <= t + tol]
+            if due:
+                events = events[len(due):]
+                entry = driver.read_positions()  # a robot rejoins where it left unless told otherwise
+                for e in due:
+                    active[list(e.leave)] = False
+                    active[list(e.join)] = True
+                    if e.join_positions is not None:
+                        entry[list(e.join)] = e.join_positions
+                driver.set_active(active, entry)
+            if is_output[k]:
+                pos, vel, m = driver.read()
+                positions[recorded], velocities[recorded] = pos, vel
+                active_series[recorded] = active
+                for name in metrics:
+                    metrics[name][recorded] = m[name]
+                recorded += 1
+                if bar is not None:
+                    bar.update(float(t - scenario.start_time) - bar.n)
+            if k + 1 < len(points):
+                # Communication points come from t0 + k h (and event times), never from a running sum.
+                driver.do_step(float(t), float(points[k + 1] - t))
+    except DivergenceError as exc:
+        status, message = "incomplete", str(exc)
+    except KeyboardInterrupt:
+        status, message = "incomplete", f"interrupted after t = {points[max(recorded - 1, 0)]:.6g} s"
+    finally:
+        driver.close()
+        if bar is not None:
+            bar.close()
+    if recorded == 0:
+        raise RegionformError(message or "the run produced no output")
+    out_times = points[is_output][:recorded]
+    return Result(
+        scenario=scenario,
+        backend=driver.name,
+        time=out_times,
+        positions=positions[:recorded],
+        velocities=velocities[:recorded],
+        active=active_series[:recorded],
+        metrics={name: series[:recorded] for name, series in metrics.items()},
+        status=status,
+        message=message,
+        wall_time=wallclock.perf_counter() - started,
+    )
+
+
+def _progress_bar(scenario, wanted: bool):
+    if not wanted:
+        return None
+    from tqdm import tqdm
+
+    # delay: runs shorter than a few seconds show no bar at all.
+    return tqdm(
+        total=float(scenario.stop_time - scenario.start_time),
+        unit="s",
+        unit_scale=False,
+        delay=3.0,
+        bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s simulated [{elapsed}<{remaining}]",
+        leave=False,
+    )

@@ -1,0 +1,51 @@
+"""Metrics over a run: convergence time and the monotonicity of V (eq. 22)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def converged_mask(max_violation, min_spacing, r, region_tolerance, spacing_tolerance):
+    """Output points where every active robot is within ``region_tolerance`` of the region
+    and every pair at least ``r - spacing_tolerance`` apart."""
+    return (np.asarray(max_violation) <= region_tolerance) & (np.asarray(min_spacing) >= r - spacing_tolerance)
+
+
+def convergence_times(time, mask):
+    """(first, settled): the first time the test holds, and the first time after which it
+    holds to the end of the run; None where it never does.
+
+    The settled time is the project's convergence time: with the paper's moving region a
+    swarm can pass the test early, lose it where the path bends, and settle later.
+    """
+    time = np.asarray(time)
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return None, None
+    first = float(time[np.argmax(mask)])
+    if not mask[-1]:
+        return first, None
+    failing = np.flatnonzero(~mask)
+    settled = float(time[0]) if len(failing) == 0 else float(time[failing[-1] + 1])
+    return first, settled
+
+
+def lyapunov_increase(time, V, breaks=()):
+    """Largest rise of V between consecutive output points, absolute and relative to V there.
+
+    Intervals containing a break (a robot joining or leaving, which adds or removes terms
+    of V by design) are excluded. Returns (max_increase, max_relative_increase), >= 0.
+    """
+    time = np.asarray(time, dtype=float)
+    V = np.asarray(V, dtype=float)
+    if len(V) < 2:
+        return 0.0, 0.0
+    rise = np.diff(V)
+    keep = np.ones(len(rise), dtype=bool)
+    for tb in breaks:
+        keep &= ~((time[:-1] < tb + 1e-12) & (time[1:] >= tb - 1e-12))
+    if not keep.any():
+        return 0.0, 0.0
+    rise = rise[keep]
+    scale = np.maximum(np.abs(V[:-1][keep]), 1e-12 * max(float(np.abs(V).max()), 1e-300))
+    return max(0.0, float(rise.max())), max(0.0, float((rise / scale).max()))

@@ -1,0 +1,89 @@
+"""Neighbour sets N_i (paper eq. 12): every pair of active robots closer than r_N.
+
+The pair list is a Verlet list: pairs within ``cutoff + skin`` found with scipy's cKDTree
+(O(N log N)), kept until some robot has moved more than half the skin since the last
+build, so that no pair can cross into ``cutoff`` unseen. Pairs are stored sorted
+(i < j, lexicographic): the forces summed over them then come out in the same order
+whenever the list was rebuilt, which makes results independent of the rebuild schedule
+and FMU state replays bit-identical.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+class VerletPairs:
+    """Candidate neighbour pairs of the active robots, rebuilt only when needed."""
+
+    def __init__(self, cutoff: float, skin: float):
+        if not (cutoff > 0 and skin >= 0):
+            raise ValueError("cutoff must be > 0 and skin >= 0")
+        self.cutoff = float(cutoff)
+        self.skin = float(skin)
+        self.i = np.empty(0, dtype=np.intp)
+        self.j = np.empty(0, dtype=np.intp)
+        self._reference: np.ndarray | None = None  # positions at the last build
+        self._members: np.ndarray | None = None  # robot indices the list was built for
+        self.builds = 0
+
+    def invalidate(self) -> None:
+        """Force a rebuild at the next :meth:`update` (robots joined, left or jumped)."""
+        self._reference = None
+
+    def update(self, positions: np.ndarray, members: np.ndarray, margin: float = 0.0) -> None:
+        """Make sure the list holds every pair of ``members`` within ``cutoff``.
+
+        ``margin`` is how far any robot may still move before the list is used next
+        (for example max speed x step, covering the RK4 stages of the coming step).
+        """
+        if self._reference is not None:
+            moved = positions[members] - self._reference
+            worst = float(np.sqrt(np.max(np.einsum("ij,ij->i", moved, moved)))) if len(members) else 0.0
+            if worst + margin <= 0.5 * self.skin:
+                return
+        self._build(positions, members)
+
+    def _build(self, positions: np.ndarray, members: np.ndarray) -> None:
+        self.builds += 1
+        self._members = members.copy()
+        self._reference = positions[members].copy()
+        if len(members) < 2:
+            self.i = np.empty(0, dtype=np.intp)
+            self.j = np.empty(0, dtype=np.intp)
+            return
+        tree = cKDTree(self._reference)
+        local = tree.query_pairs(self.cutoff + self.skin, output_type="ndarray")
+        gi = members[local[:, 0]]
+        gj = members[local[:, 1]]
+        lo = np.minimum(gi, gj)
+        hi = np.maximum(gi, gj)
+        order = np.lexsort((hi, lo))
+        self.i = lo[order].astype(np.intp, copy=False)
+        self.j = hi[order].astype(np.intp, copy=False)
+
+    # FMU state: the list is part of the state so a replay sums in the same order.
+    def get_state(self) -> dict:
+        return {
+            "i": self.i.copy(),
+            "j": self.j.copy(),
+            "reference": None if self._reference is None else self._reference.copy(),
+            "members": None if self._members is None else self._members.copy(),
+            "builds": self.builds,
+        }
+
+    def set_state(self, state: dict) -> None:
+        self.i = state["i"].copy()
+        self.j = state["j"].copy()
+        self._reference = None if state["reference"] is None else state["reference"].copy()
+        self._members = None if state["members"] is None else state["members"].copy()
+        self.builds = state["builds"]
+
+
+def nearest_spacing(positions: np.ndarray) -> float:
+    """Smallest distance between any two of ``positions`` (inf for fewer than two)."""
+    if len(positions) < 2:
+        return float("inf")
+    dist, _ = cKDTree(positions).query(positions, k=2)
+    return float(dist[:, 1].min())

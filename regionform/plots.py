@@ -1,0 +1,149 @@
+"""Figures of a run: swarm snapshots along the path (the paper's Figs. 4 and 5), the
+metrics over time, and animations."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .errors import RegionformError
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def snapshot_times(result, count: int = 6) -> np.ndarray:
+    idx = np.unique(np.linspace(0, len(result.time) - 1, count).round().astype(int))
+    return idx
+
+
+def plot_snapshots(result, path, count: int = 6) -> Path:
+    """Region outline and robots at ``count`` instants, on the path of the reference point."""
+    plt = _pyplot()
+    sc = result.scenario
+    fig, ax = plt.subplots(figsize=(10, 5.5), constrained_layout=True)
+    t_fine = np.linspace(result.time[0], result.time[-1], 400)
+    ref = sc.path.sample(t_fine)[0]
+    ax.plot(ref[:, 0], ref[:, 1], "--", color="0.6", lw=1, label="region reference x_o(t)")
+    cmap = plt.get_cmap("viridis")
+    idx = snapshot_times(result, count)
+    for n, k in enumerate(idx):
+        color = cmap(n / max(len(idx) - 1, 1))
+        xo = sc.path(result.time[k])[0]
+        for line in sc.region.outline(xo):
+            ax.plot(line[:, 0], line[:, 1], color=color, lw=1.2)
+        act = result.active[k]
+        pos = result.positions[k]
+        ax.plot(pos[act, 0], pos[act, 1], "o", ms=2.5, color=color, label=f"t = {result.time[k]:.1f} s")
+        if (~act).any():
+            ax.plot(pos[~act, 0], pos[~act, 1], "x", ms=3, color="0.7")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
+    ax.legend(loc="best", fontsize=8, ncols=2)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_metrics(result, path, summary: dict | None = None) -> Path:
+    """V (eq. 22), region violation and minimum spacing against time."""
+    plt = _pyplot()
+    sc = result.scenario
+    summary = summary or result.summary()
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
+    t = result.time
+    V = result.metrics["V"]
+    axes[0].semilogy(t, np.maximum(V, 1e-300), color="C0")
+    axes[0].set_ylabel("V (eq. 22)")
+    axes[1].plot(t, result.metrics["max_violation"], color="C1")
+    axes[1].axhline(sc.region_tolerance, ls=":", color="k", lw=1, label=f"tolerance {sc.region_tolerance:g} m")
+    axes[1].set_yscale("symlog", linthresh=max(sc.region_tolerance, 1e-3))
+    axes[1].set_ylabel("max distance\noutside region [m]")
+    axes[1].legend(fontsize=8)
+    spacing = np.where(np.isfinite(result.metrics["min_spacing"]), result.metrics["min_spacing"], np.nan)
+    axes[2].plot(t, spacing, color="C2")
+    axes[2].axhline(sc.r, ls="--", color="k", lw=1, label=f"r = {sc.r:g} m")
+    axes[2].axhline(sc.r - sc.spacing_tolerance, ls=":", color="k", lw=1, label=f"r - {sc.spacing_tolerance:g} m")
+    axes[2].set_ylabel("min spacing [m]")
+    axes[2].set_xlabel("time [s]")
+    axes[2].legend(fontsize=8)
+    tc = summary.get("convergence_time")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        if tc is not None:
+            ax.axvline(tc, color="C3", lw=1, alpha=0.7)
+    title = f"{sc.name}: converged at {tc:.2f} s" if tc is not None else f"{sc.name}: not converged"
+    axes[0].set_title(title + ("" if result.status == "complete" else f" ({result.status})"))
+    return _save(fig, path)
+
+
+def animate(result, path, fps: int = 20, max_frames: int = 400) -> Path:
+    """GIF (Pillow) or MP4 (needs ffmpeg) of the swarm following its region."""
+    plt = _pyplot()
+    from matplotlib import animation
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise RegionformError(f"{path}: animation must be .gif or .mp4")
+    if suffix == ".mp4" and not animation.writers.is_available("ffmpeg"):
+        raise RegionformError("writing MP4 needs ffmpeg on PATH; write a .gif instead")
+    sc = result.scenario
+    frames = np.unique(np.linspace(0, len(result.time) - 1, min(max_frames, len(result.time))).round().astype(int))
+    pos = result.positions
+    pad = 1.0
+    lo = pos[..., :2].reshape(-1, 2).min(axis=0) - pad
+    hi = pos[..., :2].reshape(-1, 2).max(axis=0) + pad
+    fig, ax = plt.subplots(figsize=(8, 8 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9) + 0.5))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    lines = [ax.plot([], [], color="C0", lw=1.2)[0] for _ in sc.region.outline(sc.path(result.time[0])[0])]
+    dots = ax.plot([], [], "o", ms=3, color="C1")[0]
+    gone = ax.plot([], [], "x", ms=3, color="0.7")[0]
+    title = ax.set_title("")
+
+    def draw(k):
+        xo = sc.path(result.time[k])[0]
+        for line, outline in zip(lines, sc.region.outline(xo)):
+            line.set_data(outline[:, 0], outline[:, 1])
+        act = result.active[k]
+        dots.set_data(pos[k, act, 0], pos[k, act, 1])
+        gone.set_data(pos[k, ~act, 0], pos[k, ~act, 1])
+        title.set_text(f"{sc.name}  t = {result.time[k]:.2f} s")
+        return [*lines, dots, gone, title]
+
+    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
+    writer = animation.PillowWriter(fps=fps) if suffix == ".gif" else animation.FFMpegWriter(fps=fps)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        anim.save(tmp, writer=writer)
+        tmp.replace(path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    plt = _pyplot()
+    try:
+        fig.savefig(tmp, dpi=130)
+        tmp.replace(path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path

@@ -1,0 +1,728 @@
+"""Desired regions: intersections of objectives f_l(x - x_ol) <= 0 (Cheah, Hou, Slotine, eqs. 3-8).
+
+A region is M objective functions, each with a constant offset c_l from the region's moving
+reference point x_o(t), so x_ol = x_o + c_l and x_ol' = x_o' (eq. 3). The engine needs, per
+robot and objective, f_l, grad f_l and the Hessian (eqs. 8, 31-32): :meth:`Region.evaluate`.
+Arrays are (N, dim); only dim = 2 is built, but every shape comes from ``dim``.
+
+Scaling. Circles use the paper's functions (units m^2): inside |d|^2 - R^2, outside R^2 - |d|^2.
+An ellipse uses a b ((u/a)^2 + (v/b)^2 - 1) with (u, v) the rotated coordinates, which equals
+the circle's function for a = b = R, so gains tuned on the paper's shapes carry over. A
+half-plane uses 2 L (n.d - c) with |n| = 1 and L a length of the shape (a polygon's circumradius
+about its centroid; the ``scale`` key of ``primitives``, default 1): its gradient 2 L matches a
+circle of radius L at its boundary. The paper asks f_l -> infinity as |d| -> infinity; a
+half-plane does so on one side only, which is harmless when the intersection is bounded (every
+shape here is; ``primitives`` rejects unbounded intersections).
+
+Distance (:meth:`Region.distance`, 0 exactly where :meth:`Region.contains`). Exact for circle,
+ring, crescent (nearest point among the radial projections onto both circles and the circles'
+intersection points), ellipse (Newton on the nearest-point equation, started below its root so
+it converges monotonically) and convex polygons (nearest edge segment). For ``primitives`` it
+is the largest of the exact distances to each objective's own set {f_l <= 0}: a lower bound,
+exact whenever the nearest point of the most violated set satisfies the other objectives.
+
+``primitives`` checks: every key, a bounded intersection (the bounding boxes of the
+circle_inside/ellipse objectives, or a huge box, clipped by every half-plane; the clipped
+polygon must not reach the huge box), and non-emptiness on a 201 x 201 grid over that box
+(a region thinner than a grid cell is rejected; robots could not use it anyway). Its area
+counts a 512 x 512 midpoint grid (relative error ~1e-3); its bounding box is that clipped box.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import numbers
+
+import numpy as np
+
+from .errors import ParameterError
+
+SHAPES = ("ring", "crescent", "circle", "ellipse", "rectangle", "square", "triangle", "polygon", "primitives")
+PRIMITIVE_KINDS = ("circle_inside", "circle_outside", "ellipse", "half_plane")
+DIM = 2
+_NEWTON_STEPS = 60
+_BISECTION_STEPS = 60
+_EMPTY_GRID = 201
+_AREA_GRID = 512
+_HUGE = 1e6
+
+
+# ----------------------------------------------------------------------------- objectives
+
+class Objective:
+    """One objective f(d) = d^T A d + b.d + c of eq. (3), d = x - x_o - offset; immutable.
+
+    Every kind is quadratic (circles, ellipses) or linear (half-planes) in d, so the gradient
+    2 A d + b and the constant Hessian 2 A are closed form. ``geometry`` holds what the
+    distance and the outline need: (R,) for circles, (a, b, angle_rad) for an ellipse,
+    (nx, ny, level) for the half-plane n.d <= level.
+    """
+
+    __slots__ = ("kind", "offset", "matrix", "linear", "constant", "geometry")
+
+    def __init__(self, kind: str, offset, matrix, linear, constant: float, geometry: tuple):
+        values = dict(kind=kind, constant=float(constant), geometry=tuple(float(g) for g in geometry))
+        for name, array in (("offset", offset), ("matrix", matrix), ("linear", linear)):
+            array = np.array(array, dtype=float)  # a private copy, frozen below
+            array.setflags(write=False)
+            values[name] = array
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"Objective is immutable (tried to set {name!r})")
+
+    def __reduce__(self):
+        return (Objective, (self.kind, self.offset, self.matrix, self.linear, self.constant, self.geometry))
+
+    def __repr__(self):
+        return f"Objective({self.kind!r}, offset={self.offset.tolist()}, geometry={self.geometry})"
+
+    @property
+    def dim(self) -> int:
+        return self.offset.shape[0]
+
+    def value(self, d) -> np.ndarray:
+        d = np.asarray(d, dtype=float)
+        return np.einsum("...i,...i->...", d, d @ self.matrix + self.linear) + self.constant
+
+    def gradient(self, d) -> np.ndarray:
+        d = np.asarray(d, dtype=float)
+        return 2.0 * (d @ self.matrix) + self.linear  # matrix is symmetric
+
+    def hessian(self, d) -> np.ndarray:
+        d = np.asarray(d, dtype=float)
+        return np.broadcast_to(2.0 * self.matrix, d.shape[:-1] + self.matrix.shape).copy()
+
+    def set_distance(self, d) -> np.ndarray:
+        """Exact distance from d (N, dim) to this objective's own set {f <= 0}."""
+        d = np.asarray(d, dtype=float)
+        if self.kind == "half_plane":
+            return np.maximum(0.0, d @ self.geometry[:2] - self.geometry[2])
+        if self.kind == "ellipse":
+            a, b, phi = self.geometry
+            u, v = _rotate(d, -phi).T
+            return _ellipse_distance(u, v, a, b)
+        r = np.linalg.norm(d, axis=-1)
+        radius = self.geometry[0]
+        return np.maximum(0.0, r - radius if self.kind == "circle_inside" else radius - r)
+
+    def curve(self, lo, hi):
+        """Its zero set as (points(t) in region coordinates, t0, t1, periodic); lines span [lo, hi]."""
+        if self.kind == "half_plane":
+            normal, level = np.array(self.geometry[:2]), self.geometry[2]
+            base = self.offset + level * normal
+            tangent = np.array([-normal[1], normal[0]])
+            corners = np.array([[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]])
+            reach = 1.1 * np.max(np.linalg.norm(corners - base, axis=1)) + 1e-9
+            return (lambda t: base + t[:, None] * tangent), -reach, reach, False
+        if self.kind == "ellipse":
+            a, b, phi = self.geometry
+        else:
+            a = b = self.geometry[0]
+            phi = 0.0
+        return (lambda t: self.offset + _rotate(np.stack([a * np.cos(t), b * np.sin(t)], 1), phi)), 0.0, 2 * np.pi, True
+
+
+def _circle(kind: str, radius: float, center) -> Objective:
+    sign = 1.0 if kind == "circle_inside" else -1.0  # outside: R^2 - |d|^2, the paper's ring f1
+    return Objective(kind, center, sign * np.eye(DIM), np.zeros(DIM), -sign * radius**2, (radius,))
+
+
+def _ellipse(a: float, b: float, angle_deg: float, center) -> Objective:
+    phi = math.radians(angle_deg)
+    axes = _rotate(np.eye(DIM), phi).T  # columns: the rotated semi-axis directions
+    matrix = a * b * axes @ np.diag([1 / a**2, 1 / b**2]) @ axes.T
+    return Objective("ellipse", center, matrix, np.zeros(DIM), -a * b, (a, b, phi))
+
+
+def _half_plane(normal, level: float, scale: float, offset) -> Objective:
+    """f = 2 L (n.d - level), |n| = 1 (see the module docstring on scaling)."""
+    normal = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    return Objective("half_plane", offset, np.zeros((DIM, DIM)), 2 * scale * normal, -2 * scale * level,
+                     (normal[0], normal[1], level))
+
+
+def _rotate(points, phi: float) -> np.ndarray:
+    c, s = math.cos(phi), math.sin(phi)
+    return np.asarray(points, dtype=float) @ np.array([[c, s], [-s, c]])
+
+
+def _ellipse_distance(u, v, a: float, b: float) -> np.ndarray:
+    """Distance from (u, v) to the axis-aligned ellipse's disc (0 inside).
+
+    The nearest boundary point is (a^2 u/(t + a^2), b^2 v/(t + b^2)) with t >= 0 the root of
+    F(t) = (a u/(t + a^2))^2 + (b v/(t + b^2))^2 - 1. F is convex and decreasing for t > -min(a, b)^2,
+    and sqrt((a u)^2 + (b v)^2) - max(a, b)^2 lies below the root, so Newton from there (or 0)
+    climbs monotonically to it. Inside points have F(0) <= 0 and stay at t = 0: distance 0.
+    """
+    a2, b2 = a * a, b * b
+    au2, bv2 = (a * u) ** 2, (b * v) ** 2
+    t = np.maximum(0.0, np.sqrt(au2 + bv2) - max(a2, b2))
+    for _ in range(_NEWTON_STEPS):
+        pa, pb = t + a2, t + b2
+        F = au2 / pa**2 + bv2 / pb**2 - 1.0
+        dF = -2.0 * (au2 / pa**3 + bv2 / pb**3)
+        step = np.divide(F, dF, out=np.zeros_like(F), where=dF < 0)
+        t = np.maximum(0.0, t - step)
+        if np.all(np.abs(step) <= 1e-15 * (t + a2 + b2)):
+            break
+    return np.hypot(u - a2 * u / (t + a2), v - b2 * v / (t + b2))
+
+
+def _unit(v) -> np.ndarray:
+    """Rows of v scaled to length 1; a zero row (every direction equally near) becomes (1, 0)."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    fallback = np.zeros_like(v)
+    fallback[..., 0] = 1.0
+    return np.where(n > 0, v / np.where(n > 0, n, 1.0), fallback)
+
+
+# ----------------------------------------------------------------------------- outlines
+
+def _feasible(objectives, skip: int, points, tol: float) -> np.ndarray:
+    ok = np.ones(len(points), dtype=bool)
+    for k, obj in enumerate(objectives):
+        if k != skip:
+            ok &= obj.value(points - obj.offset) <= tol
+    return ok
+
+
+def _trace_outline(objectives, lo, hi, n_points: int) -> list[np.ndarray]:
+    """Closed boundary polylines of the intersection, from the pieces of every zero set f_l = 0
+    that satisfy the other objectives; piece ends are bisected onto the corners, then chained."""
+    tol = 1e-10 * max(float(np.max(hi - lo)), 1.0) ** 2
+    loops, arcs = [], []
+    for l, obj in enumerate(objectives):
+        points_at, t0, t1, periodic = obj.curve(lo, hi)
+        t = np.linspace(t0, t1, n_points, endpoint=not periodic)
+        ok = _feasible(objectives, l, points_at(t), tol)
+        if not ok.any():
+            continue
+        if periodic and ok.all():
+            loops.append(np.vstack([points_at(t), points_at(t[:1])]))
+            continue
+        if periodic:  # start the parameter at an infeasible sample so no piece wraps around
+            t = t[np.argmin(ok)] + (t1 - t0) / n_points * np.arange(n_points + 1)
+            ok = np.append(np.roll(ok, -int(np.argmin(ok))), False)
+        edges = np.diff(np.concatenate([[False], ok, [False]]).astype(np.int8))
+        starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+        # bisect each piece end between its last feasible and first infeasible parameter
+        inside = np.concatenate([t[starts], t[stops]])
+        outside = np.concatenate([t[np.maximum(starts - 1, 0)], t[np.minimum(stops + 1, len(t) - 1)]])
+        for _ in range(_BISECTION_STEPS):
+            mid = 0.5 * (inside + outside)
+            good = _feasible(objectives, l, points_at(mid), tol)
+            inside, outside = np.where(good, mid, inside), np.where(good, outside, mid)
+        ends = points_at(inside)
+        for k, (i, j) in enumerate(zip(starts, stops)):
+            arcs.append(np.vstack([ends[k], points_at(t[i:j + 1]), ends[k + len(starts)]]))
+    while arcs:
+        chain = [arcs.pop(0)]
+        while arcs:
+            end = chain[-1][-1]
+            gaps = [(np.linalg.norm(a[0] - end), k, False) for k, a in enumerate(arcs)]
+            gaps += [(np.linalg.norm(a[-1] - end), k, True) for k, a in enumerate(arcs)]
+            gap, k, flip = min(gaps)
+            if np.linalg.norm(chain[0][0] - end) <= gap:
+                break
+            arc = arcs.pop(k)
+            chain.append((arc[::-1] if flip else arc)[1:])
+        loops.append(np.vstack(chain + [chain[0][:1]]))
+    return loops
+
+
+# ----------------------------------------------------------------------------- geometries
+# Each works in region coordinates p = x - x_o; Region.distance zeroes the points it contains.
+
+class _Discs:
+    """Disc (c1, r1), minus the open disc (c2, r2) if given: circle, ring and crescent."""
+
+    def __init__(self, objectives, c1, r1, c2=None, r2=None):
+        self.objectives, self.c1, self.r1, self.c2, self.r2 = objectives, np.asarray(c1, float), r1, c2, r2
+        self.crossings = np.zeros((0, DIM))
+        if c2 is not None:
+            self.c2 = np.asarray(c2, float)
+            gap = float(np.linalg.norm(self.c2 - self.c1))
+            if abs(r1 - r2) < gap < r1 + r2:
+                along = (gap**2 + r1**2 - r2**2) / (2 * gap)
+                axis = (self.c2 - self.c1) / gap
+                base, side = self.c1 + along * axis, math.sqrt(max(r1**2 - along**2, 0.0)) * np.array([-axis[1], axis[0]])
+                self.crossings = np.array([base + side, base - side])
+
+    def distance(self, p):
+        outer = self.c1 + self.r1 * _unit(p - self.c1)
+        if self.c2 is None:
+            return np.linalg.norm(p - outer, axis=1)
+        # the nearest point of each boundary arc is its radial projection if that lies on the
+        # arc, else an arc end: an intersection point of the two circles
+        inner = self.c2 + self.r2 * _unit(p - self.c2)
+        on_outer = np.linalg.norm(outer - self.c2, axis=1) >= self.r2 * (1 - 1e-12)
+        on_inner = np.linalg.norm(inner - self.c1, axis=1) <= self.r1 * (1 + 1e-12)
+        candidates = [np.where(on_outer, np.linalg.norm(p - outer, axis=1), np.inf),
+                      np.where(on_inner, np.linalg.norm(p - inner, axis=1), np.inf)]
+        candidates += [np.linalg.norm(p - q, axis=1) for q in self.crossings]
+        return np.min(candidates, axis=0)
+
+    def outline(self, n_points):
+        lo, hi = self.bounding_box()
+        return _trace_outline(self.objectives, lo, hi, n_points)
+
+    def area(self):
+        if self.c2 is None:
+            return math.pi * self.r1**2
+        r1, r2, gap = self.r1, self.r2, float(np.linalg.norm(self.c2 - self.c1))
+        if gap >= r1 + r2:
+            lens = 0.0
+        elif gap <= abs(r1 - r2):
+            lens = math.pi * min(r1, r2) ** 2
+        else:  # area of the lens D1 n D2
+            lens = (r1**2 * math.acos((gap**2 + r1**2 - r2**2) / (2 * gap * r1))
+                    + r2**2 * math.acos((gap**2 + r2**2 - r1**2) / (2 * gap * r2))
+                    - 0.5 * math.sqrt((-gap + r1 + r2) * (gap + r1 - r2) * (gap - r1 + r2) * (gap + r1 + r2)))
+        return math.pi * r1**2 - lens
+
+    def bounding_box(self):
+        # extremes lie at the outer circle's axis points that survive the hole, or at the
+        # crossings (the inner arc is concave, it never holds an extreme)
+        extremes = self.c1 + self.r1 * np.vstack([np.eye(DIM), -np.eye(DIM)])
+        if self.c2 is not None:
+            extremes = extremes[np.linalg.norm(extremes - self.c2, axis=1) >= self.r2 * (1 - 1e-12)]
+            extremes = np.vstack([extremes, self.crossings])
+        return extremes.min(axis=0), extremes.max(axis=0)
+
+    def interior_point(self):
+        if self.c2 is None:
+            return self.c1.copy()
+        # middle of the widest chord through c1 on the side away from the hole
+        away = self.c1 - self.c2
+        gap = float(np.linalg.norm(away))
+        direction = away / gap if gap > 0 else np.array([1.0, 0.0])
+        near = max(-self.r1, self.r2 - gap)
+        return self.c1 + 0.5 * (near + self.r1) * direction
+
+
+class _Ellipse:
+    def __init__(self, objective):
+        self.objective = objective
+        self.center = objective.offset
+        self.a, self.b, self.phi = objective.geometry
+
+    def distance(self, p):
+        return self.objective.set_distance(p - self.center)
+
+    def outline(self, n_points):
+        points_at = self.objective.curve(None, None)[0]
+        t = np.linspace(0.0, 2 * np.pi, n_points)
+        return [points_at(t)]
+
+    def area(self):
+        return math.pi * self.a * self.b
+
+    def bounding_box(self):
+        c, s = math.cos(self.phi), math.sin(self.phi)
+        half = np.array([math.hypot(self.a * c, self.b * s), math.hypot(self.a * s, self.b * c)])
+        return self.center - half, self.center + half
+
+    def interior_point(self):
+        return self.center.copy()
+
+
+class _Polygon:
+    """Convex polygon, vertices counter-clockwise."""
+
+    def __init__(self, vertices):
+        self.vertices = vertices
+        self.edges = np.roll(vertices, -1, axis=0) - vertices
+
+    def distance(self, p):
+        rel = p[:, None, :] - self.vertices  # (N, K, 2)
+        along = np.clip(np.einsum("nkd,kd->nk", rel, self.edges) / np.einsum("kd,kd->k", self.edges, self.edges), 0, 1)
+        return np.min(np.linalg.norm(rel - along[..., None] * self.edges, axis=2), axis=1)
+
+    def outline(self, n_points):
+        return [np.vstack([self.vertices, self.vertices[:1]])]
+
+    def area(self):
+        return _polygon_area(self.vertices)
+
+    def bounding_box(self):
+        return self.vertices.min(axis=0), self.vertices.max(axis=0)
+
+    def interior_point(self):
+        return _polygon_centroid(self.vertices)
+
+
+class _Primitives:
+    def __init__(self, objectives, lo, hi, interior):
+        self.objectives, self.lo, self.hi, self.interior = objectives, lo, hi, interior
+        self._area = None
+
+    def distance(self, p):
+        return np.max([obj.set_distance(p - obj.offset) for obj in self.objectives], axis=0)
+
+    def outline(self, n_points):
+        return _trace_outline(self.objectives, self.lo, self.hi, n_points)
+
+    def area(self):
+        if self._area is None:
+            cells = _grid(self.lo, self.hi, _AREA_GRID, midpoints=True)
+            inside = _feasible(self.objectives, -1, cells, 0.0)
+            self._area = float(np.mean(inside) * np.prod(self.hi - self.lo))
+        return self._area
+
+    def bounding_box(self):
+        return self.lo.copy(), self.hi.copy()
+
+    def interior_point(self):
+        return self.interior.copy()
+
+
+def _grid(lo, hi, n: int, midpoints=False) -> np.ndarray:
+    axes = [np.linspace(a, b, n + 1)[:-1] + (b - a) / (2 * n) if midpoints else np.linspace(a, b, n) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
+
+
+def _polygon_area(v) -> float:
+    """Signed (shoelace) area: positive counter-clockwise."""
+    x, y = v[:, 0], v[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _polygon_centroid(v) -> np.ndarray:
+    x, y, xn, yn = v[:, 0], v[:, 1], np.roll(v[:, 0], -1), np.roll(v[:, 1], -1)
+    cross = x * yn - xn * y
+    return np.array([np.dot(x + xn, cross), np.dot(y + yn, cross)]) / (3 * np.sum(cross))
+
+
+def _clip(poly, normal, level) -> np.ndarray:
+    """The part of the convex polygon ``poly`` with normal.p <= level (one Sutherland-Hodgman pass)."""
+    side = poly @ normal - level
+    kept = []
+    for i in range(len(poly)):
+        j = (i + 1) % len(poly)
+        if side[i] <= 0:
+            kept.append(poly[i])
+        if side[i] * side[j] < 0:
+            kept.append(poly[i] + (poly[j] - poly[i]) * side[i] / (side[i] - side[j]))
+    return np.array(kept).reshape(-1, DIM)
+
+
+# ----------------------------------------------------------------------------- the region
+
+class Region:
+    """The intersection of ``objectives`` (eq. 3); build it with :func:`make_region`."""
+
+    def __init__(self, shape: str, params: dict, objectives, geometry):
+        self._shape, self._params, self._objectives, self._geometry = shape, params, tuple(objectives), geometry
+        self._offsets = np.array([o.offset for o in self._objectives])       # (M, dim)
+        self._matrices = np.array([o.matrix for o in self._objectives])      # (M, dim, dim)
+        self._linear = np.array([o.linear for o in self._objectives])        # (M, dim)
+        self._constants = np.array([o.constant for o in self._objectives])   # (M,)
+        self._hessians = 2.0 * self._matrices
+        self._hessians.setflags(write=False)
+        self._hess_view = None
+
+    shape = property(lambda self: self._shape, doc="the shape name it was made from")
+    objectives = property(lambda self: self._objectives)
+    dim = property(lambda self: self._offsets.shape[1])
+    n_objectives = property(lambda self: len(self._objectives))
+
+    @property
+    def params(self) -> dict:
+        """The validated parameters (defaults filled in), as plain floats and lists; a copy."""
+        return copy.deepcopy(self._params)
+
+    def __repr__(self):
+        return f"Region({self._shape!r}, {self._params!r})"
+
+    def evaluate(self, x, x_o):
+        """f (N, M), grad f (N, M, dim), Hessian (N, M, dim, dim) of every objective at x (eqs. 3, 8).
+
+        The Hessian is constant for every kind here, so it is returned as a read-only broadcast
+        view (no allocation); copy it before writing into it.
+        """
+        x = np.asarray(x, dtype=float)
+        d = x[:, None, :] - (np.asarray(x_o, dtype=float) + self._offsets)
+        half_grad = np.einsum("mij,nmj->nmi", self._matrices, d)
+        f = np.einsum("nmi,nmi->nm", d, half_grad + self._linear) + self._constants
+        grad = half_grad
+        grad *= 2.0
+        grad += self._linear
+        if self._hess_view is None or self._hess_view.shape[0] != len(x):
+            self._hess_view = np.broadcast_to(self._hessians, (len(x),) + self._hessians.shape)
+        return f, grad, self._hess_view
+
+    def _values(self, x, x_o) -> np.ndarray:
+        x = _points(x, self.dim, "x")
+        d = x[:, None, :] - (np.asarray(x_o, dtype=float) + self._offsets)
+        return np.einsum("nmi,nmi->nm", d, np.einsum("mij,nmj->nmi", self._matrices, d) + self._linear) + self._constants
+
+    def contains(self, x, x_o) -> np.ndarray:
+        """(N,) True where every f_l <= 0."""
+        return np.all(self._values(x, x_o) <= 0.0, axis=1)
+
+    def distance(self, x, x_o) -> np.ndarray:
+        """(N,) Euclidean distance to the region: 0 exactly where :meth:`contains`, > 0 elsewhere."""
+        x = _points(x, self.dim, "x")
+        inside = self.contains(x, x_o)
+        outside_distance = self._geometry.distance(x - np.asarray(x_o, dtype=float))
+        return np.where(inside, 0.0, np.maximum(outside_distance, np.finfo(float).tiny))
+
+    def outline(self, x_o, n_points: int = 200) -> list[np.ndarray]:
+        """Closed polylines (K, 2) (first point repeated last) of the boundary, for plots."""
+        if isinstance(n_points, bool) or not isinstance(n_points, numbers.Integral) or n_points < 8:
+            raise ParameterError("n_points", f"must be an integer >= 8, got {n_points!r}")
+        return [loop + np.asarray(x_o, dtype=float) for loop in self._geometry.outline(int(n_points))]
+
+    def area(self) -> float:
+        return float(self._geometry.area())
+
+    def bounding_box(self, x_o):
+        lo, hi = self._geometry.bounding_box()
+        x_o = np.asarray(x_o, dtype=float)
+        return lo + x_o, hi + x_o
+
+    def interior_point(self, x_o) -> np.ndarray:
+        return self._geometry.interior_point() + np.asarray(x_o, dtype=float)
+
+
+def _points(x, dim: int, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 2 or x.shape[1] != dim:
+        raise ValueError(f"{name} must have shape (N, {dim}), got {x.shape}")
+    return x
+
+
+# ----------------------------------------------------------------------------- validation
+
+def _number(key: str, value, *, positive: bool = False) -> float:
+    real = isinstance(value, numbers.Real) or (isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf")
+    if isinstance(value, (bool, np.bool_)) or not real:
+        raise ParameterError(key, f"must be a number, got {type(value).__name__} {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(key, f"must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ParameterError(key, f"must be > 0, got {value:g}")
+    return value
+
+
+def _vector(key: str, value, dim: int = DIM) -> np.ndarray:
+    try:
+        items = None if isinstance(value, (str, bytes, dict)) else list(value)
+    except TypeError:
+        items = None
+    if items is None or len(items) != dim:
+        raise ParameterError(key, f"must be a list of {dim} numbers, got {value!r}")
+    out = []
+    for i, item in enumerate(items):
+        try:
+            out.append(_number(key, item))
+        except ParameterError as exc:
+            raise ParameterError(key, f"element {i}: {exc.message}") from None
+    return np.array(out)
+
+
+def _check_keys(given, required, optional, prefix: str = "") -> None:
+    allowed = tuple(required) + tuple(optional)
+    for name in given:
+        if name not in allowed:
+            close = difflib.get_close_matches(str(name), allowed, n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ParameterError(f"{prefix}{name}", f"unknown parameter; {hint}(expected: {', '.join(allowed)})")
+    for name in required:
+        if name not in given:
+            raise ParameterError(f"{prefix}{name}", "missing required parameter")
+
+
+def _convex_polygon(key: str, value, exact: int | None = None) -> np.ndarray:
+    """Validated convex polygon vertices (K, 2), counter-clockwise."""
+    try:
+        items = None if isinstance(value, (str, bytes, dict)) else list(value)
+    except TypeError:
+        items = None
+    if items is None:
+        raise ParameterError(key, f"must be a list of [x, y] vertices, got {value!r}")
+    if exact is not None and len(items) != exact:
+        raise ParameterError(key, f"needs exactly {exact} vertices, got {len(items)}")
+    if len(items) < 3:
+        raise ParameterError(key, f"needs at least 3 vertices, got {len(items)}")
+    try:
+        v = np.array([_vector(key, item) for item in items])
+    except ParameterError as exc:
+        raise ParameterError(key, f"vertex {exc.message}") from None
+    span = float(np.max(np.ptp(v, axis=0)))
+    pair_gaps = np.linalg.norm(v[:, None] - v[None], axis=2)
+    np.fill_diagonal(pair_gaps, np.inf)
+    if span == 0 or pair_gaps.min() <= 1e-9 * span:
+        raise ParameterError(key, "has repeated vertices")
+    e_in, e_out = v - np.roll(v, 1, axis=0), np.roll(v, -1, axis=0) - v
+    cross = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
+    if np.any(np.abs(cross) <= 1e-9 * np.linalg.norm(e_in, axis=1) * np.linalg.norm(e_out, axis=1)):
+        raise ParameterError(key, "is degenerate: three consecutive vertices are collinear")
+    turning = np.sum(np.arctan2(cross, np.einsum("kd,kd->k", e_in, e_out)))
+    if not (np.all(cross > 0) or np.all(cross < 0)) or abs(abs(turning) - 2 * np.pi) > 1e-6:
+        raise ParameterError(key, "must be a convex polygon (vertices in order, no self-crossing)")
+    return v if _polygon_area(v) > 0 else v[::-1].copy()
+
+
+def _polygon_region(shape: str, params: dict, vertices: np.ndarray) -> Region:
+    scale = float(np.max(np.linalg.norm(vertices - _polygon_centroid(vertices), axis=1)))  # L, circumradius
+    edges = np.roll(vertices, -1, axis=0) - vertices
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+    objectives = [_half_plane(n, float(n @ p), scale, np.zeros(DIM)) for n, p in zip(normals, vertices)]
+    return Region(shape, params, objectives, _Polygon(vertices))
+
+
+def _center(params, key="center"):
+    return _vector(key, params.get(key, (0.0, 0.0)))
+
+
+def _build_ring(p):
+    r1, r2, center = _number("r1", p["r1"], positive=True), _number("r2", p["r2"], positive=True), _center(p)
+    if r1 >= r2:
+        raise ParameterError("r2", f"must be greater than r1 = {r1:g} (got {r2:g})")
+    objectives = [_circle("circle_outside", r1, center), _circle("circle_inside", r2, center)]  # paper sec. IV-A
+    return Region("ring", dict(r1=r1, r2=r2, center=center.tolist()), objectives,
+                  _Discs(objectives, center, r2, center, r1))
+
+
+def _build_crescent(p):
+    r1, r2 = _number("r1", p["r1"], positive=True), _number("r2", p["r2"], positive=True)
+    offset = _vector("offset", p["offset"])
+    if np.linalg.norm(offset) + r1 <= r2:
+        raise ParameterError("r2", f"the removed circle (radius {r2:g} at offset {offset.tolist()}) covers the whole "
+                                   f"outer disc of radius {r1:g}: a crescent that removes everything")
+    objectives = [_circle("circle_inside", r1, np.zeros(DIM)), _circle("circle_outside", r2, offset)]  # sec. IV-B
+    return Region("crescent", dict(r1=r1, r2=r2, offset=offset.tolist()), objectives,
+                  _Discs(objectives, np.zeros(DIM), r1, offset, r2))
+
+
+def _build_circle(p):
+    radius, center = _number("radius", p["radius"], positive=True), _center(p)
+    objectives = [_circle("circle_inside", radius, center)]
+    return Region("circle", dict(radius=radius, center=center.tolist()), objectives, _Discs(objectives, center, radius))
+
+
+def _build_ellipse(p):
+    a, b = _number("a", p["a"], positive=True), _number("b", p["b"], positive=True)
+    angle, center = _number("angle", p.get("angle", 0.0)), _center(p)
+    objective = _ellipse(a, b, angle, center)
+    return Region("ellipse", dict(a=a, b=b, angle=angle, center=center.tolist()), [objective], _Ellipse(objective))
+
+
+def _build_rectangle(p, shape="rectangle"):
+    if shape == "square":
+        width = height = _number("side", p["side"], positive=True)
+        params, center = dict(side=width), np.zeros(DIM)
+    else:
+        width, height = _number("width", p["width"], positive=True), _number("height", p["height"], positive=True)
+        center = _center(p)
+        params = dict(width=width, height=height)
+    angle = _number("angle", p.get("angle", 0.0))
+    params["angle"] = angle
+    if shape != "square":
+        params["center"] = center.tolist()
+    corners = 0.5 * np.array([[-width, -height], [width, -height], [width, height], [-width, height]])
+    return _polygon_region(shape, params, _rotate(corners, math.radians(angle)) + center)
+
+
+def _build_polygon(p, shape="polygon"):
+    vertices = _convex_polygon("vertices", p["vertices"], exact=3 if shape == "triangle" else None)
+    return _polygon_region(shape, dict(vertices=vertices.tolist()), vertices)
+
+
+_PRIMITIVE_KEYS = {
+    "circle_inside": (("radius",), ("center",)),
+    "circle_outside": (("radius",), ("center",)),
+    "ellipse": (("a", "b"), ("angle", "center")),
+    "half_plane": (("normal",), ("point",)),
+}
+
+
+def _primitive(index: int, table, scale: float):
+    prefix = f"objectives[{index}]."
+    if not isinstance(table, dict):
+        raise ParameterError(f"objectives[{index}]", f"must be a table with a 'kind', got {table!r}")
+    kind = table.get("kind")
+    if kind not in PRIMITIVE_KINDS:
+        close = difflib.get_close_matches(str(kind), PRIMITIVE_KINDS, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ParameterError(prefix + "kind", f"unknown kind {kind!r}; {hint}(known: {', '.join(PRIMITIVE_KINDS)})")
+    required, optional = _PRIMITIVE_KEYS[kind]
+    _check_keys({k: v for k, v in table.items() if k != "kind"}, required, optional, prefix)
+    if kind == "half_plane":
+        normal, point = _vector(prefix + "normal", table["normal"]), _vector(prefix + "point", table.get("point", (0, 0)))
+        if np.linalg.norm(normal) == 0:
+            raise ParameterError(prefix + "normal", "must not be the zero vector")
+        clean = dict(kind=kind, normal=normal.tolist(), point=point.tolist())
+        return _half_plane(normal, 0.0, scale, point), clean
+    center = _vector(prefix + "center", table.get("center", (0, 0)))
+    if kind == "ellipse":
+        a, b = _number(prefix + "a", table["a"], positive=True), _number(prefix + "b", table["b"], positive=True)
+        angle = _number(prefix + "angle", table.get("angle", 0.0))
+        return _ellipse(a, b, angle, center), dict(kind=kind, a=a, b=b, angle=angle, center=center.tolist())
+    radius = _number(prefix + "radius", table["radius"], positive=True)
+    return _circle(kind, radius, center), dict(kind=kind, radius=radius, center=center.tolist())
+
+
+def _build_primitives(p):
+    scale = _number("scale", p.get("scale", 1.0), positive=True)
+    tables = p["objectives"]
+    if isinstance(tables, (str, bytes, dict)) or not isinstance(tables, (list, tuple)) or not tables:
+        raise ParameterError("objectives", f"must be a non-empty list of tables, got {tables!r}")
+    built = [_primitive(i, table, scale) for i, table in enumerate(tables)]
+    objectives = [obj for obj, _ in built]
+    bounded = [_Ellipse(o).bounding_box() if o.kind == "ellipse" else (o.offset - o.geometry[0], o.offset + o.geometry[0])
+               for o in objectives if o.kind in ("circle_inside", "ellipse")]
+    huge = _HUGE * max([scale] + [float(np.max(np.abs(o.offset))) + 1.0 for o in objectives])
+    lo = np.max([b[0] for b in bounded], axis=0) if bounded else np.full(DIM, -huge)
+    hi = np.min([b[1] for b in bounded], axis=0) if bounded else np.full(DIM, huge)
+    poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]) if np.all(lo < hi) else np.zeros((0, DIM))
+    for o in objectives:
+        if o.kind == "half_plane" and len(poly):
+            normal = np.array(o.geometry[:2])
+            poly = _clip(poly, normal, float(normal @ o.offset))
+    if len(poly) < 3:
+        raise ParameterError("objectives", "the intersection is empty (the bounded objectives and half-planes do not meet)")
+    if not bounded and np.max(np.abs(poly)) >= 0.5 * huge:
+        raise ParameterError("objectives", "the intersection is unbounded; add a circle_inside, an ellipse or half-planes "
+                                           "that close it")
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    grid = _grid(lo, hi, _EMPTY_GRID)
+    inside = _feasible(objectives, -1, grid, 0.0)
+    if not inside.any():
+        raise ParameterError("objectives", f"the intersection looks empty: no point of a {_EMPTY_GRID} x {_EMPTY_GRID} "
+                                           f"grid over {lo.tolist()} .. {hi.tolist()} satisfies every objective")
+    # interior point: the grid point deepest inside, depth ~ min_l -f_l / |grad f_l|
+    depth = np.min([-o.value(grid[inside] - o.offset) / np.maximum(np.linalg.norm(o.gradient(grid[inside] - o.offset), axis=1), 1e-12)
+                    for o in objectives], axis=0)
+    params = dict(objectives=[clean for _, clean in built], scale=scale)
+    return Region("primitives", params, objectives, _Primitives(objectives, lo, hi, grid[inside][np.argmax(depth)]))
+
+
+_SPECS = {
+    "ring": (("r1", "r2"), ("center",), _build_ring),
+    "crescent": (("r1", "r2", "offset"), (), _build_crescent),
+    "circle": (("radius",), ("center",), _build_circle),
+    "ellipse": (("a", "b"), ("angle", "center"), _build_ellipse),
+    "rectangle": (("width", "height"), ("angle", "center"), _build_rectangle),
+    "square": (("side",), ("angle",), lambda p: _build_rectangle(p, "square")),
+    "triangle": (("vertices",), (), lambda p: _build_polygon(p, "triangle")),
+    "polygon": (("vertices",), (), _build_polygon),
+    "primitives": (("objectives",), ("scale",), _build_primitives),
+}
+
+
+def make_region(shape: str, **params) -> Region:
+    """The region ``shape`` (one of :data:`SHAPES`) with its keys; raises ParameterError(key, message)."""
+    if not isinstance(shape, str) or shape not in _SPECS:
+        close = difflib.get_close_matches(str(shape), SHAPES, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ParameterError("shape", f"unknown shape {shape!r}; {hint}(known: {', '.join(SHAPES)})")
+    required, optional, build = _SPECS[shape]
+    _check_keys(params, required, optional)
+    return build(params)

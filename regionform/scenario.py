@@ -1,0 +1,704 @@
+"""Scenario files: one TOML document per simulation, validated into a :class:`Scenario`.
+
+``load_scenario("ring")`` finds ``scenarios/ring.toml`` (the current directory's
+``scenarios/`` first, then the one shipped next to the package); ``load_scenario(path)``
+reads any file. Every mistake is a :class:`~regionform.errors.ScenarioError` naming the
+file and the dotted key (``FILE: controller.kp: expected a positive number, got 'abc'``).
+List positions in keys and messages are 1-based, like robot numbers (``events[2].leave``).
+Unknown sections and keys are errors, with a did-you-mean.
+
+Keys (default in brackets; "required" has none)::
+
+    name          [file stem]           description  [""]
+    [simulation]  stop_time (required, > start_time)   start_time [0.0]
+                  output_interval [0.01] (> 0, >= step)  step [1e-3] (RK4 step, > 0)
+                  max_speed [1e3] (m/s, the divergence guard)
+    [robots]      count (required, whole number >= 1)   model ["point_mass"] (or "vessel")
+                  mass [1.0], damping [0.0]: point_mass only; a number or one per robot
+                  vessel [{}]: vessel only, table of the model's parameters (m11, ...)
+                  heading [0.0]: vessel only, degrees, the same for every robot
+                  seed [0] (random starts)   inactive [[]] (robots, 1-based, starting inactive)
+                  initial (required), one of
+                    { kind = "grid", spacing = 0.35, center = x_o(start_time) }
+                        ceil(sqrt(N)) columns filled row by row, centred on `center`
+                    { kind = "random", radius = R (required), center = x_o(start_time),
+                      min_distance = 0.1 }  uniform in a disc, seeded by robots.seed
+                    { kind = "file", path = "init.csv" }  header x,y, one row per robot,
+                        relative to the scenario file's folder
+                    { kind = "list", positions = [[x, y], ...] }
+    [controller]  Ks [10] (number or one per degree of freedom; diagonal of K_s, eq. 19)
+                  kp [10]  kij [25]  alpha [1]  gamma [1]  (all > 0)
+                  kl [1] (number or one per objective of the region, eq. 6)
+                  r [0.3] (> 0)  rN [0.5] (> r, eq. 11)   adapt [true]
+                  adaptation_gain [1] (number or one per parameter; diagonal of L, eq. 20)
+                  theta_hat0 [0.5 x the true parameters]: one value per parameter (every
+                      robot), a list of such lists (one per robot), or "true"
+    [region]      shape (required) plus that shape's keys, handed to make_region
+    [path]        kind ["static"] plus that path's keys, handed to make_path
+    [[events]]    time (start_time <= time <= stop_time), leave [[]], join [[]]
+                  (1-based robots, at least one non-empty), at [none]: one position per
+                  joining robot (else it rejoins where it left)
+    [metrics]     region_tolerance [0.02], spacing_tolerance [0.02] (>= 0, metres)
+
+``Scenario.raw`` is the validated document with every default filled in (region and path
+keys as the region and path report them), in plain JSON types; parsing it again gives the
+same scenario. ``Scenario.warnings`` flags starts whose region demand alpha |dxi| (eq. 8)
+exceeds 50 m/s: such runs diverge (see NOTES.md).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import difflib
+import io
+import math
+import numbers
+import os
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .dynamics import MODELS, make_model
+from .errors import ParameterError, ScenarioError
+from .paths import PATHS, make_path
+from .regions import SHAPES, make_region
+
+__all__ = ["Event", "Scenario", "load_scenario", "parse_scenario", "scenario_path", "list_scenarios",
+           "apply_overrides"]
+
+REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+MAX_ROBOTS = 10_000_000  # no policy (the master checks FMU capacity): beyond it the arrays exhaust memory
+MAX_COORDINATE = 1e9      # m; beyond any arena, and the neighbour search's squared distances overflow
+MIN_SEPARATION = 1e-3    # closer starts are "on top of each other": the repulsion vanishes there
+DEMAND_WARNING = 50.0    # m/s; NOTES: starts this far from the region blow up
+
+_SECTIONS = {
+    "simulation": ("start_time", "stop_time", "output_interval", "step", "max_speed"),
+    "robots": ("count", "model", "mass", "damping", "vessel", "heading", "seed", "inactive", "initial"),
+    "controller": ("Ks", "kp", "kij", "kl", "alpha", "gamma", "r", "rN", "adapt", "adaptation_gain",
+                   "theta_hat0"),
+    "metrics": ("region_tolerance", "spacing_tolerance"),
+    "events": ("time", "leave", "join", "at"),
+    "region": None, "path": None,  # their keys belong to the shape / the path kind
+}
+_TOP_KEYS = ("name", "description", *_SECTIONS)
+_INITIAL_KEYS = {"grid": ("kind", "spacing", "center"), "random": ("kind", "center", "radius", "min_distance"),
+                 "file": ("kind", "path"), "list": ("kind", "positions")}
+_ALL_INITIAL_KEYS = tuple(sorted({k for keys in _INITIAL_KEYS.values() for k in keys}))
+_GAINS = {"kp": 10.0, "kij": 25.0, "alpha": 1.0, "gamma": 1.0}
+_REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Event:
+    """Robots leaving and/or joining at ``time`` (indices 0-based here, 1-based in files)."""
+    time: float
+    leave: tuple[int, ...]
+    join: tuple[int, ...]
+    join_positions: np.ndarray | None  # (len(join), dim), or None: rejoin where it left
+
+    def __eq__(self, other):  # the generated one would compare arrays ambiguously
+        if not isinstance(other, Event):
+            return NotImplemented
+        a, b = self.join_positions, other.join_positions
+        same = (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
+        return same and (self.time, self.leave, self.join) == (other.time, other.leave, other.join)
+
+    def __hash__(self):
+        return hash((self.time, self.leave, self.join))
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario. Arrays are read-only: one scenario may feed many runs."""
+    name: str
+    description: str
+    source: str                     # the file, or the label given to parse_scenario
+    raw: dict                       # the validated document, defaults filled in, JSON types
+    start_time: float
+    stop_time: float
+    output_interval: float
+    step: float
+    max_speed: float
+    n_robots: int
+    model: Any                      # dynamics.DynamicsModel
+    theta: np.ndarray               # (N, p) true parameters, columns as model.param_names
+    initial_positions: np.ndarray   # (N, dof): position, then e.g. the vessel's heading (radians)
+    initial_velocities: np.ndarray  # (N, dof)
+    initially_active: np.ndarray    # (N,) bool
+    Ks: np.ndarray                  # (dof,) diagonal of K_s (eq. 19)
+    kp: float
+    kij: float
+    alpha: float
+    gamma: float
+    r: float
+    rN: float
+    kl: np.ndarray                  # (M,) one per objective of the region (eq. 6)
+    adapt: bool
+    adaptation_gain: np.ndarray     # (p,) diagonal of L (eq. 20)
+    theta_hat0: np.ndarray          # (N, p)
+    region: Any                     # regions.Region
+    path: Any                       # paths.Path
+    events: tuple[Event, ...]       # sorted by time, file order within a time
+    region_tolerance: float
+    spacing_tolerance: float
+    warnings: tuple[str, ...]
+
+
+# ----------------------------------------------------------------------------- finding and reading files
+
+def _scenario_dirs() -> list[Path]:
+    here = Path.cwd() / "scenarios"
+    return [here] if here.resolve() == REPO_SCENARIOS else [here, REPO_SCENARIOS]
+
+
+def list_scenarios() -> list[str]:
+    """Names reachable by :func:`load_scenario` (the current directory's and the shipped ones)."""
+    return sorted({p.stem for d in _scenario_dirs() if d.is_dir() for p in d.glob("*.toml") if p.is_file()})
+
+
+def scenario_path(name: str) -> Path:
+    """The file behind a scenario name; the current directory's ``scenarios/`` wins."""
+    for folder in _scenario_dirs():
+        if (folder / f"{name}.toml").is_file():
+            return folder / f"{name}.toml"
+    known = list_scenarios()
+    raise ScenarioError(f"unknown scenario{_did_you_mean(name, known)} (available: {', '.join(known) or 'none'})",
+                        source=str(name))
+
+
+def _read_document(path: Path) -> dict:
+    where = str(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError("no such file", source=where) from None
+    except IsADirectoryError:
+        raise ScenarioError("is a directory, not a scenario file", source=where) from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read the file ({exc.strerror or exc})", source=where) from None
+    if b"\x00" in data:
+        raise ScenarioError("binary file, expected TOML text", source=where)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})",
+                            source=where) from None
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:  # its message ends "(at line L, column C)"
+        raise ScenarioError(f"TOML syntax error: {exc}", source=where) from None
+    if not document:
+        raise ScenarioError("empty scenario file", source=where)
+    return document
+
+
+def load_scenario(source: str | os.PathLike, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read, override (dotted keys, before validation) and validate a scenario file or name.
+
+    A bare word without suffix or slash (``"ring"``) is a name, anything else a path.
+    """
+    is_name = isinstance(source, str) and not Path(source).suffix and not re.search(r"[\\/]", source)
+    path = scenario_path(source) if is_name else Path(source)
+    document = _read_document(path)
+    if overrides:
+        try:
+            document = apply_overrides(document, overrides)
+        except ScenarioError as exc:
+            raise ScenarioError(exc.message, source=str(path), key=exc.key) from None
+    return parse_scenario(document, source=str(path), base_dir=path.parent)
+
+
+def _did_you_mean(word, known) -> str:
+    close = difflib.get_close_matches(str(word), sorted(known), n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
+    """A copy of ``document`` with dotted keys set (``{"controller.kp": 20.0}``).
+
+    ``events[2].time`` addresses the second ``[[events]]`` table. Keys are checked against
+    the schema here (region and path keys are free: the shape or kind checks them later);
+    values are checked by :func:`parse_scenario`.
+    """
+    result = copy.deepcopy(dict(document))
+    for dotted, value in overrides.items():
+        parts = str(dotted).split(".")
+        event = re.fullmatch(r"events\[(\d+)\]", parts[0])
+        if event:
+            k, events = int(event.group(1)), result.get("events")
+            if not isinstance(events, list) or not 1 <= k <= len(events) or not isinstance(events[k - 1], dict):
+                raise ScenarioError(f"there is no event {k} to override", key=dotted)
+            allowed = {(): ("@",), ("@",): _SECTIONS["events"]}
+            parts, container = ["@"] + parts[1:], {"@": events[k - 1]}
+        else:
+            allowed = {(): _TOP_KEYS, **{(s,): keys for s, keys in _SECTIONS.items() if s != "events"},
+                       ("robots", "initial"): _ALL_INITIAL_KEYS, ("robots", "vessel"): None}
+            container = result
+        for depth in range(len(parts)):
+            prefix = tuple(parts[:depth])
+            if prefix not in allowed:
+                raise ScenarioError("not a valid override key (too deep)", key=dotted)
+            if allowed[prefix] is not None and parts[depth] not in allowed[prefix]:
+                raise ScenarioError(f"unknown override key{_did_you_mean(parts[depth], allowed[prefix])}", key=dotted)
+        table = container
+        for i, part in enumerate(parts[:-1]):
+            inner = table.get(part, {})
+            if not isinstance(inner, dict):
+                raise ScenarioError("cannot override inside a value that is not a table", key=dotted)
+            table[part] = table = dict(inner)
+        table[parts[-1]] = copy.deepcopy(value)
+        if event:
+            result["events"][k - 1] = container["@"]
+    return result
+
+
+# ----------------------------------------------------------------------------- value checks
+
+def _describe(value) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, Mapping):
+        return "a table"
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return f"a list of {len(value)}"
+    return repr(value) if isinstance(value, (str, float)) else (
+        str(value) if isinstance(value, numbers.Real) else f"a {type(value).__name__}")
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_list(value) -> bool:
+    return isinstance(value, (list, tuple)) or (isinstance(value, np.ndarray) and value.ndim >= 1)
+
+
+class _Checker:
+    """Value checks raising ScenarioError ``source: key: message``."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, message: str):
+        raise ScenarioError(message, source=self.source, key=key)
+
+    def table(self, value, key: str, known, required: bool = False) -> dict:
+        if value is None and not required:
+            return {}
+        if value is None:
+            self.fail(key, "missing section" if "[" not in key else "missing table")
+        if not isinstance(value, Mapping):
+            self.fail(key, f"expected a table, got {_describe(value)}")
+        unknown = [name for name in value if known is not None and name not in known]
+        if unknown:
+            self.fail(f"{key}.{unknown[0]}", f"unknown key{_did_you_mean(unknown[0], known)}")
+        return dict(value)
+
+    def finite(self, value, key: str, kind: str = "number") -> float:
+        if not _is_number(value):
+            self.fail(key, f"expected a {kind}, got {_describe(value)}")
+        try:
+            number = float(value)
+        except OverflowError:  # an int beyond float range
+            number = math.inf
+        if not math.isfinite(number):
+            self.fail(key, f"expected a finite {kind}, got {value}")
+        return number
+
+    def number(self, table, name, prefix, default=_REQUIRED, *, positive=False, nonnegative=False) -> float:
+        key, value = f"{prefix}.{name}", table.get(name, default)
+        if value is _REQUIRED:
+            self.fail(key, "missing required key")
+        kind = "positive number" if positive else "non-negative number" if nonnegative else "number"
+        number = self.finite(value, key, kind)
+        if (positive and number <= 0) or (nonnegative and number < 0):
+            self.fail(key, f"expected a {kind}, got {_describe(value)}")
+        return number
+
+    def integer(self, value, key: str, low: int, high: int | None = None) -> int:
+        whole = isinstance(value, numbers.Integral) or (isinstance(value, float) and value.is_integer())
+        if not _is_number(value) or not whole:
+            self.fail(key, f"expected a whole number, got {_describe(value)}")
+        if int(value) < low or (high is not None and int(value) > high):
+            self.fail(key, f"expected a whole number in {low}..{high}, got {int(value)}" if high is not None
+                      else f"expected a whole number >= {low}, got {int(value)}")
+        return int(value)
+
+    def per_item(self, value, key: str, length: int, what: str, *, strict=True) -> np.ndarray:
+        """A number or a list of ``length`` numbers (one per ``what``), > 0 (or >= 0), as (length,)."""
+        kind = "positive number" if strict else "non-negative number"
+        if _is_list(value) and len(value) != length:
+            self.fail(key, f"expected a {kind} or a list of {length} (one per {what}), got {_describe(value)}")
+        items, keys = ((list(value), [f"{key}[{i + 1}]" for i in range(length)]) if _is_list(value)
+                       else ([value], [key]))
+        out = np.array([self.finite(v, k, kind) for v, k in zip(items, keys)])
+        bad = np.flatnonzero(out <= 0 if strict else out < 0)
+        if bad.size:
+            self.fail(keys[bad[0]], f"expected a {kind}, got {_describe(items[bad[0]])}")
+        return np.broadcast_to(out, (length,)).copy()
+
+    def points(self, value, key: str, n: int | None, dim: int) -> np.ndarray:
+        """``n`` positions ``[[x, y], ...]`` as an (n, dim) array."""
+        if not _is_list(value) or (n is not None and len(value) != n):
+            self.fail(key, f"expected a list of {n} positions [[x, y], ...], got {_describe(value)}")
+        for i, p in enumerate(value):
+            if not _is_list(p) or len(p) != dim:
+                self.fail(f"{key}[{i + 1}]", f"expected a position of {dim} numbers, got {_describe(p)}")
+        return np.array([[self.finite(c, f"{key}[{i + 1}]") for c in p] for i, p in enumerate(value)],
+                        dtype=float).reshape(-1, dim)
+
+    def robots(self, value, key: str, count: int) -> tuple[int, ...]:
+        """Distinct 1-based robot numbers, returned 0-based."""
+        if not _is_list(value):
+            self.fail(key, f"expected a list of robot numbers (1..{count}), got {_describe(value)}")
+        chosen = [self.integer(v, f"{key}[{i + 1}]", 1, count) for i, v in enumerate(value)]
+        twice = [v for i, v in enumerate(chosen) if v in chosen[:i]]
+        if twice:
+            self.fail(key, f"robot {twice[0]} is listed twice")
+        return tuple(v - 1 for v in chosen)
+
+    def choice(self, value, key: str, options) -> str:
+        if not isinstance(value, str) or value not in options:
+            hint = _did_you_mean(value, options) if isinstance(value, str) else ""
+            self.fail(key, f"unknown {key.rsplit('.', 1)[-1]} {_describe(value)}{hint} "
+                           f"(known: {', '.join(options)})")
+        return value
+
+    def plain(self, value, key: str):
+        """A JSON-ready copy of a free-form value (region, path, vessel keys); no NaN, inf or dates."""
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+        if isinstance(value, (str, numbers.Integral)):
+            return value if isinstance(value, str) else int(value)
+        if _is_number(value):
+            return self.finite(value, key)
+        if _is_list(value):
+            return [self.plain(v, f"{key}[{i + 1}]") for i, v in enumerate(value)]
+        if isinstance(value, Mapping):
+            return {str(k): self.plain(v, f"{key}.{k}") for k, v in value.items()}
+        self.fail(key, f"expected a number, string, list or table, got {_describe(value)}")
+
+    def build(self, call, prefix: str, *args, **params):
+        """Call a region/path/model factory, keying its ParameterError under ``prefix``."""
+        try:
+            return call(*args, **params)
+        except ParameterError as exc:
+            self.fail(f"{prefix}.{exc.key}" if exc.key else prefix, exc.message)
+        except ArithmeticError as exc:  # e.g. r2 = 1e300 squared: out of range, not a bug of the caller
+            self.fail(prefix, f"parameters out of range ({exc})")
+
+    def position(self, path, t: float, dim: int) -> np.ndarray:
+        """x_o(t), refusing paths whose parameters make it non-finite there."""
+        try:
+            with np.errstate(all="ignore"):
+                x_o = np.ravel(np.asarray(path(t)[0], dtype=float))[:dim]
+        except (ArithmeticError, ValueError) as exc:
+            self.fail("path", f"cannot be evaluated at t = {t:g} ({exc})")
+        if not np.all(np.isfinite(x_o)):
+            self.fail("path", f"its position at t = {t:g} is not finite: {x_o.tolist()}")
+        return x_o
+
+
+# ----------------------------------------------------------------------------- initial positions
+
+def _grid(n: int, spacing: float, center: np.ndarray) -> np.ndarray:
+    cols = math.isqrt(n - 1) + 1  # ceil(sqrt(n))
+    rows, k = -(-n // cols), np.arange(n)
+    return center + spacing * np.stack([k % cols - (cols - 1) / 2, k // cols - (rows - 1) / 2], axis=1)
+
+
+def _random_disc(chk, key, n, center, radius, min_distance, rng) -> np.ndarray:
+    # Hexagonal packing of discs of diameter d inside radius R + d/2 bounds what can ever fit.
+    if n * (min_distance / 2) ** 2 > 0.9069 * (radius + min_distance / 2) ** 2:
+        chk.fail(key, f"{n} robots at least {min_distance:g} m apart cannot fit in a disc of radius {radius:g} m")
+    placed = np.empty((0, 2))
+    for _ in range(200):  # rounds of candidate batches, not a loop over robots
+        need = n - len(placed)
+        if need == 0:
+            break
+        rho, phi = radius * np.sqrt(rng.random(2 * need + 64)), 2 * np.pi * rng.random(2 * need + 64)
+        cand = center + np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
+        if min_distance > 0:
+            if len(placed):
+                cand = cand[~np.isfinite(cKDTree(placed).query(cand, distance_upper_bound=min_distance)[0])]
+            pairs = cKDTree(cand).query_pairs(min_distance, output_type="ndarray")
+            cand = np.delete(cand, np.unique(pairs.max(axis=1)), axis=0)  # the later of every close pair
+        placed = np.vstack([placed, cand[:need]])
+    if len(placed) < n:
+        chk.fail(key, f"could place only {len(placed)} of {n} robots {min_distance:g} m apart in a disc of radius "
+                      f"{radius:g} m; enlarge radius or reduce min_distance")
+    return placed
+
+
+def _read_positions_csv(chk, key: str, file: Path, n: int, dim: int) -> np.ndarray:
+    try:
+        text = file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = ("does not exist" if isinstance(exc, FileNotFoundError) else "is a directory"
+                  if isinstance(exc, IsADirectoryError) else f"cannot be read ({exc})")
+        chk.fail(key, f"initial-position file {file} {reason}")
+    where = f"{key} ({file})"
+    rows = [row for row in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in row)]
+    header = [cell.strip().lower() for cell in rows[0]] if rows else []
+    if header != ["x", "y"][:dim]:
+        chk.fail(where, f"expected the header columns x,y, got {','.join(header) or 'an empty file'}")
+    if len(rows) - 1 != n:
+        chk.fail(where, f"has {len(rows) - 1} position rows, expected {n} (one per robot, robots.count)")
+    widths = np.fromiter(map(len, rows[1:]), int, n)
+    if np.any(widths != dim):
+        bad = int(np.flatnonzero(widths != dim)[0])
+        chk.fail(where, f"row {bad + 2} has {widths[bad]} columns, expected {dim}")
+    cells = np.char.strip(np.array(rows[1:], dtype=str).reshape(n, dim))
+    try:
+        return cells.astype(float)
+    except ValueError:
+        bad = int(np.flatnonzero(~np.vectorize(_parses_as_float)(cells).all(axis=1))[0])
+        chk.fail(where, f"row {bad + 2} holds something that is not a number: {','.join(cells[bad])}")
+
+
+def _parses_as_float(cell: str) -> bool:
+    try:
+        float(cell)
+        return True
+    except ValueError:
+        return False
+
+
+def _initial_positions(chk, spec, n, dim, default_center, seed, base_dir):
+    """(N, dim) start positions, and the spec with its defaults filled in."""
+    key = "robots.initial"
+    if not isinstance(spec, Mapping):
+        chk.fail(key, "missing required key" if spec is None else
+                 f"expected a table such as {{ kind = \"grid\" }}, got {_describe(spec)}")
+    kind = chk.choice(spec.get("kind"), f"{key}.kind", tuple(_INITIAL_KEYS))
+    spec, raw = chk.table(spec, key, _INITIAL_KEYS[kind]), {"kind": kind}
+    if kind in ("grid", "random"):
+        center = (chk.points([spec["center"]], f"{key}.center", 1, dim)[0] if "center" in spec
+                  else np.asarray(default_center, float))
+        raw["center"] = center.tolist()
+    if kind == "grid":
+        raw["spacing"] = spacing = chk.number(spec, "spacing", key, 0.35, positive=True)
+        xy = _grid(n, spacing, center)
+    elif kind == "random":
+        raw["radius"] = radius = chk.number(spec, "radius", key, positive=True)
+        if radius > MAX_COORDINATE:
+            chk.fail(f"{key}.radius", f"must not exceed {MAX_COORDINATE:g} m, got {radius:g}")
+        raw["min_distance"] = gap = chk.number(spec, "min_distance", key, 0.1, nonnegative=True)
+        xy = _random_disc(chk, key, n, center, radius, gap, np.random.default_rng(seed))
+    elif kind == "file":
+        if not isinstance(spec.get("path"), str) or not spec["path"]:
+            chk.fail(f"{key}.path", f"expected a file name, got {_describe(spec.get('path'))}")
+        raw["path"] = spec["path"]
+        xy = _read_positions_csv(chk, f"{key}.path", Path(base_dir or ".") / spec["path"], n, dim)
+    else:
+        xy = chk.points(spec.get("positions"), f"{key}.positions", n, dim)
+        raw["positions"] = xy.tolist()
+    with np.errstate(invalid="ignore"):
+        wild = ~(np.abs(xy) <= MAX_COORDINATE).all(axis=1)
+    if wild.any():
+        bad = int(np.flatnonzero(wild)[0])
+        chk.fail(key, f"robot {bad + 1} starts at {xy[bad].tolist()}: not a finite position within "
+                      f"{MAX_COORDINATE:g} m of the origin")
+    pairs = cKDTree(xy).query_pairs(MIN_SEPARATION, output_type="ndarray")
+    if len(pairs):
+        i, j = np.sort(pairs, axis=1)[np.lexsort((pairs.max(axis=1), pairs.min(axis=1)))[0]]
+        chk.fail(key, f"robots {i + 1} and {j + 1} are on top of each other ({math.dist(xy[i], xy[j]):.2g} m "
+                      f"apart, at least {MIN_SEPARATION:g} m needed)")
+    return xy, raw
+
+
+def _demand_warnings(region, kl, alpha, x, x_o, robots, when: str) -> list[str]:
+    """A warning when alpha |dxi| (eq. 8: dxi = sum_l k_l max(0, f_l) grad f_l) exceeds 50 m/s."""
+    with np.errstate(all="ignore"):  # absurdly far starts overflow to inf: still a warning
+        f, grad, _ = region.evaluate(x, np.asarray(x_o, float))
+        demand = alpha * np.linalg.norm(np.einsum("nm,nmd->nd", kl * np.maximum(0.0, f), grad), axis=1)
+    demand = np.where(np.isnan(demand), np.inf, demand)
+    fast = np.flatnonzero(demand > DEMAND_WARNING)
+    if not fast.size:
+        return []
+    worst = fast[np.argmax(demand[fast])]
+    return [f"{when}: robot {robots[worst] + 1} (worst of {fast.size}) starts with a region demand alpha |dxi| = "
+            f"{demand[worst]:.4g} m/s > {DEMAND_WARNING:g} m/s; runs started this far from the region diverge "
+            f"(NOTES): start the robots nearer to it"]
+
+
+# ----------------------------------------------------------------------------- sections
+
+def _simulation(chk, doc, warnings):
+    sim = chk.table(doc.get("simulation"), "simulation", _SECTIONS["simulation"], required=True)
+    start = chk.number(sim, "start_time", "simulation", 0.0)
+    stop = chk.number(sim, "stop_time", "simulation")
+    if stop <= start:
+        chk.fail("simulation.stop_time", f"must be later than start_time ({start:g}), got {stop:g}")
+    step = chk.number(sim, "step", "simulation", 1e-3, positive=True)
+    interval = chk.number(sim, "output_interval", "simulation", 0.01, positive=True)
+    if interval < step * (1 - 1e-9):  # fmpy-style rounding (0.010000000000000009) is not an error
+        chk.fail("simulation.output_interval", f"must be at least the integrator step ({step:g}), got {interval:g}")
+    max_speed = chk.number(sim, "max_speed", "simulation", 1e3, positive=True)
+    if abs(interval / step - round(interval / step)) > 1e-6 * interval / step:
+        warnings.append(f"simulation.output_interval ({interval:g} s) is not a whole number of steps ({step:g} s)")
+    if step > 8e-3:
+        warnings.append(f"simulation.step = {step:g} s: the paper's ring diverged at 1e-2 s (NOTES); use <= 5e-3 s")
+    return dict(start_time=start, stop_time=stop, output_interval=interval, step=step, max_speed=max_speed)
+
+
+def _robots(chk, rob):
+    """count, model, theta and what the start needs; the raw section without `initial`."""
+    if "count" not in rob:
+        chk.fail("robots.count", "missing required key")
+    n = chk.integer(rob["count"], "robots.count", 1, MAX_ROBOTS)
+    name = chk.choice(rob.get("model", "point_mass"), "robots.model", MODELS)
+    model = make_model(name)
+    foreign = ("vessel", "heading") if name == "point_mass" else ("mass", "damping")
+    for key in (k for k in foreign if k in rob):
+        chk.fail(f"robots.{key}", f"not a parameter of the {name} model")
+    raw = {"count": n, "model": name}
+    if name == "point_mass":
+        params = {key: chk.per_item(rob.get(key, default), f"robots.{key}", n, "robot", strict=key == "mass")
+                  for key, default in (("mass", 1.0), ("damping", 0.0))}
+        raw.update({k: v.tolist() if _is_list(rob.get(k)) else float(v[0]) for k, v in params.items()})
+        theta = chk.build(model.parameters, "robots", n, **params)
+    else:
+        params = chk.plain(chk.table(rob.get("vessel"), "robots.vessel", model.param_names), "robots.vessel")
+        theta = chk.build(model.parameters, "robots.vessel", n, **params)
+        # defaults filled in: a parameter not given is the model's default, the same for every robot
+        raw["vessel"] = {k: params.get(k, float(theta[0, c])) for c, k in enumerate(model.param_names)}
+        raw["heading"] = chk.number(rob, "heading", "robots", 0.0)
+    raw["seed"] = chk.integer(rob.get("seed", 0), "robots.seed", 0)
+    raw["inactive"] = [i + 1 for i in chk.robots(rob.get("inactive", []), "robots.inactive", n)]
+    return n, model, np.asarray(theta, dtype=float), raw
+
+
+def _controller(chk, ctl, dof, n_objectives, theta, param_names):
+    values = {"Ks": chk.per_item(ctl.get("Ks", 10.0), "controller.Ks", dof, "degree of freedom")}
+    values.update({k: chk.number(ctl, k, "controller", d, positive=True) for k, d in _GAINS.items()})
+    values["kl"] = chk.per_item(ctl.get("kl", 1.0), "controller.kl", n_objectives, "objective of the region")
+    values["r"] = r = chk.number(ctl, "r", "controller", 0.3, positive=True)
+    values["rN"] = rN = chk.number(ctl, "rN", "controller", 0.5, positive=True)
+    if rN <= r:
+        chk.fail("controller.rN", f"must exceed r = {r:g}, got {rN:g}: the paper requires r_N > r so that every "
+                                  "robot closer than r is a neighbour (eq. 11)")
+    adapt = ctl.get("adapt", True)
+    if not isinstance(adapt, (bool, np.bool_)):
+        chk.fail("controller.adapt", f"expected true or false, got {_describe(adapt)}")
+    values["adapt"] = adapt = bool(adapt)
+    n, p = theta.shape
+    names = ", ".join(map(str, param_names))
+    values["adaptation_gain"] = chk.per_item(ctl.get("adaptation_gain", 1.0), "controller.adaptation_gain", p,
+                                             f"parameter ({names})", strict=adapt)  # unused without adaptation
+    hat = ctl.get("theta_hat0", _REQUIRED)
+    if hat is _REQUIRED:
+        theta_hat0 = 0.5 * theta
+    elif isinstance(hat, str) and hat == "true":
+        theta_hat0 = theta.copy()
+    elif _is_list(hat) and len(hat) and all(_is_list(v) for v in hat):
+        theta_hat0 = chk.points(hat, "controller.theta_hat0", n, p)
+    elif _is_list(hat) and len(hat) == p:
+        theta_hat0 = np.tile(chk.points([hat], "controller.theta_hat0", 1, p), (n, 1))
+    else:
+        chk.fail("controller.theta_hat0", f"expected \"true\", a list of {p} numbers ({names}) or one such list "
+                                          f"per robot, got {_describe(hat)}")
+    values["theta_hat0"] = theta_hat0
+    raw = {k: (v.tolist() if _is_list(ctl.get(k)) else float(v[0])) if isinstance(v, np.ndarray) else v
+           for k, v in values.items() if k != "theta_hat0"}
+    raw["theta_hat0"] = ("true" if isinstance(hat, str) else theta_hat0[0].tolist()
+                         if np.all(theta_hat0 == theta_hat0[:1]) else theta_hat0.tolist())
+    return values, raw
+
+
+def _events(chk, doc, n, start, stop, dim, active, region, kl, alpha, path, warnings):
+    listed = doc.get("events", [])
+    if not isinstance(listed, list):
+        chk.fail("events", f"expected [[events]] tables, got {_describe(listed)}")
+    events = []
+    for i, ev in enumerate(listed):  # a loop over events, not robots
+        key = f"events[{i + 1}]"
+        ev = chk.table(ev, key, _SECTIONS["events"], required=True)
+        t = chk.number(ev, "time", key)
+        if not start <= t <= stop:
+            chk.fail(f"{key}.time", f"must lie within the run, {start:g} <= time <= {stop:g}, got {t:g}")
+        leave, join = chk.robots(ev.get("leave", []), f"{key}.leave", n), chk.robots(ev.get("join", []), f"{key}.join", n)
+        if not leave and not join:
+            chk.fail(f"{key}.leave", "an event needs at least one robot in leave or join")
+        if set(leave) & set(join):
+            chk.fail(f"{key}.join", f"robot {min(set(leave) & set(join)) + 1} both leaves and joins in one event")
+        at = chk.points(ev["at"], f"{key}.at", len(join), dim) if "at" in ev else None
+        if at is not None:
+            at.setflags(write=False)
+        events.append((t, i, Event(t, leave, join, at)))
+    events.sort(key=lambda e: e[0])  # stable: file order within one time
+    state = active.copy()
+    for t, i, ev in events:
+        key, gone, there = f"events[{i + 1}]", ~state[list(ev.leave)], state[list(ev.join)]
+        if gone.any():
+            chk.fail(f"{key}.leave", f"robot {ev.leave[int(np.argmax(gone))] + 1} is not active at t = {t:g}")
+        if there.any():
+            chk.fail(f"{key}.join", f"robot {ev.join[int(np.argmax(there))] + 1} is already active at t = {t:g}")
+        state[list(ev.leave)], state[list(ev.join)] = False, True
+        if ev.join_positions is not None:
+            x_o = chk.position(path, t, dim)
+            warnings += _demand_warnings(region, kl, alpha, ev.join_positions, x_o, ev.join, f"{key} (t = {t:g})")
+    raw = [{"time": ev.time, "leave": [j + 1 for j in ev.leave], "join": [j + 1 for j in ev.join],
+            **({"at": ev.join_positions.tolist()} if ev.join_positions is not None else {})} for _, _, ev in events]
+    return tuple(ev for _, _, ev in events), raw
+
+
+def _factory_section(chk, doc, section, name_key, options, default, factory):
+    """region / path: a name plus free keys handed to the factory; raw = what it reports back."""
+    table = chk.table(doc.get(section), section, None, required=default is None)
+    name = chk.choice(table.get(name_key, default), f"{section}.{name_key}", options)
+    params = {k: chk.plain(v, f"{section}.{k}") for k, v in table.items() if k != name_key}
+    built = chk.build(factory, section, name, **params)
+    reported = getattr(built, "params", None)
+    return built, {name_key: name, **(reported if isinstance(reported, dict) else params)}
+
+
+def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
+    """Validate a parsed TOML document (keys: see the module docstring); files resolve from ``base_dir``."""
+    chk = _Checker(source)
+    if not isinstance(document, Mapping):
+        chk.fail("document", f"expected a table of sections, got {_describe(document)}")
+    doc, warnings = chk.table(document, "document", _TOP_KEYS), []
+    raw: dict[str, Any] = {}
+    for key, default in (("name", Path(source).stem if not source.startswith("<") else "unnamed"),
+                         ("description", "")):
+        raw[key] = doc.get(key, default)
+        if not isinstance(raw[key], str):
+            chk.fail(key, f"expected a string, got {_describe(raw[key])}")
+    raw["simulation"] = sim = _simulation(chk, doc, warnings)
+    rob = chk.table(doc.get("robots"), "robots", _SECTIONS["robots"], required=True)
+    n, model, theta, raw["robots"] = _robots(chk, rob)
+    dim, dof = int(model.dim), int(model.dof)
+    path, raw["path"] = _factory_section(chk, doc, "path", "kind", PATHS, "static", make_path)
+    region, raw["region"] = _factory_section(chk, doc, "region", "shape", SHAPES, None, make_region)
+    x_start = chk.position(path, sim["start_time"], dim)
+    xy, raw["robots"]["initial"] = _initial_positions(chk, rob.get("initial"), n, dim, x_start,
+                                                      raw["robots"]["seed"], base_dir)
+    positions = np.zeros((n, dof))
+    positions[:, :dim] = xy
+    positions[:, dim:] = math.radians(raw["robots"].get("heading", 0.0))  # the vessel's heading column
+    active = np.ones(n, bool)
+    active[[i - 1 for i in raw["robots"]["inactive"]]] = False
+    ctl = chk.table(doc.get("controller"), "controller", _SECTIONS["controller"])
+    gains, raw["controller"] = _controller(chk, ctl, dof, int(region.n_objectives), theta, model.param_names)
+    events, raw["events"] = _events(chk, doc, n, sim["start_time"], sim["stop_time"], dim, active, region,
+                                    gains["kl"], gains["alpha"], path, warnings)
+    met = chk.table(doc.get("metrics"), "metrics", _SECTIONS["metrics"])
+    raw["metrics"] = tol = {k: chk.number(met, k, "metrics", 0.02, nonnegative=True) for k in _SECTIONS["metrics"]}
+    warnings += _demand_warnings(region, gains["kl"], gains["alpha"], xy[active], x_start, np.flatnonzero(active),
+                                 "start")
+    arrays = dict(theta=theta, initial_positions=positions, initial_velocities=np.zeros((n, dof)),
+                  initially_active=active, **{k: v for k, v in gains.items() if isinstance(v, np.ndarray)})
+    for value in arrays.values():
+        value.setflags(write=False)
+    scalars = {k: v for k, v in gains.items() if not isinstance(v, np.ndarray)}
+    return Scenario(name=raw["name"], description=raw["description"], source=source, raw=raw, **sim,
+                    n_robots=n, model=model, **arrays, **scalars, region=region, path=path, events=events,
+                    warnings=tuple(warnings), **tol)
