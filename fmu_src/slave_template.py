@@ -19,6 +19,10 @@ from pythonfmu.enums import Fmi2Status
 N_ROBOTS = __N_ROBOTS__
 MODEL_NAME = "__MODEL_NAME__"
 rf = importlib.import_module("__PACKAGE__")
+# numba keys its compilation cache by source path, and this package copy sits in a fresh
+# temporary folder per extraction: the engine's kernels load from a stable copy instead
+# (REGIONFORM_CACHE_DIR, default ~/.cache/regionform), so a warm start skips compilation.
+importlib.import_module("__PACKAGE__.kernels").use_stable_copy("__PACKAGE__")
 from __PACKAGE__ import fmi_variables as fv  # noqa: E402
 from __PACKAGE__.engine import Engine  # noqa: E402
 from __PACKAGE__.errors import RegionformError  # noqa: E402

@@ -1,5 +1,596 @@
-"""Simulation campaigns (parameter sweeps) on dask.distributed - being written."""
+"""Simulation campaigns: parameter sweeps of a scenario, run on dask.distributed.
+
+A sweep file (TOML) names a base scenario and what varies, by dotted scenario key::
+
+    name = "ring_gains"              # default: the file's stem
+    base = "ring"                    # a scenario name, or a file (relative to this file, then to the cwd)
+    [fixed]                          # optional: overrides applied to every run
+    "simulation.stop_time" = 5.0
+    [grid]                           # full factorial
+    "controller.kp" = [5.0, 10.0, 20.0]
+    "robots.seed" = [1, 2, 3]
+    [random]                         # n samples, seeded; crossed with every grid point
+    n = 8
+    seed = 1
+    [random.ranges]                  # [low, high]: uniform (whole numbers at both ends: integers);
+    "controller.kij" = [10.0, 50.0]  # { low = 1, high = 100, log = true }: log-uniform
+    [[cases]]                        # explicit runs, appended after grid x random
+    "controller.kp" = 40.0
+
+Every key (the sweep's own and each dotted scenario key) and every run's values are
+validated before anything runs: a mistake is a :class:`ScenarioError` naming the file and
+the key, with a did-you-mean.
+
+A run is identified by a hash of its fully validated scenario (base plus overrides, defaults
+filled in) and the backend; its folder ``DIR/runs/<run_id>/`` holds ``result.csv`` and
+``summary.json``. A worker writes a run into a temporary folder and renames it into place,
+so a run is either there completely or not at all; a run whose folder exists is never
+computed again (resume), and a task retried after its worker died finds the folder and
+stops. ``DIR/summary.csv`` (one row per finished run: the varied values, the summary
+metrics, ``status`` complete / incomplete / failed and ``error``) is rewritten as runs
+finish and once more at the end, also after Ctrl-C. ``DIR/runs.log`` is a journal of every
+attempt (JSON lines: start, finish, skip, fail). Failed runs leave no folder and are tried
+again by the next campaign in the same folder.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import itertools
+import json
+import math
+import numbers
+import os
+import re
+import shutil
+import sys
+import tomllib
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .campaign_plots import METRICS, plot_campaign, failed_row, finished_on_disk, summary_frame, summary_row, write_summary
+from .errors import ParameterError, RegionformError, ScenarioError
+
+__all__ = ["RunSpec", "Sweep", "load_sweep", "run", "add_parser", "METRICS"]
+
+SWEEP_KEYS = ("name", "description", "base", "fixed", "grid", "random", "cases")
+RANDOM_KEYS = ("n", "seed", "ranges")
+RANGE_KEYS = ("low", "high", "log")
+BACKENDS = ("engine", "fmu")
+SUMMARY_REFRESH_SECONDS = 1.0  # summary.csv is rewritten at most this often while runs finish
+MAX_RUNS = 1_000_000
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: its overrides and its validated scenario document."""
+    index: int          # 1-based position in the sweep
+    overrides: dict     # [fixed] plus this run's varied keys, dotted
+    varied: dict        # every varied key of the sweep -> this run's value (the base's when it does not set it)
+    raw: dict           # Scenario.raw: validated, defaults filled in (parsing it again gives the scenario)
+    digest: str         # hash of raw
+
+    def run_id(self, backend: str) -> str:
+        return hashlib.sha256(f"{self.digest}|{backend}".encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    name: str
+    description: str
+    source: str
+    base: str           # the base scenario's file
+    base_dir: str       # where the base's relative files (robots.initial.path) resolve
+    varied_keys: tuple  # in sweep order: grid, random, then keys only the cases set
+    runs: tuple         # RunSpec, duplicates removed
+    warnings: tuple
+
+
+# ----------------------------------------------------------------------------- reading sweep files
+
+def _did_you_mean(word, known) -> str:
+    close = difflib.get_close_matches(str(word), sorted(known), n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _canonical(value) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _read_toml(path: Path) -> dict:
+    where = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError("no such file", source=where) from None
+    except IsADirectoryError:
+        raise ScenarioError("is a directory, not a sweep file", source=where) from None
+    except UnicodeDecodeError:
+        raise ScenarioError("not UTF-8 text", source=where) from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read the file ({exc.strerror or exc})", source=where) from None
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"TOML syntax error: {exc}", source=where) from None
+    if not document:
+        raise ScenarioError("empty sweep file", source=where)
+    return document
+
+
+def _resolve_base(value, sweep_path: Path) -> Path:
+    from .scenario import scenario_path
+
+    if not isinstance(value, str) or not value:
+        raise ScenarioError("expected a scenario name or file", source=str(sweep_path), key="base")
+    if not Path(value).suffix and not re.search(r"[\\/]", value):
+        try:
+            return scenario_path(value)
+        except ScenarioError as exc:
+            raise ScenarioError(exc.message, source=str(sweep_path), key="base") from None
+    for candidate in (sweep_path.parent / value, Path(value)):
+        if candidate.is_file():
+            return candidate
+    raise ScenarioError(f"no such scenario file {value!r} (looked next to the sweep file and in the current directory)",
+                        source=str(sweep_path), key="base")
+
+
+def _table(value, where, key) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ScenarioError(f"expected a table, got {type(value).__name__}", source=where, key=key)
+    return value
+
+
+def _random_samples(spec, where) -> list[dict]:
+    """n draws from [random.ranges]: uniform, integer or log-uniform per key, seeded."""
+    unknown = [k for k in spec if k not in RANDOM_KEYS]
+    if unknown:
+        raise ScenarioError(f"unknown key{_did_you_mean(unknown[0], RANDOM_KEYS)}", source=where,
+                            key=f"random.{unknown[0]}")
+    n, seed = spec.get("n"), spec.get("seed", 0)
+    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_RUNS:
+        raise ScenarioError(f"expected a whole number of samples >= 1, got {n!r}", source=where, key="random.n")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ScenarioError(f"expected a whole number >= 0, got {seed!r}", source=where, key="random.seed")
+    ranges = _table(spec.get("ranges"), where, "random.ranges")
+    if not ranges:
+        raise ScenarioError("expected [random.ranges] with at least one key = [low, high]", source=where,
+                            key="random.ranges")
+    rng = np.random.default_rng(seed)
+    columns = {}
+    for key, bounds in ranges.items():  # file order: the same file always draws the same values
+        where_key = f"random.ranges.{key}"
+        log = False
+        if isinstance(bounds, dict):
+            bad = [k for k in bounds if k not in RANGE_KEYS]
+            if bad:
+                raise ScenarioError(f"unknown key{_did_you_mean(bad[0], RANGE_KEYS)}", source=where,
+                                    key=f"{where_key}.{bad[0]}")
+            log = bounds.get("log", False)
+            if not isinstance(log, bool):
+                raise ScenarioError(f"log: expected true or false, got {log!r}", source=where, key=where_key)
+            bounds = [bounds.get("low"), bounds.get("high")]
+        if not (isinstance(bounds, list) and len(bounds) == 2 and all(_is_number(b) and math.isfinite(b)
+                                                                      for b in bounds)):
+            raise ScenarioError("expected [low, high] (two finite numbers) or { low, high, log }", source=where,
+                                key=where_key)
+        low, high = bounds
+        if not low <= high:
+            raise ScenarioError(f"low must not exceed high, got [{low}, {high}]", source=where, key=where_key)
+        if log and not low > 0:
+            raise ScenarioError(f"a log-uniform range needs low > 0, got {low}", source=where, key=where_key)
+        if log:
+            draws = np.exp(rng.uniform(math.log(low), math.log(high), n))
+        elif isinstance(low, int) and isinstance(high, int):
+            draws = rng.integers(low, high, n, endpoint=True)
+        else:
+            draws = rng.uniform(low, high, n)
+        columns[key] = draws.tolist()
+    return [{k: v[i] for k, v in columns.items()} for i in range(n)]
+
+
+def _lookup(document, dotted: str):
+    """The value at a dotted key (``events[2].time`` included) of a scenario document, or None."""
+    node = document
+    for part in dotted.split("."):
+        event = re.fullmatch(r"events\[(\d+)\]", part)
+        if event:
+            node = node.get("events") if isinstance(node, dict) else None
+            k = int(event.group(1))
+            node = node[k - 1] if isinstance(node, list) and 1 <= k <= len(node) else None
+        else:
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is None:
+            return None
+    return node
+
+
+def load_sweep(source) -> Sweep:
+    """Read and validate a sweep file: every key and every run's scenario, before anything runs."""
+    from .scenario import apply_overrides, parse_scenario
+
+    path = Path(source)
+    where = str(path)
+    doc = _read_toml(path)
+    unknown = [k for k in doc if k not in SWEEP_KEYS]
+    if unknown:
+        raise ScenarioError(f"unknown key{_did_you_mean(unknown[0], SWEEP_KEYS)}", source=where, key=unknown[0])
+    if "base" not in doc:
+        raise ScenarioError("missing required key (the base scenario: a name or a file)", source=where, key="base")
+    for key in ("name", "description"):
+        if not isinstance(doc.get(key, ""), str):
+            raise ScenarioError("expected a string", source=where, key=key)
+    base = _resolve_base(doc["base"], path)
+    from .scenario import _read_document  # the scenario loader's own reader: same messages
+
+    base_doc = _read_document(base)
+    fixed = _table(doc.get("fixed"), where, "fixed")
+    grid = _table(doc.get("grid"), where, "grid")
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ScenarioError("expected a non-empty list of values", source=where, key=f"grid.{key}")
+    samples = _random_samples(_table(doc["random"], where, "random"), where) if "random" in doc else [{}]
+    cases = doc.get("cases", [])
+    if not isinstance(cases, list) or not all(isinstance(c, dict) and c for c in cases):
+        raise ScenarioError("expected [[cases]] tables, each setting at least one key", source=where, key="cases")
+    if not grid and "random" not in doc and not cases:
+        raise ScenarioError("nothing varies: give [grid], [random] or [[cases]]", source=where)
+    random_keys = list(samples[0])
+    for key in random_keys:
+        if key in grid:
+            raise ScenarioError("varied both in [grid] and in [random.ranges]", source=where, key=f"grid.{key}")
+    varied_keys = list(grid) + random_keys
+    varied_keys += [k for case in cases for k in case if k not in varied_keys]
+    varied_keys = list(dict.fromkeys(varied_keys))
+    for key in fixed:
+        if key in varied_keys:
+            raise ScenarioError("set in [fixed] and also varied", source=where, key=f"fixed.{key}")
+
+    combos = [{**dict(zip(grid, point)), **sample} for point in itertools.product(*grid.values())
+              for sample in samples]
+    if len(combos) + len(cases) > MAX_RUNS:
+        raise ScenarioError(f"{len(combos) + len(cases)} runs: more than {MAX_RUNS}", source=where)
+    plans = [(varied, None) for varied in combos] + [(dict(c), i) for i, c in enumerate(cases, start=1)]
+
+    def label(key, case):  # the sweep file's name of a dotted scenario key
+        if key in fixed:
+            return f"fixed.{key}"
+        if case:
+            return f"cases[{case}].{key}"
+        return f"grid.{key}" if key in grid else f"random.ranges.{key}"
+
+    runs, seen, warnings = [], {}, []
+    for number, (varied, case) in enumerate(plans, start=1):
+        overrides = {**fixed, **varied}
+        try:
+            document = apply_overrides(base_doc, overrides)
+        except ScenarioError as exc:  # an unknown key: the same for every run, so name only the key
+            raise ScenarioError(exc.message, source=where, key=label(exc.key, case)) from None
+        try:
+            scenario = parse_scenario(document, source=str(base), base_dir=base.parent)
+        except ScenarioError as exc:  # a bad value, or a combination that does not work: name the run
+            what = ", ".join(f"{k} = {_canonical(v)}" for k, v in varied.items())
+            if exc.key in overrides:
+                raise ScenarioError(f"{exc.message} (run {number}: {what})", source=where,
+                                    key=label(exc.key, case)) from None
+            raise ScenarioError(f"run {number} ({what}) of {base}: {exc.key}: {exc.message}", source=where,
+                                key=f"cases[{case}]" if case else None) from None
+        raw = json.loads(_canonical(scenario.raw))
+        digest = hashlib.sha256(_canonical(raw).encode()).hexdigest()
+        if digest in seen:
+            warnings.append(f"run {number} is the same scenario as run {seen[digest]}: run once")
+            continue
+        seen[digest] = number
+        values = {k: varied[k] if k in varied else _lookup(raw, k) for k in varied_keys}
+        runs.append(RunSpec(len(runs) + 1, overrides, values, raw, digest))
+    return Sweep(name=doc.get("name") or path.stem, description=doc.get("description", ""), source=where,
+                 base=str(base), base_dir=str(base.parent), varied_keys=tuple(varied_keys), runs=tuple(runs),
+                 warnings=tuple(warnings))
+
+
+# ----------------------------------------------------------------------------- the task a worker runs
+
+_WORKER_FMUS: dict = {}  # (robots, model, folder) -> FMU path: each worker builds or finds it once
+
+
+def _journal(out: Path, event: str, run_id: str, **extra) -> None:
+    """One JSON line per event in DIR/runs.log; a single O_APPEND write, so lines never interleave."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker().address
+    except (ImportError, ValueError):
+        worker = None
+    line = _canonical({"event": event, "run_id": run_id, "pid": os.getpid(), "worker": worker, **extra}) + "\n"
+    fd = os.open(out / "runs.log", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, line.encode())
+    finally:
+        os.close(fd)
+
+
+def _worker_fmu(n_robots: int, model: str, folder: Path) -> Path:
+    """Build or reuse the FMU of this size; a lock file serialises builds across processes."""
+    key = (n_robots, model, str(folder))
+    if key not in _WORKER_FMUS:
+        from .fmu_build import ensure_fmu
+
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / f".build-{model}-{n_robots}.lock", "w") as lock:
+            try:
+                import fcntl
+
+                fcntl.flock(lock, fcntl.LOCK_EX)  # released if the process dies: no stale locks
+            except ImportError:  # no flock (Windows): build_fmu still replaces the file atomically
+                pass
+            _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder)
+    return _WORKER_FMUS[key]
+
+
+def execute_run(task: dict) -> dict:
+    """Run one scenario and write ``runs/<run_id>/``; the dask task. Never raises: a failure is a row.
+
+    ``task``: run_id, raw (the scenario document), source, base_dir, out, backend, fmu_dir.
+    Idempotent: a run already in place is read back, not computed again.
+    """
+    out, run_id = Path(task["out"]), task["run_id"]
+    final = out / "runs" / run_id
+    try:
+        if (final / "summary.json").is_file():
+            _journal(out, "skip", run_id)
+            return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
+        _journal(out, "start", run_id)
+        from .master import simulate
+        from .scenario import parse_scenario
+
+        scenario = parse_scenario(task["raw"], source=task["source"], base_dir=Path(task["base_dir"]))
+        fmu_path = None
+        if task["backend"] == "fmu":
+            fmu_path = _worker_fmu(scenario.n_robots, scenario.model.name, Path(task["fmu_dir"]))
+        result = simulate(scenario, task["backend"], fmu_path=fmu_path)
+        if result.status != "complete" and str(result.message).startswith("interrupted"):
+            raise RegionformError(result.message)  # not a result: the next campaign runs it again
+        result.extra.update(run_id=run_id, overrides=task.get("overrides", {}))
+        staging = out / "runs" / f".tmp-{run_id}-{uuid.uuid4().hex[:8]}"
+        result.write_csv(staging / "result.csv")
+        result.write_summary(staging / "summary.json")
+        try:
+            os.rename(staging, final)
+        except OSError:  # another attempt got there first (a retry after a lost worker): keep that one
+            shutil.rmtree(staging, ignore_errors=True)
+            if not (final / "summary.json").is_file():
+                raise
+        _journal(out, "finish", run_id)
+        return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
+    except Exception as exc:  # one failed run must not stop the campaign: report it in its row
+        error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, RegionformError) else str(exc)
+        try:
+            _journal(out, "fail", run_id, error=error)
+        except OSError:
+            pass
+        return failed_row(error)
+
+
+# ----------------------------------------------------------------------------- the campaign (client side)
+
+def _check_options(options: dict, known) -> None:
+    for key in options:
+        raise ParameterError(key, f"unknown keyword argument{_did_you_mean(key, known)}")
+
+
+def _start_client(client, scheduler, workers):
+    """(client, things to close): the given client, one connected to ``scheduler``, or a LocalCluster."""
+    if client is not None:
+        return client, []
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise RegionformError(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
+        return client, [client]
+    n = workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    # Processes with one thread each: the runs are numpy-bound and threads share one GIL (NOTES).
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR)
+    client = Client(cluster)
+    return client, [client, cluster]
+
+
+def _dashboard(client) -> str | None:
+    try:
+        if "dashboard" in client.scheduler_info().get("services", {}):
+            return client.dashboard_link
+    except Exception:  # the address is a nicety: never fail a campaign over it
+        pass
+    return None
+
+
+def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str | None = None,
+        workers: int | None = None, fmu_dir=None, progress: bool = False, figures: bool = True, **options):
+    """Run a sweep (file or :class:`Sweep`) and return its summary as a pandas DataFrame.
+
+    ``client``: a dask ``distributed.Client`` to use; else ``scheduler`` (``tcp://host:port``)
+    to connect to; else a LocalCluster of ``workers`` processes (default: one per core), one
+    thread each. ``out``: the campaign folder (default ``results/<sweep name>``). ``fmu_dir``:
+    where workers build or find FMUs (default ``out/fmu``; a shared folder lets campaigns
+    reuse them). Runs already in ``out`` are not run again. Ctrl-C writes the summary of what
+    finished and raises KeyboardInterrupt.
+    """
+    _check_options(options, ("client", "out", "backend", "scheduler", "workers", "fmu_dir", "progress", "figures"))
+    if backend not in BACKENDS:
+        raise ParameterError("backend", f"expected one of {', '.join(BACKENDS)}, got {backend!r}"
+                                        f"{_did_you_mean(backend, BACKENDS)}")
+    if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
+        raise ParameterError("workers", f"expected a whole number >= 1, got {workers!r}")
+    if client is not None and scheduler is not None:
+        raise ParameterError("scheduler", "give a client or a scheduler address, not both")
+    import pandas  # noqa: F401  here, in this thread: imported first by dask's threads it can half-initialise
+
+    if not isinstance(sweep, Sweep):
+        sweep = load_sweep(sweep)
+    out = Path(out) if out is not None else Path("results") / sweep.name
+    fmu_dir = Path(fmu_dir) if fmu_dir is not None else out / "fmu"
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    for stale in (out / "runs").glob(".tmp-*"):  # left by workers that died; one campaign per folder at a time
+        shutil.rmtree(stale, ignore_errors=True)
+    run_ids = {spec.index: spec.run_id(backend) for spec in sweep.runs}
+    rows = finished_on_disk(out, run_ids.values())
+    todo = [spec for spec in sweep.runs if run_ids[spec.index] not in rows]
+    try:
+        if todo:
+            _run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, scheduler, workers, progress)
+    finally:  # also after Ctrl-C: what finished, read back from the run folders
+        rows.update(finished_on_disk(out, run_ids.values()))
+        frame = summary_frame(sweep, run_ids, rows)
+        write_summary(out, frame)
+        if figures and len(frame):
+            plot_campaign(frame, sweep.varied_keys, out / "figures")
+    return frame
+
+
+def _run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, scheduler, workers, progress):
+    import time
+
+    from distributed import wait
+
+    client, to_close = _start_client(client, scheduler, workers)
+    bar = None
+    try:
+        link = _dashboard(client)
+        if progress and link:
+            print(f"dask dashboard: {link}", file=sys.stderr)
+        token = uuid.uuid4().hex[:8]  # keys unique per campaign: a shared scheduler never mixes two up
+        futures = {}
+        for spec in todo:
+            rid = run_ids[spec.index]
+            task = {"run_id": rid, "raw": spec.raw, "source": sweep.base, "base_dir": sweep.base_dir,
+                    "out": str(out.resolve()), "backend": backend, "fmu_dir": str(Path(fmu_dir).resolve()),
+                    "overrides": spec.overrides}
+            futures[client.submit(execute_run, task, key=f"regionform-run-{rid}-{token}", pure=False)] = rid
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run", desc=sweep.name,
+                       file=sys.stderr)
+        pending, failed, last_write, shown = set(futures), 0, time.monotonic(), None
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            for future in done:
+                rid = futures[future]
+                try:
+                    rows[rid] = future.result()
+                except Exception as exc:  # e.g. KilledWorker: the run took down workers too often
+                    rows[rid] = failed_row(f"{type(exc).__name__}: {exc}")
+                failed += rows[rid]["status"] == "failed"
+                future.release()
+            if bar is not None:
+                state = {"running": _running(client, pending), "failed": failed}
+                if done or state != shown:
+                    bar.update(len(done))
+                    bar.set_postfix(state, refresh=True)
+                    shown = state
+            if done and time.monotonic() - last_write >= SUMMARY_REFRESH_SECONDS:
+                write_summary(out, summary_frame(sweep, run_ids, rows))
+                last_write = time.monotonic()
+    except KeyboardInterrupt:
+        try:
+            client.cancel(list(futures))  # a task already running still completes its folder: harmless
+        except Exception:
+            pass
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        for thing in to_close:
+            try:
+                thing.close()
+            except Exception:  # closing a cluster that lost its workers may complain: nothing to save
+                pass
+
+
+def _running(client, pending) -> int:
+    """Runs executing now: a worker holds more tasks than it has threads, the rest wait in its queue."""
+    try:
+        keys, threads = {f.key for f in pending}, client.nthreads()
+        return sum(min(len(keys.intersection(v)), threads.get(w, 1)) for w, v in client.processing().items())
+    except Exception:  # the count is a nicety: a scheduler hiccup must not stop the campaign
+        return 0
+
+
+# ----------------------------------------------------------------------------- command line
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
 
 
 def add_parser(sub) -> None:
-    """Register the ``campaign`` subcommand (filled in with the campaign feature)."""
+    """Register the ``campaign`` subcommand."""
+    c = sub.add_parser("campaign", help="run a parameter sweep on dask (local processes or a cluster)")
+    c.add_argument("sweep", help="sweep file (TOML: base, [fixed], [grid], [random], [[cases]])")
+    c.add_argument("--out", help="campaign folder (default results/<sweep name>); rerunning resumes")
+    c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="submit to this dask scheduler")
+    c.add_argument("--workers", type=_positive_int, metavar="K", help="local worker processes (default: one per core)")
+    c.add_argument("--backend", choices=BACKENDS, default="engine")
+    c.add_argument("--fmu-dir", help="where workers build or find FMUs (default OUT/fmu)")
+    c.add_argument("--no-figures", action="store_true")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_campaign)
+
+
+def cmd_campaign(args) -> int:
+    from .cli import EXIT_INCOMPLETE, EXIT_INPUT
+
+    if args.scheduler is not None and args.workers is not None:
+        print("regionform: --workers only applies without --scheduler", file=sys.stderr)
+        return EXIT_INPUT
+    sweep = load_sweep(args.sweep)
+    for w in sweep.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    out = Path(args.out) if args.out else Path("results") / sweep.name
+    try:
+        frame = run(sweep, out=out, backend=args.backend, scheduler=args.scheduler, workers=args.workers,
+                    fmu_dir=args.fmu_dir, progress=not args.quiet, figures=not args.no_figures)
+    except KeyboardInterrupt:
+        finished = _count_finished(out, sweep, args.backend)
+        print(f"regionform: campaign interrupted: {finished} of {len(sweep.runs)} runs finished, summary in "
+              f"{out / 'summary.csv'}; run the same command again to resume", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    counts = frame["status"].value_counts().to_dict()
+    if not args.quiet:
+        print(f"{sweep.name}: {len(frame)} runs: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+              + f"; wrote {out / 'summary.csv'}")
+    if counts.get("failed"):
+        first = frame.loc[frame["status"] == "failed", ["run_id", "error"]].iloc[0]
+        print(f"regionform: {counts['failed']} runs failed (first: {first['run_id']}: {first['error']})",
+              file=sys.stderr)
+        return EXIT_INCOMPLETE
+    return 0
+
+
+def _count_finished(out: Path, sweep: Sweep, backend: str) -> int:
+    return sum((out / "runs" / spec.run_id(backend) / "summary.json").is_file() for spec in sweep.runs)

@@ -11,17 +11,20 @@ it starts at rest at its entry position (by default where it left).
 
 from __future__ import annotations
 
+import difflib
 import math
 
 import numpy as np
 
 from .controller import Gains, control, lyapunov, reference_velocity, region_terms, spacing_terms
-from .errors import DivergenceError, RegionformError
+from .errors import DivergenceError, ParameterError, RegionformError
 from .neighbours import VerletPairs, nearest_spacing
 
 # Relative tolerance when counting internal steps in a communication step: fmpy passes
 # step sizes such as 0.010000000000000009, which must still mean 10 steps of 1e-3.
 SUBSTEP_TOLERANCE = 1e-9
+# measure(): robots with every objective f_l below -VIOLATION_SCREEN (m^2) are inside for sure.
+VIOLATION_SCREEN = 1e-6
 
 
 def substep_count(interval: float, step: float) -> int:
@@ -63,6 +66,33 @@ class Engine:
         self.active = np.array(scenario.initially_active, dtype=bool)
         self._external = None  # (time, position, velocity, acceleration) when a host steers x_o
         self._refresh_members()
+        self._kernel = self._select_kernel()
+
+    def _select_kernel(self):
+        """The compiled point-mass path (regionform.kernels) when it can run this swarm, else None.
+
+        ``REGIONFORM_KERNEL=numpy|numba`` forces a path; numba then fails loudly if it cannot run.
+        """
+        from . import kernels
+
+        wanted = kernels.requested_kernel()
+        if wanted not in kernels.KERNEL_CHOICES:
+            close = difflib.get_close_matches(wanted, kernels.KERNEL_CHOICES, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ParameterError(kernels.KERNEL_ENV, f"must be one of {', '.join(kernels.KERNEL_CHOICES)}, got {wanted!r}{hint}")
+        if wanted == "numpy":
+            return None
+        reason = kernels.unsupported_reason(self.model, self.region)
+        if reason is None:
+            return kernels.PointMassKernel(self.region, self.gains, self.max_speed)
+        if wanted == "numba":
+            raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
+        return None
+
+    @property
+    def kernel_name(self) -> str:
+        """Which path advances the swarm: "numba" or "numpy"."""
+        return "numpy" if self._kernel is None else "numba"
 
     # ------------------------------------------------------------------ inputs
     def _refresh_members(self) -> None:
@@ -170,6 +200,10 @@ class Engine:
             raise RegionformError(f"communication point t = {t!r} does not continue from t = {self.time!r}")
         n = substep_count(interval, self.step)
         h = interval / n
+        if self._kernel is not None:
+            self._advance_compiled(t, h, n)
+            self.time = t + interval
+            return
         q, v, th, theta = self._active_arrays()
         for k in range(n):
             tk = t + k * h
@@ -180,6 +214,45 @@ class Engine:
                 q, v, th = q_new, v_new, th_new
                 self._store(q, v, th)
         self.time = t + interval
+
+    def _reference_samples(self, times):
+        """x_o, x_o', x_o'' at an array of times (shape times.shape + (dim,)), as :meth:`reference`."""
+        if self._external is None:
+            xo, vo, ao = self.path.sample(times)
+        else:
+            tc, p, vel, a = self._external
+            dt = (np.asarray(times, dtype=float) - tc)[..., None]
+            xo, vo, ao = p + vel * dt + 0.5 * a * dt * dt, vel + a * dt, np.broadcast_to(a, dt.shape[:-1] + a.shape)
+        return tuple(np.ascontiguousarray(x, dtype=float) for x in (xo, vo, ao))
+
+    def _advance_compiled(self, t: float, h: float, n: int) -> None:
+        """The same n RK4 steps as :meth:`advance`'s loop, in kernel calls between list rebuilds."""
+        from .kernels import STATUS_NOT_FINITE, STATUS_TOO_FAST
+
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in self._active_arrays())
+        if not len(q):
+            return
+        tk = t + np.arange(n) * h  # t + k h, as the numpy loop's stage times
+        xo, vo, ao = self._reference_samples(np.stack([tk, tk + 0.5 * h, tk + h], axis=1))
+        members = np.arange(len(q))
+        done = 0
+        try:
+            while done < n:
+                self.pairs.update(q[:, : self.dim], members, margin=self._speed_bound(v) * h)
+                status, steps, robot, speed = self._kernel.advance(
+                    q, v, th, theta, xo[done:], vo[done:], ao[done:], self.pairs.i, self.pairs.j,
+                    self.pairs.reference_positions, 0.5 * self.pairs.skin, h,
+                )
+                done += steps
+                if status == STATUS_NOT_FINITE:
+                    raise DivergenceError(t + (done + 1) * h, self._global_index(robot) + 1, "state is not finite")
+                if status == STATUS_TOO_FAST:
+                    raise DivergenceError(
+                        t + (done + 1) * h, self._global_index(robot) + 1,
+                        f"speed {speed:.3g} m/s exceeds max_speed {self.max_speed:g} m/s",
+                    )
+        finally:
+            self._store(q, v, th)  # the last good step (the kernel never writes a failed one)
 
     def _speed_bound(self, v) -> float:
         speed2 = np.einsum("ij,ij->i", v[:, : self.dim], v[:, : self.dim])
@@ -208,14 +281,23 @@ class Engine:
             return {"V": 0.0, "max_violation": 0.0, "min_spacing": float("inf"), "n_inside": 0, "n_active": 0}
         pos = q[:, : self.dim]
         self.pairs.update(pos, np.arange(n_active))
-        d = self._rhs(self.time, q, v, th, theta, details=True)
+        if self._kernel is None:
+            d = self._rhs(self.time, q, v, th, theta, details=True)
+        else:
+            xo, vo, ao = self.reference(self.time)
+            f, s = self._kernel.terms(*(np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta)),
+                                      xo, vo, ao, self.pairs.i, self.pairs.j)
+            d = {"f": f, "s": s, "xo": xo}
         dx = pos[self.pairs.i] - pos[self.pairs.j]
         pair_g = self.gains.r**2 - np.einsum("pk,pk->p", dx, dx)
-        distance = self.region.distance(pos, d["xo"])
+        # The exact distance is costly (nearest points on the boundary): only robots not deep
+        # inside need it; the margin covers round-off between f and Region.contains.
+        near = np.max(d["f"], axis=1) > -VIOLATION_SCREEN
+        distance = self.region.distance(pos[near], d["xo"]) if near.any() else np.zeros(1)
         return {
             "V": lyapunov(self.model, q, d["s"], theta, th, d["f"], pair_g, self.gains),
             "max_violation": float(distance.max()),
-            "min_spacing": nearest_spacing(pos),
+            "min_spacing": nearest_spacing(pos, self.pairs),
             "n_inside": int(np.count_nonzero(np.all(d["f"] <= 0.0, axis=1))),
             "n_active": n_active,
         }

@@ -69,7 +69,7 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
 
     par("simulation.step", "s", "internal RK4 step; each communication step is split into ceil(h/step) equal steps")
     par("simulation.max_speed", "m/s", "divergence guard: a robot faster than this stops the run with fmi2Error")
-    dof, p = model.dof, len(model.param_names)
+    dof = model.dof
     for k in range(1, dof + 1):
         par(f"controller.Ks[{k}]", "N.s/m", f"K_s diagonal entry {k} (eq. 19)")
     par("controller.kp", "1/s", "k_p, gain of the region and spacing errors in u (eq. 19)")

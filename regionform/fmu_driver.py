@@ -11,6 +11,7 @@ from .errors import DivergenceError, FMUError, RegionformError
 from .fmi_variables import NO_PAIR_SPACING, parameters_from_scenario
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+_ABANDONED: list = []  # instances that returned fmi2Fatal: never freed (see FMUDriver._note_fatal)
 
 
 def robot_capacity(model_description) -> int:
@@ -73,8 +74,11 @@ class FMUDriver:
             instanceName="regionform",
         )
         self._instantiated = False
+        self._fatal = False
         try:
-            self._call("instantiate", lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=False))
+            # loggingOn: pythonfmu's binary forwards no message at all without it, and the
+            # messages are what names a bad parameter or a divergence.
+            self._call("instantiate", lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True))
             self._instantiated = True
             self._set_values(values)
             self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=scenario.start_time))
@@ -99,8 +103,16 @@ class FMUDriver:
         except RegionformError:
             raise
         except Exception as exc:  # fmpy's FMICallException, or "Failed to instantiate model"
+            self._note_fatal(exc)
             detail = self._last_error()
             raise FMUError(f"FMU {what} failed: {detail or exc}") from None
+
+    def _note_fatal(self, exc) -> None:
+        # FMI 2.0 allows no further call after fmi2Fatal; pythonfmu 0.7.0 returns it for any
+        # Python exception, and freeing such an instance crashes the process at the next
+        # garbage collection. Such an instance is left allocated.
+        if getattr(exc, "status", None) == 4:
+            self._fatal = True
 
     def _set_values(self, values: dict) -> None:
         groups: dict[str, tuple[list, list]] = {"Real": ([], []), "Integer": ([], []), "Boolean": ([], [])}
@@ -126,6 +138,7 @@ class FMUDriver:
         try:
             self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
         except Exception as exc:
+            self._note_fatal(exc)
             detail = self._last_error()
             if "diverged" in detail:
                 raise DivergenceError(t, None, detail, message=detail) from None
@@ -150,7 +163,10 @@ class FMUDriver:
 
     def close(self) -> None:
         fmu = getattr(self, "fmu", None)
-        if fmu is not None and self._instantiated:
+        if fmu is not None and self._instantiated and self._fatal:
+            _ABANDONED.append((fmu, self._callbacks))  # the instance may still hold the logger
+            self._instantiated = False
+        elif fmu is not None and self._instantiated:
             try:
                 fmu.terminate()
             except Exception:  # terminating a failed instance may fail again; freeing is what matters

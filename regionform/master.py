@@ -157,8 +157,10 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
 
 
 def _progress_bar(scenario, wanted: bool):
-    if not wanted:
-        return None
+    import sys
+
+    if not wanted or not sys.stderr.isatty():
+        return None  # no bar in logs and pipes: carriage returns would litter them
     from tqdm import tqdm
 
     # delay: runs shorter than a few seconds show no bar at all.

@@ -28,6 +28,15 @@ class VerletPairs:
         self._members: np.ndarray | None = None  # robot indices the list was built for
         self.builds = 0
 
+    @property
+    def reference_positions(self) -> np.ndarray | None:
+        """Positions of the members at the last build (read-only view; None before a build)."""
+        if self._reference is None:
+            return None
+        view = self._reference.view()
+        view.setflags(write=False)
+        return view
+
     def invalidate(self) -> None:
         """Force a rebuild at the next :meth:`update` (robots joined, left or jumped)."""
         self._reference = None
@@ -81,9 +90,19 @@ class VerletPairs:
         self.builds = state["builds"]
 
 
-def nearest_spacing(positions: np.ndarray) -> float:
-    """Smallest distance between any two of ``positions`` (inf for fewer than two)."""
+def nearest_spacing(positions: np.ndarray, pairs: VerletPairs | None = None) -> float:
+    """Smallest distance between any two of ``positions`` (inf for fewer than two).
+
+    With ``pairs`` (a list up to date for these positions, indices into them) the minimum
+    over its pairs is exact whenever it is below the cutoff, since every closer pair is in
+    the list; only otherwise is a tree built.
+    """
     if len(positions) < 2:
         return float("inf")
+    if pairs is not None and len(pairs.i):
+        dx = positions[pairs.i] - positions[pairs.j]
+        nearest = float(np.sqrt(np.min(np.einsum("pk,pk->p", dx, dx))))
+        if nearest < pairs.cutoff:
+            return nearest
     dist, _ = cKDTree(positions).query(positions, k=2)
     return float(dist[:, 1].min())

@@ -63,9 +63,10 @@ def plot_metrics(result, path, summary: dict | None = None) -> Path:
     V = result.metrics["V"]
     axes[0].semilogy(t, np.maximum(V, 1e-300), color="C0")
     axes[0].set_ylabel("V (eq. 22)")
-    axes[1].plot(t, result.metrics["max_violation"], color="C1")
+    floor = 1e-4  # inside the region the violation is exactly 0: show it at the floor of the log axis
+    axes[1].semilogy(t, np.maximum(result.metrics["max_violation"], floor), color="C1")
     axes[1].axhline(sc.region_tolerance, ls=":", color="k", lw=1, label=f"tolerance {sc.region_tolerance:g} m")
-    axes[1].set_yscale("symlog", linthresh=max(sc.region_tolerance, 1e-3))
+    axes[1].set_ylim(bottom=floor * 0.8)
     axes[1].set_ylabel("max distance\noutside region [m]")
     axes[1].legend(fontsize=8)
     spacing = np.where(np.isfinite(result.metrics["min_spacing"]), result.metrics["min_spacing"], np.nan)
@@ -76,10 +77,15 @@ def plot_metrics(result, path, summary: dict | None = None) -> Path:
     axes[2].set_xlabel("time [s]")
     axes[2].legend(fontsize=8)
     tc = summary.get("convergence_time")
+    first = summary.get("first_convergence_time")
     for ax in axes:
         ax.grid(alpha=0.3)
         if tc is not None:
-            ax.axvline(tc, color="C3", lw=1, alpha=0.7)
+            ax.axvline(tc, color="C3", lw=1, alpha=0.7, label="converged for good" if ax is axes[0] else None)
+        if first is not None and first != tc:
+            ax.axvline(first, color="C3", lw=1, ls="--", alpha=0.5, label="first within tolerance" if ax is axes[0] else None)
+    if tc is not None or first is not None:
+        axes[0].legend(fontsize=8)
     title = f"{sc.name}: converged at {tc:.2f} s" if tc is not None else f"{sc.name}: not converged"
     axes[0].set_title(title + ("" if result.status == "complete" else f" ({result.status})"))
     return _save(fig, path)

@@ -49,11 +49,7 @@ exceeds 50 m/s: such runs diverge (see NOTES.md).
 from __future__ import annotations
 
 import copy
-import csv
-import difflib
-import io
 import math
-import numbers
 import os
 import re
 import tomllib
@@ -62,20 +58,19 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .dynamics import MODELS, make_model
-from .errors import ParameterError, ScenarioError
+from .errors import ScenarioError
 from .paths import PATHS, make_path
 from .regions import SHAPES, make_region
+from .scenario_checks import _REQUIRED, _Checker, _describe, _did_you_mean, _is_list
+from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
 
 __all__ = ["Event", "Scenario", "load_scenario", "parse_scenario", "scenario_path", "list_scenarios",
            "apply_overrides"]
 
 REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 MAX_ROBOTS = 10_000_000  # no policy (the master checks FMU capacity): beyond it the arrays exhaust memory
-MAX_COORDINATE = 1e9      # m; beyond any arena, and the neighbour search's squared distances overflow
-MIN_SEPARATION = 1e-3    # closer starts are "on top of each other": the repulsion vanishes there
 DEMAND_WARNING = 50.0    # m/s; NOTES: starts this far from the region blow up
 
 _SECTIONS = {
@@ -88,11 +83,8 @@ _SECTIONS = {
     "region": None, "path": None,  # their keys belong to the shape / the path kind
 }
 _TOP_KEYS = ("name", "description", *_SECTIONS)
-_INITIAL_KEYS = {"grid": ("kind", "spacing", "center"), "random": ("kind", "center", "radius", "min_distance"),
-                 "file": ("kind", "path"), "list": ("kind", "positions")}
 _ALL_INITIAL_KEYS = tuple(sorted({k for keys in _INITIAL_KEYS.values() for k in keys}))
 _GAINS = {"kp": 10.0, "kij": 25.0, "alpha": 1.0, "gamma": 1.0}
-_REQUIRED = object()
 
 
 @dataclass(frozen=True)
@@ -215,11 +207,6 @@ def load_scenario(source: str | os.PathLike, overrides: Mapping[str, Any] | None
     return parse_scenario(document, source=str(path), base_dir=path.parent)
 
 
-def _did_you_mean(word, known) -> str:
-    close = difflib.get_close_matches(str(word), sorted(known), n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
-
-
 def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
     """A copy of ``document`` with dotted keys set (``{"controller.kp": 20.0}``).
 
@@ -257,261 +244,6 @@ def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
         if event:
             result["events"][k - 1] = container["@"]
     return result
-
-
-# ----------------------------------------------------------------------------- value checks
-
-def _describe(value) -> str:
-    if isinstance(value, (bool, np.bool_)):
-        return "true" if value else "false"
-    if isinstance(value, Mapping):
-        return "a table"
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return f"a list of {len(value)}"
-    return repr(value) if isinstance(value, (str, float)) else (
-        str(value) if isinstance(value, numbers.Real) else f"a {type(value).__name__}")
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _is_list(value) -> bool:
-    return isinstance(value, (list, tuple)) or (isinstance(value, np.ndarray) and value.ndim >= 1)
-
-
-class _Checker:
-    """Value checks raising ScenarioError ``source: key: message``."""
-
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, message: str):
-        raise ScenarioError(message, source=self.source, key=key)
-
-    def table(self, value, key: str, known, required: bool = False) -> dict:
-        if value is None and not required:
-            return {}
-        if value is None:
-            self.fail(key, "missing section" if "[" not in key else "missing table")
-        if not isinstance(value, Mapping):
-            self.fail(key, f"expected a table, got {_describe(value)}")
-        unknown = [name for name in value if known is not None and name not in known]
-        if unknown:
-            self.fail(f"{key}.{unknown[0]}", f"unknown key{_did_you_mean(unknown[0], known)}")
-        return dict(value)
-
-    def finite(self, value, key: str, kind: str = "number") -> float:
-        if not _is_number(value):
-            self.fail(key, f"expected a {kind}, got {_describe(value)}")
-        try:
-            number = float(value)
-        except OverflowError:  # an int beyond float range
-            number = math.inf
-        if not math.isfinite(number):
-            self.fail(key, f"expected a finite {kind}, got {value}")
-        return number
-
-    def number(self, table, name, prefix, default=_REQUIRED, *, positive=False, nonnegative=False) -> float:
-        key, value = f"{prefix}.{name}", table.get(name, default)
-        if value is _REQUIRED:
-            self.fail(key, "missing required key")
-        kind = "positive number" if positive else "non-negative number" if nonnegative else "number"
-        number = self.finite(value, key, kind)
-        if (positive and number <= 0) or (nonnegative and number < 0):
-            self.fail(key, f"expected a {kind}, got {_describe(value)}")
-        return number
-
-    def integer(self, value, key: str, low: int, high: int | None = None) -> int:
-        whole = isinstance(value, numbers.Integral) or (isinstance(value, float) and value.is_integer())
-        if not _is_number(value) or not whole:
-            self.fail(key, f"expected a whole number, got {_describe(value)}")
-        if int(value) < low or (high is not None and int(value) > high):
-            self.fail(key, f"expected a whole number in {low}..{high}, got {int(value)}" if high is not None
-                      else f"expected a whole number >= {low}, got {int(value)}")
-        return int(value)
-
-    def per_item(self, value, key: str, length: int, what: str, *, strict=True) -> np.ndarray:
-        """A number or a list of ``length`` numbers (one per ``what``), > 0 (or >= 0), as (length,)."""
-        kind = "positive number" if strict else "non-negative number"
-        if _is_list(value) and len(value) != length:
-            self.fail(key, f"expected a {kind} or a list of {length} (one per {what}), got {_describe(value)}")
-        items, keys = ((list(value), [f"{key}[{i + 1}]" for i in range(length)]) if _is_list(value)
-                       else ([value], [key]))
-        out = np.array([self.finite(v, k, kind) for v, k in zip(items, keys)])
-        bad = np.flatnonzero(out <= 0 if strict else out < 0)
-        if bad.size:
-            self.fail(keys[bad[0]], f"expected a {kind}, got {_describe(items[bad[0]])}")
-        return np.broadcast_to(out, (length,)).copy()
-
-    def points(self, value, key: str, n: int | None, dim: int) -> np.ndarray:
-        """``n`` positions ``[[x, y], ...]`` as an (n, dim) array."""
-        if not _is_list(value) or (n is not None and len(value) != n):
-            self.fail(key, f"expected a list of {n} positions [[x, y], ...], got {_describe(value)}")
-        for i, p in enumerate(value):
-            if not _is_list(p) or len(p) != dim:
-                self.fail(f"{key}[{i + 1}]", f"expected a position of {dim} numbers, got {_describe(p)}")
-        return np.array([[self.finite(c, f"{key}[{i + 1}]") for c in p] for i, p in enumerate(value)],
-                        dtype=float).reshape(-1, dim)
-
-    def robots(self, value, key: str, count: int) -> tuple[int, ...]:
-        """Distinct 1-based robot numbers, returned 0-based."""
-        if not _is_list(value):
-            self.fail(key, f"expected a list of robot numbers (1..{count}), got {_describe(value)}")
-        chosen = [self.integer(v, f"{key}[{i + 1}]", 1, count) for i, v in enumerate(value)]
-        twice = [v for i, v in enumerate(chosen) if v in chosen[:i]]
-        if twice:
-            self.fail(key, f"robot {twice[0]} is listed twice")
-        return tuple(v - 1 for v in chosen)
-
-    def choice(self, value, key: str, options) -> str:
-        if not isinstance(value, str) or value not in options:
-            hint = _did_you_mean(value, options) if isinstance(value, str) else ""
-            self.fail(key, f"unknown {key.rsplit('.', 1)[-1]} {_describe(value)}{hint} "
-                           f"(known: {', '.join(options)})")
-        return value
-
-    def plain(self, value, key: str):
-        """A JSON-ready copy of a free-form value (region, path, vessel keys); no NaN, inf or dates."""
-        if isinstance(value, (bool, np.bool_)):
-            return bool(value)
-        if isinstance(value, (str, numbers.Integral)):
-            return value if isinstance(value, str) else int(value)
-        if _is_number(value):
-            return self.finite(value, key)
-        if _is_list(value):
-            return [self.plain(v, f"{key}[{i + 1}]") for i, v in enumerate(value)]
-        if isinstance(value, Mapping):
-            return {str(k): self.plain(v, f"{key}.{k}") for k, v in value.items()}
-        self.fail(key, f"expected a number, string, list or table, got {_describe(value)}")
-
-    def build(self, call, prefix: str, *args, **params):
-        """Call a region/path/model factory, keying its ParameterError under ``prefix``."""
-        try:
-            return call(*args, **params)
-        except ParameterError as exc:
-            self.fail(f"{prefix}.{exc.key}" if exc.key else prefix, exc.message)
-        except ArithmeticError as exc:  # e.g. r2 = 1e300 squared: out of range, not a bug of the caller
-            self.fail(prefix, f"parameters out of range ({exc})")
-
-    def position(self, path, t: float, dim: int) -> np.ndarray:
-        """x_o(t), refusing paths whose parameters make it non-finite there."""
-        try:
-            with np.errstate(all="ignore"):
-                x_o = np.ravel(np.asarray(path(t)[0], dtype=float))[:dim]
-        except (ArithmeticError, ValueError) as exc:
-            self.fail("path", f"cannot be evaluated at t = {t:g} ({exc})")
-        if not np.all(np.isfinite(x_o)):
-            self.fail("path", f"its position at t = {t:g} is not finite: {x_o.tolist()}")
-        return x_o
-
-
-# ----------------------------------------------------------------------------- initial positions
-
-def _grid(n: int, spacing: float, center: np.ndarray) -> np.ndarray:
-    cols = math.isqrt(n - 1) + 1  # ceil(sqrt(n))
-    rows, k = -(-n // cols), np.arange(n)
-    return center + spacing * np.stack([k % cols - (cols - 1) / 2, k // cols - (rows - 1) / 2], axis=1)
-
-
-def _random_disc(chk, key, n, center, radius, min_distance, rng) -> np.ndarray:
-    # Hexagonal packing of discs of diameter d inside radius R + d/2 bounds what can ever fit.
-    if n * (min_distance / 2) ** 2 > 0.9069 * (radius + min_distance / 2) ** 2:
-        chk.fail(key, f"{n} robots at least {min_distance:g} m apart cannot fit in a disc of radius {radius:g} m")
-    placed = np.empty((0, 2))
-    for _ in range(200):  # rounds of candidate batches, not a loop over robots
-        need = n - len(placed)
-        if need == 0:
-            break
-        rho, phi = radius * np.sqrt(rng.random(2 * need + 64)), 2 * np.pi * rng.random(2 * need + 64)
-        cand = center + np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
-        if min_distance > 0:
-            if len(placed):
-                cand = cand[~np.isfinite(cKDTree(placed).query(cand, distance_upper_bound=min_distance)[0])]
-            pairs = cKDTree(cand).query_pairs(min_distance, output_type="ndarray")
-            cand = np.delete(cand, np.unique(pairs.max(axis=1)), axis=0)  # the later of every close pair
-        placed = np.vstack([placed, cand[:need]])
-    if len(placed) < n:
-        chk.fail(key, f"could place only {len(placed)} of {n} robots {min_distance:g} m apart in a disc of radius "
-                      f"{radius:g} m; enlarge radius or reduce min_distance")
-    return placed
-
-
-def _read_positions_csv(chk, key: str, file: Path, n: int, dim: int) -> np.ndarray:
-    try:
-        text = file.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = ("does not exist" if isinstance(exc, FileNotFoundError) else "is a directory"
-                  if isinstance(exc, IsADirectoryError) else f"cannot be read ({exc})")
-        chk.fail(key, f"initial-position file {file} {reason}")
-    where = f"{key} ({file})"
-    rows = [row for row in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in row)]
-    header = [cell.strip().lower() for cell in rows[0]] if rows else []
-    if header != ["x", "y"][:dim]:
-        chk.fail(where, f"expected the header columns x,y, got {','.join(header) or 'an empty file'}")
-    if len(rows) - 1 != n:
-        chk.fail(where, f"has {len(rows) - 1} position rows, expected {n} (one per robot, robots.count)")
-    widths = np.fromiter(map(len, rows[1:]), int, n)
-    if np.any(widths != dim):
-        bad = int(np.flatnonzero(widths != dim)[0])
-        chk.fail(where, f"row {bad + 2} has {widths[bad]} columns, expected {dim}")
-    cells = np.char.strip(np.array(rows[1:], dtype=str).reshape(n, dim))
-    try:
-        return cells.astype(float)
-    except ValueError:
-        bad = int(np.flatnonzero(~np.vectorize(_parses_as_float)(cells).all(axis=1))[0])
-        chk.fail(where, f"row {bad + 2} holds something that is not a number: {','.join(cells[bad])}")
-
-
-def _parses_as_float(cell: str) -> bool:
-    try:
-        float(cell)
-        return True
-    except ValueError:
-        return False
-
-
-def _initial_positions(chk, spec, n, dim, default_center, seed, base_dir):
-    """(N, dim) start positions, and the spec with its defaults filled in."""
-    key = "robots.initial"
-    if not isinstance(spec, Mapping):
-        chk.fail(key, "missing required key" if spec is None else
-                 f"expected a table such as {{ kind = \"grid\" }}, got {_describe(spec)}")
-    kind = chk.choice(spec.get("kind"), f"{key}.kind", tuple(_INITIAL_KEYS))
-    spec, raw = chk.table(spec, key, _INITIAL_KEYS[kind]), {"kind": kind}
-    if kind in ("grid", "random"):
-        center = (chk.points([spec["center"]], f"{key}.center", 1, dim)[0] if "center" in spec
-                  else np.asarray(default_center, float))
-        raw["center"] = center.tolist()
-    if kind == "grid":
-        raw["spacing"] = spacing = chk.number(spec, "spacing", key, 0.35, positive=True)
-        xy = _grid(n, spacing, center)
-    elif kind == "random":
-        raw["radius"] = radius = chk.number(spec, "radius", key, positive=True)
-        if radius > MAX_COORDINATE:
-            chk.fail(f"{key}.radius", f"must not exceed {MAX_COORDINATE:g} m, got {radius:g}")
-        raw["min_distance"] = gap = chk.number(spec, "min_distance", key, 0.1, nonnegative=True)
-        xy = _random_disc(chk, key, n, center, radius, gap, np.random.default_rng(seed))
-    elif kind == "file":
-        if not isinstance(spec.get("path"), str) or not spec["path"]:
-            chk.fail(f"{key}.path", f"expected a file name, got {_describe(spec.get('path'))}")
-        raw["path"] = spec["path"]
-        xy = _read_positions_csv(chk, f"{key}.path", Path(base_dir or ".") / spec["path"], n, dim)
-    else:
-        xy = chk.points(spec.get("positions"), f"{key}.positions", n, dim)
-        raw["positions"] = xy.tolist()
-    with np.errstate(invalid="ignore"):
-        wild = ~(np.abs(xy) <= MAX_COORDINATE).all(axis=1)
-    if wild.any():
-        bad = int(np.flatnonzero(wild)[0])
-        chk.fail(key, f"robot {bad + 1} starts at {xy[bad].tolist()}: not a finite position within "
-                      f"{MAX_COORDINATE:g} m of the origin")
-    pairs = cKDTree(xy).query_pairs(MIN_SEPARATION, output_type="ndarray")
-    if len(pairs):
-        i, j = np.sort(pairs, axis=1)[np.lexsort((pairs.max(axis=1), pairs.min(axis=1)))[0]]
-        chk.fail(key, f"robots {i + 1} and {j + 1} are on top of each other ({math.dist(xy[i], xy[j]):.2g} m "
-                      f"apart, at least {MIN_SEPARATION:g} m needed)")
-    return xy, raw
 
 
 def _demand_warnings(region, kl, alpha, x, x_o, robots, when: str) -> list[str]:
@@ -624,7 +356,8 @@ def _events(chk, doc, n, start, stop, dim, active, region, kl, alpha, path, warn
         t = chk.number(ev, "time", key)
         if not start <= t <= stop:
             chk.fail(f"{key}.time", f"must lie within the run, {start:g} <= time <= {stop:g}, got {t:g}")
-        leave, join = chk.robots(ev.get("leave", []), f"{key}.leave", n), chk.robots(ev.get("join", []), f"{key}.join", n)
+        leave = chk.robots(ev.get("leave", []), f"{key}.leave", n)
+        join = chk.robots(ev.get("join", []), f"{key}.join", n)
         if not leave and not join:
             chk.fail(f"{key}.leave", "an event needs at least one robot in leave or join")
         if set(leave) & set(join):

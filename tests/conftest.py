@@ -4,3 +4,170 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
+
+
+# ---------------------------------------------------------------------------------------
+# FMU fixtures (system tests of the FMU, the master and the CLI).
+#
+# Each FMU is built ONCE per test session into a temporary folder, with the build's
+# default wrapper (the native one unless REGIONFORM_FMU_NATIVE=0).
+
+import ctypes  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+FMI_STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
+_ABANDONED = []
+
+
+@pytest.fixture(scope="session")
+def fmu_folder(tmp_path_factory):
+    return tmp_path_factory.mktemp("fmus")
+
+
+@pytest.fixture(scope="session")
+def fmu100(fmu_folder):
+    from regionform.fmu_build import build_fmu
+
+    return build_fmu(100, fmu_folder)
+
+
+@pytest.fixture(scope="session")
+def fmu9(fmu_folder):
+    from regionform.fmu_build import build_fmu
+
+    return build_fmu(9, fmu_folder)
+
+
+def fmu_is_native(fmu_path) -> bool:
+    """True when the FMU carries our own C wrapper instead of pythonfmu's binary."""
+    import zipfile
+
+    with zipfile.ZipFile(fmu_path) as z:
+        return "resources/python_env.json" in z.namelist()
+
+
+class SlaveHandle:
+    """One FMU2Slave instance with a logger that keeps every message, for direct FMI tests."""
+
+    def __init__(self, fmu_path, unzip_dir, instance_name="test"):
+        from fmpy import read_model_description
+        from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+        from fmpy.logging import addLoggerProxy
+
+        md = read_model_description(str(fmu_path))
+        self.model_description = md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.types = {v.name: v.type for v in md.modelVariables}
+        self.n_robots = sum(1 for v in md.modelVariables if v.causality == "output" and v.name.endswith("].x"))
+        self.messages = []
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        self._callbacks.freeMemory = defaultCallbacks.freeMemory
+        addLoggerProxy(ctypes.byref(self._callbacks))
+        self.fmu = FMU2Slave(
+            guid=md.guid, unzipDirectory=str(unzip_dir),
+            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name,
+        )
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        names = [f"robot[{i}].{a}" for i in range(1, self.n_robots + 1) for a in ("x", "y", "vx", "vy")]
+        self._output_vr = [self.vr[n] for n in names + ["V", "max_violation", "min_spacing"]]
+        self._closed = False
+
+    def _log(self, component, instance, status, category, message):
+        self.messages.append((FMI_STATUS[status], message.decode("utf-8", "replace")))
+
+    def set(self, values: dict) -> None:
+        """Set variables by name, grouped by type (one FMI call per type)."""
+        groups = {"Real": ([], []), "Integer": ([], []), "Boolean": ([], [])}
+        for name, value in values.items():
+            vrs, vals = groups[self.types[name]]
+            vrs.append(self.vr[name])
+            vals.append(value)
+        if groups["Real"][0]:
+            self.fmu.setReal(groups["Real"][0], [float(v) for v in groups["Real"][1]])
+        if groups["Integer"][0]:
+            self.fmu.setInteger(groups["Integer"][0], [int(v) for v in groups["Integer"][1]])
+        if groups["Boolean"][0]:
+            self.fmu.setBoolean(groups["Boolean"][0], [bool(v) for v in groups["Boolean"][1]])
+
+    def initialize(self, values=None, start_time=0.0) -> None:
+        if values:
+            self.set(values)
+        self.fmu.setupExperiment(startTime=start_time)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def outputs(self) -> np.ndarray:
+        """Every robot's x, y, vx, vy, then V, max_violation, min_spacing."""
+        return np.array(self.fmu.getReal(self._output_vr))
+
+    def real(self, name) -> float:
+        return self.fmu.getReal([self.vr[name]])[0]
+
+    def errors(self) -> str:
+        return "\n".join(m for s, m in self.messages if s in ("ERROR", "FATAL", "DISCARD"))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if any(status == "FATAL" for status, _ in self.messages):
+            # FMI 2.0 allows no call after fmi2Fatal, and pythonfmu 0.7.0 (fatal on any Python
+            # exception) crashes the process at the next garbage collection if such an
+            # instance is freed: keep it, and the logger it points to, alive.
+            _ABANDONED.append(self)
+            return
+        try:
+            self.fmu.terminate()
+        except Exception:  # a failed instance may refuse terminate; freeing is what matters
+            pass
+        self.fmu.freeInstance()
+
+
+@pytest.fixture
+def open_slave():
+    """``open_slave(fmu_path)`` -> a fresh, instantiated :class:`SlaveHandle`; freed after the test."""
+    from fmpy import extract
+
+    handles, folders = [], {}
+
+    def factory(fmu_path, instance_name="test"):
+        key = str(fmu_path)
+        if key not in folders:
+            folders[key] = extract(key)
+        handle = SlaveHandle(fmu_path, folders[key], instance_name)
+        handles.append(handle)
+        return handle
+
+    yield factory
+    for h in reversed(handles):
+        h.close()
+    import shutil
+
+    for folder in folders.values():
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def engine_outputs(engine) -> np.ndarray:
+    """The same vector as :meth:`SlaveHandle.outputs`, from an in-process engine."""
+    m = engine.measure()
+    per_robot = np.concatenate([engine.q[:, :2], engine.v[:, :2]], axis=1).ravel()
+    return np.concatenate([per_robot, [m["V"], m["max_violation"], m["min_spacing"]]])
+
+
+def ring_scenario(n_robots=100, **overrides):
+    """The paper's ring for ``n_robots`` robots: what the FMU's start values describe."""
+    from regionform.scenario import load_scenario
+
+    return load_scenario("ring", overrides={"robots.count": n_robots, **overrides})
+
+
+@pytest.fixture(scope="session")
+def ring_engine_1s():
+    """The paper's ring, 100 robots, 1 s on the in-process engine (shared by several tests)."""
+    from regionform.master import simulate
+
+    return simulate(ring_scenario(100, **{"simulation.stop_time": 1.0}), "engine")

@@ -480,6 +480,12 @@ def test_known_areas():
     assert len(make_region("ring", r1=0.8, r2=1.7).outline([0, 0])) == 2
 
 
+def test_crescent_box_drops_extremes_the_hole_removes():
+    lo, hi = make_region("crescent", r1=1.0, r2=1.0, offset=[1.0, 0.0]).bounding_box([1.0, 2.0])
+    np.testing.assert_allclose(lo, [0.0, 1.0])
+    np.testing.assert_allclose(hi, [1.5, 3.0])  # (2, 2) is removed; the horn tips (1.5, 2 +- 0.87) bound x
+
+
 # ----------------------------------------------------------------------------- API and parameters
 
 def test_api_shapes_and_immutability():

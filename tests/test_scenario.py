@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from regionform.errors import ScenarioError
@@ -211,6 +211,22 @@ def test_overrides_apply_before_validation():
         load_scenario("ring", {"controller.kp": -1.0})
 
 
+def test_overrides_accept_numpy_values():
+    s = load_scenario("ring", {"robots.count": np.int64(9), "controller.kp": np.float64(3.5),
+                               "robots.mass": np.linspace(1.0, 2.0, 9), "region.r2": np.float64(2.5)})
+    assert (s.n_robots, s.kp) == (9, 3.5) and type(s.raw["robots"]["count"]) is int
+    np.testing.assert_allclose(s.theta[:, 0], np.linspace(1.0, 2.0, 9))
+    json.dumps(s.raw)
+
+
+def test_apply_overrides_creates_missing_sections():
+    doc = tomllib.loads((REPO / "scenarios" / "crescent.toml").read_text())
+    assert "metrics" not in doc
+    out = apply_overrides(doc, {"metrics.region_tolerance": 0.05})
+    assert out["metrics"] == {"region_tolerance": 0.05} and "metrics" not in doc
+    assert parse_scenario(out).region_tolerance == 0.05
+
+
 def test_apply_overrides_is_pure():
     doc = ring_document()
     before = copy.deepcopy(doc)
@@ -353,6 +369,7 @@ def test_messages_explain():
              ({"simulation.stpo_time": 1.0}, "did you mean 'stop_time'"),
              ({"controler": {}}, "did you mean 'controller'"),
              ({"robots.count": True}, "got true"),
+             ({"region.shape": DELETE}, "region.shape: missing required key"),
              ({"robots.initial": {"kind": "list", "positions": [[0, 0]] * 100}}, "robots 1 and 2 are on top")]
     for changes, text in cases:
         doc = ring_document()
@@ -399,6 +416,7 @@ def test_grid_is_centred_row_by_row(n, spacing, cx, cy):
 @settings(max_examples=30, deadline=None)
 @given(n=st.integers(1, 120), radius=st.floats(1.0, 5.0), seed=st.integers(0, 2 ** 40), md=st.floats(0.0, 0.2))
 def test_random_start_is_seeded_and_spaced(n, radius, seed, md):
+    assume(n * (md / 2) ** 2 <= 0.3 * (radius + md / 2) ** 2)  # well below jamming (~0.55)
     doc = set_key(ring_document(), "robots.count", n)
     doc = set_key(doc, "robots.seed", seed)
     doc = set_key(doc, "robots.initial", {"kind": "random", "radius": radius, "min_distance": md, "center": [3, 4]})
@@ -475,8 +493,19 @@ def test_vessel_model():
     assert s.initial_positions.shape == (100, 3) and s.Ks.shape == (3,)
     np.testing.assert_allclose(s.initial_positions[:, 2], math.pi / 2)
     assert s.theta.shape == (100, len(s.model.param_names)) and (s.theta[:, 0] == 2.0).all()
+    assert_scenario_equal(parse_scenario(s.raw), s)
+    assert s.raw["robots"]["vessel"]["m11"] == 2.0 and len(s.raw["robots"]["vessel"]) == len(s.model.param_names)
     with pytest.raises(ScenarioError, match=r"robots\.vessel\.m12"):
         parse_scenario(set_key(doc, "robots.vessel", {"m12": 2.0}))
+
+
+def test_step_checks_tolerate_rounding_and_warn_on_coarse_steps():
+    doc = set_key(ring_document(), "simulation.step", 0.01)
+    doc = set_key(doc, "simulation.output_interval", 0.009999999999999)  # fmpy-style rounding
+    s = parse_scenario(doc)
+    assert s.output_interval < s.step and any("diverged at 1e-2" in w for w in s.warnings)
+    doc = set_key(ring_document(), "simulation.output_interval", 0.0125)
+    assert any("whole number of steps" in w for w in parse_scenario(doc).warnings)
 
 
 def test_events_are_sorted_and_zero_based():

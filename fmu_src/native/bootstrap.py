@@ -50,7 +50,7 @@ def prepare_sys_path(resources, override_paths, own_interpreter):
     report = []
     prepended = []
     for entry in _split_path_list(override_paths):
-        if entry not in sys.path:
+        if entry not in sys.path and entry not in prepended:
             prepended.append(entry)
     sys.path[0:0] = prepended
     if prepended:

@@ -43,7 +43,8 @@ except ImportError:  # loaded by file path (tests, build scripts) rather than as
     from regionform.errors import FMUError, ParameterError
 
 HERE = Path(__file__).resolve().parent
-WRAPPER_SOURCE = HERE / "fmi2_wrapper.c"
+WRAPPER_SOURCES = (HERE / "fmi2_wrapper.c", HERE / "fmi2_calls.c", HERE / "python_runtime.c")
+WRAPPER_HEADERS = (HERE / "component.h", HERE / "python_runtime.h")
 BOOTSTRAP_SOURCE = HERE / "bootstrap.py"
 ENVIRONMENT_ENTRY = "resources/python_env.json"
 ENVIRONMENT_VARIABLES = {
@@ -66,11 +67,13 @@ def _reject_unknown(function: str, unknown: dict, known: Sequence[str]) -> None:
 
 
 def _find_compiler(cc: str | None) -> str:
-    for candidate in (cc, os.environ.get("CC"), "cc", "gcc", "clang"):
+    if cc is not None:  # an explicit choice is not silently replaced by another compiler
+        if not shutil.which(cc):
+            raise FMUError(f"C compiler {cc!r} not found (not an executable, not on PATH)")
+        return shutil.which(cc)
+    for candidate in (os.environ.get("CC"), "cc", "gcc", "clang"):
         if candidate and shutil.which(candidate):
             return shutil.which(candidate)
-    if cc:
-        raise FMUError(f"C compiler {cc!r} not found on PATH")
     raise FMUError(
         "no C compiler found (tried $CC, cc, gcc, clang): the native FMI wrapper must be "
         "compiled on this machine; install gcc (Debian: apt-get install gcc)"
@@ -108,12 +111,12 @@ def _bootstrap_header(source: bytes) -> str:
     return f"static const char BOOTSTRAP_SOURCE[] = {{\n    {body},\n    0}};\n"
 
 
-def _compile_command(compiler: str, source: Path, output: Path, header_dir: Path) -> list[str]:
+def _compile_command(compiler: str, output: Path, header_dir: Path) -> list[str]:
     return [
         compiler, "-shared", "-fPIC", "-O2", "-std=gnu11", "-Wall", "-Wextra",
         "-fvisibility=hidden",
-        f"-I{_python_include_dir()}", f"-I{_fmi2_include_dir()}", f"-I{header_dir}",
-        str(source), "-o", str(output),
+        f"-I{_python_include_dir()}", f"-I{_fmi2_include_dir()}", f"-I{header_dir}", f"-I{HERE}",
+        *map(str, WRAPPER_SOURCES), "-o", str(output),
         # Any Python symbol left undefined would be a link error, not a load-time failure
         # in the user's host.
         "-Wl,-z,defs", "-ldl", "-pthread",
@@ -121,7 +124,9 @@ def _compile_command(compiler: str, source: Path, output: Path, header_dir: Path
 
 
 def compile_wrapper(output_so: Path, *, cc: str | None = None, **unknown) -> Path:
-    """Compile ``fmi2_wrapper.c`` into ``output_so`` (gcc -shared -fPIC -O2, no -lpython).
+    """Compile the wrapper (``fmi2_wrapper.c`` and friends) into ``output_so``.
+
+    gcc -shared -fPIC -O2, Python headers from sysconfig (include only: no -lpython).
 
     Raises FMUError when no C compiler, Python headers or FMI headers are found, or when
     the compiler fails (its output is in the message).
@@ -137,7 +142,7 @@ def compile_wrapper(output_so: Path, *, cc: str | None = None, **unknown) -> Pat
         )
         # Compile next to the target, then rename: a reader never sees half a library.
         partial = header_dir / output_so.name
-        command = _compile_command(compiler, WRAPPER_SOURCE, partial, header_dir)
+        command = _compile_command(compiler, partial, header_dir)
         done = subprocess.run(command, capture_output=True, text=True)
         if done.returncode != 0:
             raise FMUError(
@@ -153,7 +158,8 @@ def compile_wrapper(output_so: Path, *, cc: str | None = None, **unknown) -> Pat
 
 def _source_fingerprint(compiler: str) -> str:
     digest = hashlib.sha256()
-    for part in (WRAPPER_SOURCE.read_bytes(), BOOTSTRAP_SOURCE.read_bytes(),
+    sources = [path.read_bytes() for path in (*WRAPPER_SOURCES, *WRAPPER_HEADERS, BOOTSTRAP_SOURCE)]
+    for part in (*sources,
                  str(_python_include_dir()).encode(), sys.version.encode(), compiler.encode(),
                  (_fmi2_include_dir() / "fmi2Functions.h").read_bytes()):
         digest.update(hashlib.sha256(part).digest())

@@ -1,0 +1,53 @@
+/* The FMI component and the logging/error helpers shared by the entry points. */
+#ifndef REGIONFORM_COMPONENT_H
+#define REGIONFORM_COMPONENT_H
+
+#include "python_runtime.h"
+
+#include "fmi2Functions.h"
+
+#define WRAPPER_NAME "regionform native FMI wrapper"
+
+typedef struct {
+    fmi2CallbackFunctions callbacks; /* copied: the host's struct need not outlive the call */
+    char *instance_name;
+    char *resources;
+    fmi2Boolean visible;
+    fmi2Boolean logging_on;
+    char **categories; /* enabled debug categories; none stored = all */
+    size_t n_categories;
+    PyObject *slave_class;
+    PyObject *slave;
+    PyObject *log_queue;
+    PyObject *string_buffer; /* keeps fmi2GetString results alive until the next call */
+    double last_successful_time;
+    fmi2Boolean slave_wants_to_stop;
+} Component;
+
+void emit(const fmi2CallbackFunctions *callbacks, const char *instance_name, fmi2Status status,
+          const char *category, const char *text);
+void log_text(Component *c, fmi2Status status, const char *category, const char *text);
+void log_format(Component *c, fmi2Status status, const char *category, const char *format, ...)
+    __attribute__((format(printf, 4, 5)));
+int debug_category_enabled(const Component *c, const char *category);
+fmi2Status worst(fmi2Status a, fmi2Status b);
+char *copy_string(const fmi2CallbackFunctions *callbacks, const char *text);
+void release_memory(const fmi2CallbackFunctions *callbacks, void *pointer);
+
+/* These need the GIL. */
+fmi2Status drain_log_queue(Component *c);
+fmi2Status python_failure(Component *c, const char *what);
+fmi2Status finish_call(Component *c, PyObject *result, const char *what);
+
+Component *usable(fmi2Component component, const char *function);
+#define ENTER(function)                                                                  \
+    Component *c = usable(component, function);                                          \
+    if (c == NULL) return fmi2Error;                                                     \
+    PyGILState_STATE gil = PY(PyGILState_Ensure)();                                      \
+    fmi2Status status = fmi2OK;
+#define LEAVE()                                                                          \
+    PY(PyGILState_Release)(gil);                                                         \
+    return status;
+
+
+#endif

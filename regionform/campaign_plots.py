@@ -1,0 +1,121 @@
+"""What a campaign writes besides the run folders: summary rows, ``summary.csv`` and the figures
+(each summary metric against each varied parameter)."""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import re
+from pathlib import Path
+
+import numpy as np
+
+# The summary metrics copied from each run's summary.json into summary.csv (paper eqs. 21-22:
+# V is the Lyapunov-like function; its relative rise should stay at round-off).
+METRICS = ("converged", "convergence_time", "first_convergence_time", "final_max_violation",
+           "final_min_spacing", "final_n_inside", "final_n_active", "V_initial", "V_final",
+           "lyapunov_max_relative_increase", "n_robots", "wall_time")
+
+
+def summary_row(summary: dict) -> dict:
+    """The summary.csv columns of one run (besides run_id and the varied values) from its summary.json."""
+    row = {"status": summary.get("status", "complete")}
+    row.update({m: summary.get(m) for m in METRICS})
+    row["error"] = summary.get("message") or ""
+    return row
+
+
+def failed_row(error: str) -> dict:
+    return {"status": "failed", **{m: None for m in METRICS}, "error": " ".join(str(error).split())}
+
+
+def summary_frame(sweep, run_ids: dict, rows: dict):
+    import pandas as pd
+
+    records = []
+    for spec in sweep.runs:  # sweep order, whatever order the runs finished in
+        rid = run_ids[spec.index]
+        if rid in rows:
+            varied = {k: v if v is None or isinstance(v, (str, bool, numbers.Real)) else json.dumps(v, sort_keys=True)
+                      for k, v in spec.varied.items()}
+            records.append({"run_id": rid, **varied, **rows[rid]})
+    columns = ["run_id", *sweep.varied_keys, "status", *METRICS, "error"]
+    return pd.DataFrame.from_records(records, columns=columns)
+
+
+def write_summary(out: Path, frame) -> None:
+    from .results import atomic_write_text
+
+    atomic_write_text(out / "summary.csv", frame.to_csv(index=False))
+
+
+def finished_on_disk(out: Path, run_ids) -> dict:
+    rows = {}
+    for rid in run_ids:
+        path = out / "runs" / rid / "summary.json"
+        if path.is_file():
+            try:
+                rows[rid] = summary_row(json.loads(path.read_text(encoding="utf-8")))
+            except (OSError, ValueError):
+                pass  # unreadable: run it again (the rename makes this a manual edit, not a crash)
+    return rows
+
+
+# What a user asks of a sweep: when it converges, how well it keeps region and spacing, V (eq. 22).
+PLOTTED_METRICS = ("convergence_time", "first_convergence_time", "final_max_violation", "final_min_spacing",
+                   "V_final", "lyapunov_max_relative_increase", "wall_time")
+STATUS_COLOURS = {"complete": "tab:blue", "incomplete": "tab:orange"}
+
+
+def _file_name(key: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", key).strip("_") or "parameter"
+
+
+def _positions(values):
+    """x positions and tick labels: numbers as they are, anything else as categories in first-seen order."""
+    numeric = [v for v in values if v is not None and not isinstance(v, (str, bool))]
+    as_float = np.array([float(v) if v is not None and not isinstance(v, (str, bool)) else math.nan
+                         for v in values], dtype=float)
+    if len(numeric) == len(values) and np.isfinite(as_float).all():
+        return as_float, None
+    labels = list(dict.fromkeys(str(v) for v in values))
+    return np.array([labels.index(str(v)) for v in values], dtype=float), labels
+
+
+def plot_campaign(frame, varied_keys, folder) -> list[Path]:
+    """One PNG per varied parameter in ``folder``, one panel per metric; failed runs are left out."""
+    from .plots import _pyplot
+
+    plt = _pyplot()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    ok = frame[frame["status"] != "failed"]
+    written = []
+    for key in varied_keys:
+        x, labels = _positions(list(ok[key]))
+        n_cols = 4
+        n_rows = math.ceil(len(PLOTTED_METRICS) / n_cols)
+        fig, axes = plt.subplots(n_rows, n_cols, figsize=(4 * n_cols, 3.2 * n_rows), constrained_layout=True,
+                                 squeeze=False)
+        colours = [STATUS_COLOURS.get(s, "k") for s in ok["status"]]
+        for ax, metric in zip(axes.flat, PLOTTED_METRICS):
+            y = ok[metric].astype(float).to_numpy()
+            ax.scatter(x, y, c=colours, s=18)
+            ax.set_xlabel(key)
+            ax.set_ylabel(metric)
+            if labels is not None:
+                ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right", fontsize=7)
+            if not np.isfinite(y).any():
+                ax.text(0.5, 0.5, "no values" + (" (never converged)" if "convergence" in metric else ""),
+                        transform=ax.transAxes, ha="center", va="center", color="0.4")
+        for ax in list(axes.flat)[len(PLOTTED_METRICS):]:
+            ax.axis("off")
+        fig.suptitle(f"summary metrics against {key} ({len(ok)} runs; orange: incomplete)")
+        path = folder / f"{_file_name(key)}.png"
+        staged = path.with_name(f".{path.name}.tmp.png")
+        fig.savefig(staged, dpi=90)
+        plt.close(fig)
+        staged.replace(path)  # a reader never sees half a figure
+        written.append(path)
+    return written

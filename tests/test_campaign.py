@@ -1,0 +1,365 @@
+"""Campaigns: sweep files, and runs on a real dask scheduler and workers started as subprocesses."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from regionform import campaign
+from regionform.cli import main
+from regionform.errors import ParameterError, ScenarioError
+
+REPO = Path(__file__).resolve().parent.parent
+RING = REPO / "scenarios" / "ring.toml"
+TINY = f"""
+base = "{RING}"
+[fixed]
+"simulation.stop_time" = 0.5
+"simulation.step" = 5e-3
+[grid]
+"controller.kp" = [5.0, 10.0]
+"robots.count" = [9, 16]
+"""
+BOUNDED = 90  # seconds: the longest any wait below may take on a loaded machine
+
+
+def write(tmp_path, text, name="sweep.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def comparable(frame):
+    """A summary without what legitimately differs between two executions of the same runs."""
+    return frame.drop(columns=["wall_time"]).sort_values("run_id").reset_index(drop=True)
+
+
+def journal(out) -> list[dict]:
+    path = Path(out) / "runs.log"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+# ----------------------------------------------------------------------------- sweep files
+
+def test_grid_is_full_factorial_and_cases_are_appended(tmp_path):
+    sweep = campaign.load_sweep(write(tmp_path, TINY + '[[cases]]\n"controller.kij" = 50.0\n"robots.count" = 4\n'))
+    assert sweep.varied_keys == ("controller.kp", "robots.count", "controller.kij")
+    grid = [(r.varied["controller.kp"], r.varied["robots.count"]) for r in sweep.runs[:4]]
+    assert grid == [(5.0, 9), (5.0, 16), (10.0, 9), (10.0, 16)]
+    case = sweep.runs[4]
+    # values a case does not set are the base's, read from the validated scenario
+    assert case.varied == {"controller.kp": 10.0, "robots.count": 4, "controller.kij": 50.0}
+    assert case.raw["controller"]["kij"] == 50.0 and case.raw["simulation"]["stop_time"] == 0.5
+    assert all(r.raw["controller"]["kij"] == 25.0 for r in sweep.runs[:4])
+    assert len({r.run_id("engine") for r in sweep.runs}) == 5
+
+
+def test_run_ids_are_stable_and_depend_on_the_scenario_only(tmp_path):
+    a = campaign.load_sweep(write(tmp_path, TINY, "a.toml"))
+    # the same runs written differently: other key order, an int where a float was, base by name
+    b = campaign.load_sweep(write(tmp_path, """
+base = "ring"
+[fixed]
+"simulation.step" = 0.005
+"simulation.stop_time" = 0.5
+[grid]
+"robots.count" = [9, 16]
+"controller.kp" = [5, 10]
+""", "b.toml"))
+    assert {r.run_id("engine") for r in a.runs} == {r.run_id("engine") for r in b.runs}
+    assert {r.run_id("engine") for r in a.runs}.isdisjoint(r.run_id("fmu") for r in a.runs)
+    assert a.runs[0].run_id("engine") == campaign.load_sweep(tmp_path / "a.toml").runs[0].run_id("engine")
+
+
+def test_duplicate_runs_are_run_once(tmp_path):
+    sweep = campaign.load_sweep(write(tmp_path, TINY + '[[cases]]\n"controller.kp" = 5.0\n"robots.count" = 9\n'))
+    assert len(sweep.runs) == 4 and "same scenario as run 1" in sweep.warnings[0]
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 12), seed=st.integers(0, 2**32), low=st.floats(0.5, 50), width=st.floats(0, 50),
+       ilow=st.integers(0, 50), iwidth=st.integers(0, 20))
+def test_random_samples_lie_in_their_ranges_and_repeat_with_the_seed(n, seed, low, width, ilow, iwidth):
+    spec = {"n": n, "seed": seed, "ranges": {"controller.kp": [low, low + width], "robots.seed": [ilow, ilow + iwidth],
+                                             "controller.alpha": {"low": low, "high": low + width, "log": True}}}
+    samples = campaign._random_samples(spec, "<test>")
+    assert samples == campaign._random_samples(spec, "<test>") and len(samples) == n
+    kp = np.array([s["controller.kp"] for s in samples])
+    alpha = np.array([s["controller.alpha"] for s in samples])
+    seeds = [s["robots.seed"] for s in samples]
+    assert np.all((kp >= low) & (kp <= low + width))
+    assert np.all((alpha >= low * (1 - 1e-12)) & (alpha <= (low + width) * (1 + 1e-12)))
+    assert all(isinstance(v, int) and ilow <= v <= ilow + iwidth for v in seeds)
+
+
+def test_random_is_crossed_with_the_grid(tmp_path):
+    text = TINY + '[random]\nn = 3\nseed = 4\n[random.ranges]\n"controller.kij" = [20.0, 40.0]\n'
+    sweep = campaign.load_sweep(write(tmp_path, text))
+    assert len(sweep.runs) == 12
+    kij = [r.varied["controller.kij"] for r in sweep.runs]
+    assert kij[:3] == kij[3:6] and len(set(kij[:3])) == 3 and all(20 <= k <= 40 for k in kij)
+
+
+@pytest.mark.parametrize("text, key, hint", [
+    (TINY.replace("[grid]", "[gird]"), "gird", "grid"),
+    (TINY.replace('"controller.kp" =', '"controller.kpp" ='), "grid.controller.kpp", "kp"),
+    (TINY.replace('"simulation.step"', '"simulation.stpe"'), "fixed.simulation.stpe", "step"),
+    (TINY + '[random]\nn = 2\n[random.ranges]\n"controller.kj" = [1.0, 2.0]\n', "random.ranges.controller.kj", "kij"),
+    (TINY + '[[cases]]\n"robot.count" = 4\n', "cases[1].robot.count", "robots"),
+    (TINY + '[random]\nn = 2\nsed = 3\n', "random.sed", "seed"),
+])
+def test_unknown_keys_are_named_with_a_did_you_mean(tmp_path, text, key, hint):
+    with pytest.raises(ScenarioError) as err:
+        campaign.load_sweep(write(tmp_path, text))
+    assert err.value.key == key and f"did you mean '{hint}'" in str(err.value)
+
+
+@pytest.mark.parametrize("text, key, words", [
+    (TINY.replace("[5.0, 10.0]", "[5.0, -1.0]"), "grid.controller.kp", "run 3"),
+    (TINY.replace("[5.0, 10.0]", "[]"), "grid.controller.kp", "non-empty"),
+    (TINY + '[random]\nn = 0\n[random.ranges]\n"controller.kij" = [1.0, 2.0]\n', "random.n", "whole number"),
+    (TINY + '[random]\nn = 2\n[random.ranges]\n"controller.kij" = [3.0, 2.0]\n', "random.ranges.controller.kij", "low"),
+    (TINY.replace(f'base = "{RING}"', 'base = "nowhere.toml"'), "base", "no such scenario file"),
+    (TINY + '[[cases]]\n"controller.rN" = 0.1\n', "cases[1].controller.rN", "must exceed r"),
+])
+def test_bad_values_are_caught_before_any_run(tmp_path, text, key, words):
+    with pytest.raises(ScenarioError) as err:
+        campaign.load_sweep(write(tmp_path, text))
+    assert err.value.key == key and words in str(err.value)
+
+
+@pytest.mark.parametrize("text", [TINY.replace("[grid]", "[gird]"), "base = ", TINY.replace("[5.0, 10.0]", "[-5.0]"),
+                                  'base = "ring"\n'])
+def test_bad_sweep_files_exit_2_with_one_line(tmp_path, capsys, text):
+    out = tmp_path / "out"
+    assert main(["campaign", str(write(tmp_path, text)), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("regionform: ")
+    assert not out.exists()  # nothing ran
+
+
+def test_bad_arguments_are_parameter_errors(tmp_path):
+    sweep = write(tmp_path, TINY)
+    with pytest.raises(ParameterError, match="did you mean 'workers'") as err:
+        campaign.run(sweep, out=tmp_path / "o", worker=2)
+    assert err.value.key == "worker"
+    with pytest.raises(ParameterError) as err:
+        campaign.run(sweep, out=tmp_path / "o", backend="engin")
+    assert err.value.key == "backend" and "did you mean 'engine'" in str(err.value)
+    with pytest.raises(ParameterError) as err:
+        campaign.run(sweep, out=tmp_path / "o", workers=0)
+    assert err.value.key == "workers"
+
+
+def test_a_failed_run_does_not_stop_the_campaign_and_is_retried(tmp_path, monkeypatch):
+    from distributed import Client, LocalCluster
+
+    import regionform.master
+
+    real = regionform.master.simulate
+
+    def flaky(scenario, *args, **kwargs):  # fails for one gain only
+        if scenario.kp == 10.0 and scenario.n_robots == 16:
+            raise RuntimeError("injected\nfailure")
+        return real(scenario, *args, **kwargs)
+
+    monkeypatch.setattr(regionform.master, "simulate", flaky)
+    sweep = write(tmp_path, TINY)
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False) as cluster, Client(cluster) as client:
+        frame = campaign.run(sweep, client=client, out=out)
+        assert list(frame["status"]) == ["complete", "complete", "complete", "failed"]
+        assert frame["error"].iloc[3] == "RuntimeError: injected failure" and np.isnan(frame["V_final"].iloc[3])
+        on_disk = pd.read_csv(out / "summary.csv")
+        assert list(on_disk["status"]) == list(frame["status"])
+        assert len(list((out / "runs").iterdir())) == 3  # a failed run leaves no folder
+        monkeypatch.setattr(regionform.master, "simulate", real)
+        again = campaign.run(sweep, client=client, out=out)
+    assert list(again["status"]) == ["complete"] * 4
+    starts = [e["run_id"] for e in journal(out) if e["event"] == "start"]
+    assert len(starts) == 5 and starts[-1] == frame["run_id"].iloc[3]  # only the failed run ran again
+    for name in ("controller.kp", "robots.count"):
+        assert (out / "figures" / f"{name}.png").stat().st_size > 1000
+
+
+def test_summary_matches_each_run_folder_and_a_direct_simulation(tmp_path):
+    """An independent computation: the same scenario simulated here, without dask."""
+    from distributed import Client, LocalCluster
+
+    from regionform.master import simulate
+    from regionform.scenario import load_scenario
+
+    sweep = campaign.load_sweep(write(tmp_path, TINY))
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False) as cluster, Client(cluster) as client:
+        frame = campaign.run(sweep, client=client, out=out, figures=False)
+    row = frame.iloc[1]
+    direct = simulate(load_scenario(RING, overrides=sweep.runs[1].overrides), "engine")
+    table = np.loadtxt(out / "runs" / row["run_id"] / "result.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(table, direct.table())
+    expected = direct.summary()
+    for metric in ("final_max_violation", "final_min_spacing", "V_initial", "V_final", "final_n_inside"):
+        assert row[metric] == expected[metric]
+    assert json.loads((out / "runs" / row["run_id"] / "summary.json").read_text())["run_id"] == row["run_id"]
+
+
+# ----------------------------------------------------------------------------- a real scheduler and workers
+
+def _environment():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def _dask_command():
+    return [sys.executable, "-m", "distributed.cli.dask_scheduler"], [sys.executable, "-m", "distributed.cli.dask_worker"]
+
+
+def _stop(process):
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGTERM)  # its own session: the worker's nanny children go too
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(timeout=20)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """``dask scheduler`` on a free port of 127.0.0.1 and ``dask worker`` with 2 processes of 1 thread."""
+    from distributed import Client
+
+    folder = tmp_path_factory.mktemp("dask")
+    scheduler_cmd, worker_cmd = _dask_command()
+    address_file = folder / "scheduler.json"
+    processes = []
+    try:
+        processes.append(subprocess.Popen(
+            scheduler_cmd + ["--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file",
+                             str(address_file)], env=_environment(), cwd=folder, start_new_session=True,
+            stdout=subprocess.DEVNULL, stderr=open(folder / "scheduler.log", "w")))
+        deadline = time.monotonic() + BOUNDED
+        while not address_file.exists() or not address_file.read_text().strip():
+            assert time.monotonic() < deadline and processes[0].poll() is None, "the scheduler did not start"
+            time.sleep(0.1)
+        address = json.loads(address_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        processes.append(subprocess.Popen(
+            worker_cmd + [address, "--nworkers", "2", "--nthreads", "1", "--no-dashboard"], env=_environment(),
+            cwd=folder, start_new_session=True, stdout=subprocess.DEVNULL,
+            stderr=open(folder / "worker.log", "w")))
+        with Client(address, timeout=BOUNDED) as client:
+            client.wait_for_workers(2, timeout=BOUNDED)
+            yield client
+    finally:
+        for process in reversed(processes):
+            _stop(process)
+
+
+def test_a_cluster_gives_the_summary_of_a_local_run(tmp_path, cluster):
+    sweep = write(tmp_path, TINY)
+    remote = campaign.run(sweep, client=cluster, out=tmp_path / "remote")
+    local = campaign.run(sweep, out=tmp_path / "local", workers=2)
+    assert len(remote) == 4 and set(remote["status"]) == {"complete"}
+    pd.testing.assert_frame_equal(comparable(remote), comparable(local))
+    workers = {e["worker"] for e in journal(tmp_path / "remote") if e["event"] == "finish"}
+    assert workers <= set(cluster.scheduler_info()["workers"])  # the runs really ran on the cluster
+    on_disk = pd.read_csv(tmp_path / "remote" / "summary.csv")
+    assert list(on_disk["run_id"]) == list(remote["run_id"])
+
+
+def test_the_scheduler_address_works_from_the_command_line(tmp_path, cluster):
+    address = cluster.scheduler.address
+    out = tmp_path / "out"
+    code = main(["campaign", str(write(tmp_path, TINY)), "--out", str(out), "--scheduler", address, "--quiet",
+                 "--no-figures"])
+    assert code == 0 and len(pd.read_csv(out / "summary.csv")) == 4
+
+
+def test_an_interrupted_campaign_resumes_without_recomputing(tmp_path):
+    """Ctrl-C (SIGINT) on the command line, then the same command again."""
+    sweep = write(tmp_path, TINY.replace("[5.0, 10.0]", "[5.0, 10.0, 20.0]").replace("0.5", "1.0"))
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "regionform.cli", "campaign", str(sweep), "--out", str(out), "--workers", "2",
+               "--quiet", "--no-figures"]
+    process = subprocess.Popen(command, env=_environment(), cwd=tmp_path, start_new_session=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + BOUNDED
+        while not any(e["event"] == "finish" for e in journal(out)):
+            assert time.monotonic() < deadline and process.poll() is None, "no run finished"
+            time.sleep(0.05)
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=BOUNDED)
+    finally:
+        _stop(process)
+    finished = {e["run_id"] for e in journal(out) if e["event"] == "finish"}
+    assert process.returncode == 3 and "interrupted" in err, err
+    summary = pd.read_csv(out / "summary.csv")
+    folders = {p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")}
+    assert 1 <= len(summary) < 6 and set(summary["run_id"]) == folders  # consistent with what is on disk
+    mtimes = {rid: (out / "runs" / rid / "summary.json").stat().st_mtime_ns for rid in folders}
+    events_before = len(journal(out))
+
+    assert main(["campaign", str(sweep), "--out", str(out), "--workers", "2", "--quiet", "--no-figures"]) == 0
+    after = journal(out)[events_before:]
+    rerun = {e["run_id"] for e in after if e["event"] == "start"}
+    assert rerun.isdisjoint(folders) and rerun.isdisjoint(finished)  # nothing that finished ran again
+    assert all((out / "runs" / rid / "summary.json").stat().st_mtime_ns == t for rid, t in mtimes.items())
+    summary = pd.read_csv(out / "summary.csv")
+    assert len(summary) == 6 and set(summary["status"]) == {"complete"}
+
+
+def test_killing_a_worker_still_gives_every_run_exactly_once(tmp_path, cluster):
+    """Last of the cluster tests: its nanny restarts the killed worker, but later tests need not care."""
+    text = TINY.replace("[5.0, 10.0]", "[5.0, 10.0, 20.0]").replace("0.5", "1.0").replace("5e-3", "2e-3")
+    sweep = write(tmp_path, text)
+    out = tmp_path / "out"
+    pids = cluster.run(os.getpid)  # worker address -> pid
+    result, problem = {}, []
+
+    def go():
+        try:
+            result["frame"] = campaign.run(sweep, client=cluster, out=out, figures=False)
+        except BaseException as exc:  # handed to the test thread
+            problem.append(exc)
+
+    thread = threading.Thread(target=go)
+    thread.start()
+    victim = None
+    deadline = time.monotonic() + BOUNDED
+    while victim is None:  # kill a worker in the middle of a run, not between runs
+        assert time.monotonic() < deadline, "no run started"
+        started = {e["run_id"]: e["pid"] for e in journal(out) if e["event"] == "start"}
+        done = {e["run_id"] for e in journal(out) if e["event"] == "finish"}
+        busy = [pid for rid, pid in started.items() if rid not in done]
+        victim = busy[0] if busy else None
+        time.sleep(0.02)
+    os.kill(victim, signal.SIGKILL)
+    thread.join(timeout=4 * BOUNDED)
+    assert not thread.is_alive() and not problem, problem
+    frame = result["frame"]
+    events = journal(out)
+    assert victim in pids.values()
+    assert len(frame) == 6 and frame["run_id"].is_unique and set(frame["status"]) == {"complete"}
+    finishes = [e["run_id"] for e in events if e["event"] == "finish"]
+    assert sorted(finishes) == sorted(frame["run_id"])  # each run computed to the end exactly once
+    interrupted = {e["run_id"] for e in events if e["event"] == "start" and e["pid"] == victim} - {
+        e["run_id"] for e in events if e["event"] == "finish" and e["pid"] == victim}
+    assert interrupted  # the killed worker really was in the middle of a run ...
+    for rid in interrupted:  # ... which another worker ran again
+        assert any(e["event"] == "finish" and e["run_id"] == rid and e["pid"] != victim for e in events)
+    assert {p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")} == set(frame["run_id"])
+    cluster.wait_for_workers(2, timeout=BOUNDED)
