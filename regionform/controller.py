@@ -27,18 +27,24 @@ class Gains:
     adapt: bool
 
 
-def region_terms(f, grad, hess, kl, dv):
+def region_terms(f, grad, hess, kl, dv, frame_rate=None):
     """Region force dxi (eq. 8) and its time derivative (eqs. 31-32).
 
     dxi_i      = sum_l k_l max(0, f_l) grad f_l
     dxi_dot_i  = sum_l k_l f_l_dot grad f_l + k_l max(0, f_l) hess f_l dv_i
     with f_l_dot = grad f_l . dv_i where f_l > 0 and 0 elsewhere (eq. 32), dv_i = x_i' - x_o'.
+
+    A rotating and scaling region (regionform.motion) passes dv_i = x_i' - w(x_i, t) and
+    ``frame_rate`` = Omega - (s'/s) I: its gradients also turn and shrink with the frame,
+    d/dt grad f_l = hess f_l dv_i + (Omega - (s'/s) I) grad f_l (docs/dynamic_regions.md).
     """
     w = kl * np.maximum(f, 0.0)  # (N, M)
     dxi = np.einsum("nm,nmk->nk", w, grad)
     fdot = np.where(f > 0.0, np.einsum("nmk,nk->nm", grad, dv), 0.0)
     hess_dv = np.einsum("nmkl,nl->nmk", hess, dv)
     dxi_dot = np.einsum("nm,nmk->nk", kl * fdot, grad) + np.einsum("nm,nmk->nk", w, hess_dv)
+    if frame_rate is not None:
+        dxi_dot += dxi @ np.asarray(frame_rate).T  # sum_l k_l max(0, f_l) (Omega - (s'/s) I) grad f_l
     return dxi, dxi_dot
 
 
@@ -119,3 +125,15 @@ def lyapunov(model, q, s, theta, theta_hat, f, pair_g, gains: Gains):
     region = 0.5 * gains.alpha * gains.kp * float(np.sum(gains.kl * np.maximum(f, 0.0) ** 2))
     spacing = 0.5 * gains.gamma * gains.kp * gains.kij * float(np.sum(np.maximum(pair_g, 0.0) ** 2))
     return kinetic + estimate + region + spacing
+
+
+def scaling_rate(growth, pair_g, pair_dx2, gains: Gains) -> float:
+    """The term a scaling region adds to dV/dt (docs/dynamic_regions.md, after eq. 30):
+
+    -2 gamma k_p (s'/s) sum_pairs k_ij max(0, g_ij) |x_i - x_j|^2,
+
+    ``pair_g`` and ``pair_dx2`` once per unordered pair. Rotation adds nothing (dx . Omega dx = 0).
+    With adaptation (or exact estimates) dV/dt = -sum s^T (K_s + D) s - k_p sum |alpha dxi +
+    gamma drho|^2 + this, so max(0, this) bounds V's rate of rise.
+    """
+    return -2.0 * gains.gamma * gains.kp * gains.kij * float(growth) * float(np.sum(np.maximum(pair_g, 0.0) * pair_dx2))

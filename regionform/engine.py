@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .controller import Gains, control, lyapunov, reference_velocity, region_terms, spacing_terms
+from .controller import Gains, control, lyapunov, reference_velocity, region_terms, scaling_rate, spacing_terms
 from .errors import DivergenceError, ParameterError, RegionformError
 from .neighbours import VerletPairs, nearest_spacing
 
@@ -65,6 +65,8 @@ class Engine:
         self.theta_hat = np.array(scenario.theta_hat0, dtype=float)
         self.active = np.array(scenario.initially_active, dtype=bool)
         self._external = None  # (time, position, velocity, acceleration) when a host steers x_o
+        # a rotating / scaling region (regionform.motion): numpy path only, see _rhs_moving
+        self.motion = getattr(scenario, "motion", None)
         self._refresh_members()
         self._kernel = self._select_kernel()
 
@@ -83,6 +85,8 @@ class Engine:
         if wanted == "numpy":
             return None
         reason = kernels.unsupported_reason(self.model, self.region)
+        if reason is None and self.motion is not None:
+            reason = "the compiled path has no rotating or scaling regions (region.rotation / region.scale)"
         if reason is None:
             return kernels.PointMassKernel(self.region, self.gains, self.max_speed)
         if wanted == "numba":
@@ -147,6 +151,8 @@ class Engine:
     # -------------------------------------------------------------- dynamics
     def _rhs(self, t, q, v, theta_hat, theta, details=False):
         """Time derivatives of (q, v, theta_hat) for the active robots (eqs. 1, 8-20)."""
+        if self.motion is not None:
+            return self._rhs_moving(t, q, v, theta_hat, theta, details)
         dim = self.dim
         xo, vo, ao = self.reference(t)
         pos = q[:, :dim]
@@ -160,6 +166,32 @@ class Engine:
         s, u, theta_hat_dot = control(self.model, q, v, theta_hat, xr_dot, xr_ddot, dxi, drho, self.gains)
         if details:
             return {"f": f, "s": s, "u": u, "xo": xo}
+        return v, self.model.accel(q, v, u, theta), theta_hat_dot
+
+    def _rhs_moving(self, t, q, v, theta_hat, theta, details=False):
+        """_rhs for a rotating and scaling region (docs/dynamic_regions.md).
+
+        The region's velocity field w(x, t) replaces v_o in x_r' (eq. 14) and dw/dt along the
+        robot's path replaces a_o in x_r'' (eq. 15); dxi' gains (Omega - (s'/s) I) dxi.
+        """
+        dim = self.dim
+        xo, vo, ao = self.reference(t)
+        frame = self.motion.frame(t)
+        pos = q[:, :dim]
+        vel = v[:, :dim]
+        rel = pos - xo
+        w = frame.velocity(rel, vo)
+        w_dot = frame.acceleration(rel, vel - vo, ao)
+        f, grad, hess = self.region.evaluate(pos, xo, frame.rotation, frame.scale)
+        dxi, dxi_dot = region_terms(f, grad, hess, self.gains.kl, vel - w, frame.frame_rate)
+        drho, drho_dot = spacing_terms(pos, vel, self.pairs.i, self.pairs.j, self.gains.r, self.gains.kij, len(q))
+        xr_dot, xr_ddot = reference_velocity(
+            w, w_dot, dxi, dxi_dot, drho, drho_dot, self.gains.alpha, self.gains.gamma, self.dof
+        )
+        s, u, theta_hat_dot = control(self.model, q, v, theta_hat, xr_dot, xr_ddot, dxi, drho, self.gains)
+        if details:
+            return {"f": f, "s": s, "u": u, "xo": xo, "frame": frame, "dxi": dxi, "drho": drho,
+                    "dxi_dot": dxi_dot, "xr_dot": xr_dot, "xr_ddot": xr_ddot}
         return v, self.model.accel(q, v, u, theta), theta_hat_dot
 
     def _rk4_step(self, t, h, q, v, th, theta):
@@ -227,7 +259,7 @@ class Engine:
 
     def _advance_compiled(self, t: float, h: float, n: int) -> None:
         """The same n RK4 steps as :meth:`advance`'s loop, in kernel calls between list rebuilds."""
-        from .kernels import STATUS_NOT_FINITE, STATUS_TOO_FAST
+        from .kernels import STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
 
         q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in self._active_arrays())
         if not len(q):
@@ -236,14 +268,19 @@ class Engine:
         xo, vo, ao = self._reference_samples(np.stack([tk, tk + 0.5 * h, tk + h], axis=1))
         members = np.arange(len(q))
         done = 0
+        # The kernel applies VerletPairs.update's rule itself; when it finds the list stale
+        # (or there is none) update() rebuilds it, and the kernel resumes on the fresh list.
+        check = self.pairs.reference_positions is not None
         try:
             while done < n:
-                self.pairs.update(q[:, : self.dim], members, margin=self._speed_bound(v) * h)
+                if not check:
+                    self.pairs.update(q[:, : self.dim], members, margin=self._speed_bound(v) * h)
                 status, steps, robot, speed = self._kernel.advance(
                     q, v, th, theta, xo[done:], vo[done:], ao[done:], self.pairs.i, self.pairs.j,
-                    self.pairs.reference_positions, 0.5 * self.pairs.skin, h,
+                    self.pairs.reference_positions, 0.5 * self.pairs.skin, h, check,
                 )
                 done += steps
+                check = status != STATUS_REBUILD
                 if status == STATUS_NOT_FINITE:
                     raise DivergenceError(t + (done + 1) * h, self._global_index(robot) + 1, "state is not finite")
                 if status == STATUS_TOO_FAST:
@@ -281,25 +318,55 @@ class Engine:
             return {"V": 0.0, "max_violation": 0.0, "min_spacing": float("inf"), "n_inside": 0, "n_active": 0}
         pos = q[:, : self.dim]
         self.pairs.update(pos, np.arange(n_active))
-        if self._kernel is None:
-            d = self._rhs(self.time, q, v, th, theta, details=True)
-        else:
-            xo, vo, ao = self.reference(self.time)
-            f, s = self._kernel.terms(*(np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta)),
-                                      xo, vo, ao, self.pairs.i, self.pairs.j)
-            d = {"f": f, "s": s, "xo": xo}
+        if self._kernel is not None:
+            return self._measure_compiled(q, v, th, theta)
+        d = self._rhs(self.time, q, v, th, theta, details=True)
         dx = pos[self.pairs.i] - pos[self.pairs.j]
         pair_g = self.gains.r**2 - np.einsum("pk,pk->p", dx, dx)
         # The exact distance is costly (nearest points on the boundary): only robots not deep
         # inside need it; the margin covers round-off between f and Region.contains.
         near = np.max(d["f"], axis=1) > -VIOLATION_SCREEN
-        distance = self.region.distance(pos[near], d["xo"]) if near.any() else np.zeros(1)
+        frame = d.get("frame")
+        moved = () if frame is None else (frame.rotation, frame.scale)
+        distance = self.region.distance(pos[near], d["xo"], *moved) if near.any() else np.zeros(1)
         return {
             "V": lyapunov(self.model, q, d["s"], theta, th, d["f"], pair_g, self.gains),
             "max_violation": float(distance.max()),
             "min_spacing": nearest_spacing(pos, self.pairs),
             "n_inside": int(np.count_nonzero(np.all(d["f"] <= 0.0, axis=1))),
             "n_active": n_active,
+        }
+
+    def lyapunov_rise_bound(self) -> float:
+        """The bound on dV/dt of a scaling region at the current state (docs/dynamic_regions.md):
+
+        dV/dt <= 2 gamma k_p max(0, -s'/s) sum_pairs k_ij max(0, g_ij) |x_i - x_j|^2,
+
+        0 for a static or only rotating region (then V is non-increasing, eq. 30).
+        """
+        if self.motion is None or len(self._members) < 2:
+            return 0.0
+        pos = self._active_arrays()[0][:, : self.dim]
+        self.pairs.update(pos, np.arange(len(pos)))
+        dx = pos[self.pairs.i] - pos[self.pairs.j]
+        dx2 = np.einsum("pk,pk->p", dx, dx)
+        return max(0.0, scaling_rate(self.motion.frame(self.time).growth, self.gains.r**2 - dx2, dx2, self.gains))
+
+    def _measure_compiled(self, q, v, th, theta) -> dict:
+        """measure() through the kernel: V, counts and the screen in one call (same numbers)."""
+        xo, vo, ao = self.reference(self.time)
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        value, n_inside, nearest2, near = self._kernel.metrics(
+            q, v, th, theta, xo, vo, ao, self.pairs.i, self.pairs.j, VIOLATION_SCREEN)
+        pos = q[:, : self.dim]
+        nearest = math.sqrt(nearest2)
+        distance = self.region.distance(pos[near], xo) if near.any() else np.zeros(1)
+        return {
+            "V": value,
+            "max_violation": float(distance.max()),
+            "min_spacing": nearest if nearest < self.pairs.cutoff else nearest_spacing(pos),
+            "n_inside": n_inside,
+            "n_active": len(q),
         }
 
     # ------------------------------------------------------------------ state

@@ -35,6 +35,12 @@ PATH_KEYS = {
     "line": ("start", "velocity"),
     "circle": ("center", "radius", "period", "phase", "clockwise"),
 }
+# A rotating / scaling region (regionform.motion): kind codes, 0 = no such motion. Waypoint
+# motions (tables of times and values) have no scalar form.
+ROTATION_CODES = {"rate": 1, "sinusoid": 2}
+SCALE_CODES = {"exponential": 1, "sinusoid": 2}
+MOTION_KEYS = {"rate": ("rate", "start"), "exponential": ("rate",),
+               "sinusoid": ("amplitude", "period", "phase", "mean")}
 MAX_VERTICES = 8
 MAX_OBJECTIVES = 8
 VECTOR_KEYS = {"center", "offset", "start", "position", "velocity"}
@@ -93,6 +99,7 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
     for k in range(1, MAX_VERTICES + 1):
         for axis in ("x", "y"):
             par(f"region.vertex[{k}].{axis}", "m", f"polygon vertex {k}, {axis}, relative to the reference point")
+    _motion_parameters(par)
     par("path.kind", "", "built-in path of the region reference x_o(t): " + _enum_doc(PATH_CODES), "Integer", 1)
     for key in ("start", "position", "velocity", "center"):
         for axis in ("x", "y"):
@@ -137,6 +144,56 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
     return V
 
 
+def _motion_parameters(par) -> None:
+    """region.rotation.* and region.scale.* (regionform.motion), kind 0 = none."""
+    par("region.rotation.kind", "", "rotation of the region about x_o: 0 = none, " + _enum_doc(ROTATION_CODES), "Integer", 0)
+    par("region.rotation.rate", "deg/s", "rotation rate (kind rate): theta = start + rate t")
+    par("region.rotation.start", "deg", "rotation angle at t = 0 (kind rate)")
+    par("region.rotation.amplitude", "deg", "theta = mean + amplitude sin(2 pi t / period + phase) (kind sinusoid)")
+    par("region.rotation.period", "s", "rotation sinusoid period (kind sinusoid)", start=1.0)
+    par("region.rotation.phase", "deg", "rotation sinusoid phase (kind sinusoid)")
+    par("region.rotation.mean", "deg", "rotation sinusoid mean angle (kind sinusoid)")
+    par("region.scale.kind", "", "scaling of the region about x_o: 0 = none, " + _enum_doc(SCALE_CODES), "Integer", 0)
+    par("region.scale.rate", "1/s", "s = exp(rate t) (kind exponential)")
+    par("region.scale.amplitude", "1", "s = mean + amplitude sin(2 pi t / period + phase) (kind sinusoid)")
+    par("region.scale.period", "s", "scale sinusoid period (kind sinusoid)", start=1.0)
+    par("region.scale.phase", "deg", "scale sinusoid phase (kind sinusoid)")
+    par("region.scale.mean", "1", "scale sinusoid mean, > |amplitude| (kind sinusoid)", start=1.0)
+
+
+def _motion_values(region: dict) -> dict:
+    """FMU values of the region's rotation / scale tables (popped from ``region``)."""
+    values = {}
+    for which, codes in (("rotation", ROTATION_CODES), ("scale", SCALE_CODES)):
+        table = region.pop(which, None)
+        values[f"region.{which}.kind"] = 0
+        if table is None:
+            continue
+        kind = table["kind"]
+        if kind not in codes:
+            raise RegionformError(f"region.{which}.kind: '{kind}' cannot be expressed as FMU parameters (only "
+                                  f"{', '.join(codes)}); use --backend engine")
+        values[f"region.{which}.kind"] = codes[kind]
+        for key in MOTION_KEYS[kind]:
+            values[f"region.{which}.{key}"] = float(table[key])
+    return values
+
+
+def _motion_tables(values) -> dict:
+    """The region's rotation / scale tables that FMU parameter ``values`` describe."""
+    tables = {}
+    for which, codes in (("rotation", ROTATION_CODES), ("scale", SCALE_CODES)):
+        code = int(values[f"region.{which}.kind"])
+        kinds = {v: k for k, v in codes.items()}
+        if code == 0:
+            continue
+        if code not in kinds:
+            raise RegionformError(f"region.{which}.kind: {code} is not one of 0 = none, {_enum_doc(codes)}")
+        kind = kinds[code]
+        tables[which] = {"kind": kind, **{key: float(values[f"region.{which}.{key}"]) for key in MOTION_KEYS[kind]}}
+    return tables
+
+
 # Finite stand-in for "no pair" in FMU outputs (FMI reals should stay finite).
 NO_PAIR_SPACING = 1e300
 
@@ -176,6 +233,7 @@ def parameters_from_scenario(scenario) -> dict:
 
     region = dict(raw["region"])
     shape = region.pop("shape")
+    values.update(_motion_values(region))
     if shape not in SHAPE_CODES:
         raise RegionformError(f"region.shape: '{shape}' cannot be expressed as FMU parameters; use --backend engine")
     values["region.shape"] = SHAPE_CODES[shape]
@@ -238,6 +296,7 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
             region[key] = _xy("region", key, values)
         else:
             region[key] = float(values[f"region.{key}"])
+    region.update(_motion_tables(values))
 
     kind_code = int(values["path.kind"])
     kinds = {v: k for k, v in PATH_CODES.items()}
@@ -299,7 +358,7 @@ def _kl_for(region: dict, values) -> list[float]:
     from .errors import ParameterError
     from .regions import make_region
 
-    params = {k: v for k, v in region.items() if k != "shape"}
+    params = {k: v for k, v in region.items() if k not in ("shape", "rotation", "scale")}
     try:
         n_objectives = make_region(region["shape"], **params).n_objectives
     except ParameterError:

@@ -7,7 +7,7 @@ from ctypes import byref
 
 import numpy as np
 
-from .errors import DivergenceError, FMUError, RegionformError
+from .errors import DivergenceError, FMUError, RegionformError, ScenarioError
 from .fmi_variables import NO_PAIR_SPACING, parameters_from_scenario
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
@@ -39,9 +39,11 @@ class FMUDriver:
             raise FMUError(f"{fmu_path}: not a readable FMU ({exc})") from None
         capacity = robot_capacity(md)
         if capacity != scenario.n_robots:
-            raise FMUError(
-                f"robots.count: the scenario has {scenario.n_robots} robots but {fmu_path} holds {capacity}; "
-                f"build one with `regionform build --robots {scenario.n_robots}` or omit --fmu"
+            # The scenario asks for what this FMU cannot hold: bad input (exit 2), not an FMU failure.
+            raise ScenarioError(
+                f"the scenario has {scenario.n_robots} robots but {fmu_path} holds {capacity}; "
+                f"build one with `regionform build --robots {scenario.n_robots}` or omit --fmu",
+                source=getattr(scenario, "source", None), key="robots.count",
             )
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.types = {v.name: v.type for v in md.modelVariables}
@@ -93,7 +95,9 @@ class FMUDriver:
 
     def _last_error(self) -> str:
         for status, msg in reversed(self.messages):
-            if status in ("ERROR", "FATAL", "DISCARD"):
+            # With logging on, the native wrapper logs the Python traceback (as an error, under
+            # logAll) after the one-line message: the one line is what a user should read.
+            if status in ("ERROR", "FATAL", "DISCARD") and not msg.startswith("Traceback (most recent call last)"):
                 return msg
         return ""
 

@@ -197,11 +197,12 @@ def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, offset
 
 
 @_jit
-def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, h, max_speed, offsets, hessians,
-             linear, constants, kl, ks, gain, scalars, work, f_out, s_out):
+def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, h, check_first, max_speed, offsets,
+             hessians, linear, constants, kl, ks, gain, scalars, work, f_out, s_out):
     """Up to len(xo) RK4 steps in place; xo[k] (3, 2) holds x_o at t_k, t_k + h/2, t_k + h.
 
-    Returns (status, steps done, local robot index or -1, offending speed).
+    The pair list is checked before every step (before the first only if ``check_first``:
+    a list just built is fresh). Returns (status, steps done, local robot or -1, speed).
     """
     n_robots = q.shape[0]
     half = 0.5 * h
@@ -210,7 +211,7 @@ def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, 
     qn, vn, tn = work[_QN], work[_VN], work[_TN]
     plus, minus, plus_dot, minus_dot = work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT]
     for k in range(xo.shape[0]):
-        if k > 0:  # the caller checked the list before the first step
+        if k > 0 or check_first:
             worst2 = 0.0
             speed2 = 0.0
             for n in range(n_robots):
@@ -260,12 +261,45 @@ def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, 
 
 
 @_jit
-def _terms(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain,
-           scalars, work, f_out, s_out):
-    """f (N, M) and s (N, 2) at one instant, for the metrics (eq. 22); reference is (3, 2)."""
+def _metrics(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain,
+             scalars, work, f_out, s_out, screen, near):
+    """V of eq. 22, robots inside, nearest pair distance^2 at one instant; reference is (3, 2).
+
+    Also fills f_out (N, M), s_out (N, 2) and near (N,): some f_l > -screen (maybe outside).
+    V = sum 1/2 m s.s + 1/2 sum dtheta^2 L^-1 + 1/2 alpha kp sum k_l max(0, f_l)^2
+      + 1/2 gamma kp k_ij sum_pairs max(0, g_ij)^2 (each unordered pair once), as controller.lyapunov.
+    """
     _rhs(q, v, th, theta, reference[0, 0], reference[0, 1], reference[1, 0], reference[1, 1], reference[2, 0],
          reference[2, 1], pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
          work[3], work[4], work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT], f_out, s_out, True)
+    kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
+    kinetic = estimate = region = spacing = 0.0
+    n_inside = 0
+    for n in range(q.shape[0]):
+        kinetic += 0.5 * theta[n, 0] * (s_out[n, 0] * s_out[n, 0] + s_out[n, 1] * s_out[n, 1])
+        for c in range(2):
+            dtheta = theta[n, c] - th[n, c]
+            estimate += dtheta * dtheta * (1.0 / gain[c] if adapt != 0.0 else 1.0)
+        inside, worst = True, -np.inf
+        for m in range(f_out.shape[1]):
+            f = f_out[n, m]
+            if not f <= 0.0:
+                inside = False
+                region += kl[m] * f * f
+            worst = max(worst, f)
+        n_inside += inside
+        near[n] = not worst <= -screen
+    nearest2 = np.inf
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        dx0, dx1 = q[i, 0] - q[j, 0], q[i, 1] - q[j, 1]
+        d2 = dx0 * dx0 + dx1 * dx1
+        nearest2 = min(nearest2, d2)
+        g = r * r - d2
+        if g > 0.0:
+            spacing += g * g
+    value = kinetic + 0.5 * estimate + 0.5 * alpha * kp * region + 0.5 * gamma * kp * kij * spacing
+    return value, n_inside, nearest2
 
 
 # ----------------------------------------------------------------------------- the engine's handle
@@ -288,30 +322,35 @@ class PointMassKernel:
         self._work = np.empty((_N_WORK, 0, 2))
         self._f = np.empty((0, n_objectives))
         self._s = np.empty((0, 2))
+        self._near = np.empty(0, dtype=np.bool_)
 
     def _buffers(self, n_robots: int):
         if self._work.shape[1] != n_robots:
             self._work = np.zeros((_N_WORK, n_robots, 2))
             self._f = np.zeros((n_robots, len(self.constants)))
             self._s = np.zeros((n_robots, 2))
+            self._near = np.zeros(n_robots, dtype=np.bool_)
         return self._work
 
-    def advance(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin: float, h: float):
+    def advance(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin: float, h: float,
+                check_first: bool):
         """Advance (q, v, th) in place by up to len(xo) steps; see :func:`_advance` for the result."""
         work = self._buffers(len(q))
         status, steps, robot, speed = _advance(
-            q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, float(half_skin), float(h), self.max_speed,
+            q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, float(half_skin), float(h), bool(check_first),
+            self.max_speed,
             self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
             work, self._f, self._s)
         return int(status), int(steps), int(robot), float(speed)
 
-    def terms(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j):
-        """Copies of f (N, M) and s (N, 2) at the current state."""
+    def metrics(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, screen: float):
+        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen)."""
         work = self._buffers(len(q))
         reference = np.array([xo, vo, ao], dtype=float).reshape(3, 2)
-        _terms(q, v, th, theta, reference, pair_i, pair_j, self.offsets, self.hessians, self.linear,
-               self.constants, self.kl, self.ks, self.gain, self.scalars, work, self._f, self._s)
-        return self._f.copy(), self._s.copy()
+        value, n_inside, nearest2 = _metrics(
+            q, v, th, theta, reference, pair_i, pair_j, self.offsets, self.hessians, self.linear, self.constants,
+            self.kl, self.ks, self.gain, self.scalars, work, self._f, self._s, float(screen), self._near)
+        return float(value), int(n_inside), float(nearest2), self._near.copy()
 
 
 # ----------------------------------------------------------------------------- FMU cache

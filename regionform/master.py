@@ -40,10 +40,19 @@ def communication_points(scenario) -> tuple[np.ndarray, np.ndarray]:
     """All communication points (outputs and events) and a mask of those that are outputs."""
     outputs = output_times(scenario.start_time, scenario.stop_time, scenario.output_interval)
     tol = TIME_TOLERANCE * scenario.output_interval
-    extra = [e.time for e in scenario.events if np.min(np.abs(outputs - e.time)) > tol]
-    points = np.unique(np.concatenate([outputs, np.asarray(extra, dtype=float)]))
-    is_output = np.min(np.abs(points[:, None] - outputs[None, :]), axis=1) <= tol
+    event_times = np.asarray([e.time for e in scenario.events], dtype=float)
+    extra = event_times[_distance_to_nearest(outputs, event_times) > tol]
+    points = np.unique(np.concatenate([outputs, extra]))
+    is_output = _distance_to_nearest(outputs, points) <= tol
     return points, is_output
+
+
+def _distance_to_nearest(grid: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """|t - nearest grid point| for each t (``grid`` sorted), in O(n) memory: a points x
+    outputs matrix would need 20 GB for a 500 s run at 0.01 s."""
+    right = np.clip(np.searchsorted(grid, times), 1, len(grid) - 1) if len(grid) > 1 else np.zeros(len(times), int)
+    left = np.maximum(right - 1, 0)
+    return np.minimum(np.abs(times - grid[left]), np.abs(times - grid[right]))
 
 
 class EngineDriver:
@@ -109,6 +118,18 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     driver = make_driver(scenario, backend, fmu_path)
     try:
         for k, t in enumerate(points):
+            # Outputs first, then the events' inputs (the usual co-simulation order): the FMU
+            # applies inputs in its next doStep, so a row at an event time shows the state
+            # before the event on both backends.
+            if is_output[k]:
+                pos, vel, m = driver.read()
+                positions[recorded], velocities[recorded] = pos, vel
+                active_series[recorded] = active
+                for name in metrics:
+                    metrics[name][recorded] = m[name]
+                recorded += 1
+                if bar is not None:
+                    bar.update(float(t - scenario.start_time) - bar.n)
             due = [e for e in events if e.time <= t + tol]
             if due:
                 events = events[len(due):]
@@ -119,15 +140,6 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
                     if e.join_positions is not None:
                         entry[list(e.join)] = e.join_positions
                 driver.set_active(active, entry)
-            if is_output[k]:
-                pos, vel, m = driver.read()
-                positions[recorded], velocities[recorded] = pos, vel
-                active_series[recorded] = active
-                for name in metrics:
-                    metrics[name][recorded] = m[name]
-                recorded += 1
-                if bar is not None:
-                    bar.update(float(t - scenario.start_time) - bar.n)
             if k + 1 < len(points):
                 # Communication points come from t0 + k h (and event times), never from a running sum.
                 driver.do_step(float(t), float(points[k + 1] - t))

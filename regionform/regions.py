@@ -38,6 +38,7 @@ import numbers
 import numpy as np
 
 from .errors import ParameterError
+from .motion import checked_frame as _frame, is_plain_frame as _is_plain_frame
 from .region_geometry import (
     DIM,
     _clip,
@@ -190,12 +191,19 @@ class Region:
     def __repr__(self):
         return f"Region({self._shape!r}, {self._params!r})"
 
-    def evaluate(self, x, x_o):
+    def evaluate(self, x, x_o, rotation=None, scale=1.0):
         """f (N, M), grad f (N, M, dim), Hessian (N, M, dim, dim) of every objective at x (eqs. 3, 8).
 
         The Hessian is constant for every kind here, so it is returned as a read-only broadcast
         view (no allocation); copy it before writing into it.
+
+        A rotated (``rotation`` = R, a (dim, dim) matrix) and scaled (``scale`` = s > 0) region
+        (regionform.motion) is evaluated in its own frame: f(x) = f0(R^T (x - x_o) / s - c_l),
+        grad f = R grad f0 / s, hess f = R hess f0 R^T / s^2. R = I and s = 1 take the plain
+        path, so a motion at rest gives the static region's numbers bit for bit.
         """
+        if not _is_plain_frame(rotation, scale):
+            return self._evaluate_moving(x, x_o, rotation, scale)
         x = np.asarray(x, dtype=float)
         n, (m, dim) = len(x), self._offsets.shape
         d = x @ self._tile
@@ -208,22 +216,45 @@ class Region:
             self._hess_view = np.broadcast_to(self._hessians, (n,) + self._hessians.shape)
         return f, grad.reshape(n, m, dim), self._hess_view
 
-    def contains(self, x, x_o) -> np.ndarray:
-        """(N,) True where every f_l <= 0, with f exactly as :meth:`evaluate` rounds it."""
-        return np.all(self.evaluate(_points(x, self.dim, "x"), x_o)[0] <= 0.0, axis=1)
+    def _evaluate_moving(self, x, x_o, rotation, scale):
+        rotation, scale = _frame(rotation, scale, self.dim)
+        x = np.asarray(x, dtype=float)
+        local = ((x - np.asarray(x_o, dtype=float)) @ rotation) / scale  # rows: R^T (x - x_o) / s
+        f, grad0, _ = self.evaluate(local, np.zeros(self.dim))
+        grad = (grad0 @ rotation.T) / scale                               # rows: R g0 / s
+        hessians = (rotation @ self._hessians @ rotation.T) / (scale * scale)
+        hessians.setflags(write=False)
+        return f, grad, np.broadcast_to(hessians, (len(x),) + hessians.shape)
 
-    def distance(self, x, x_o) -> np.ndarray:
-        """(N,) Euclidean distance to the region: 0 exactly where :meth:`contains`, > 0 elsewhere."""
+    def contains(self, x, x_o, rotation=None, scale=1.0) -> np.ndarray:
+        """(N,) True where every f_l <= 0, with f exactly as :meth:`evaluate` rounds it."""
+        return np.all(self.evaluate(_points(x, self.dim, "x"), x_o, rotation, scale)[0] <= 0.0, axis=1)
+
+    def distance(self, x, x_o, rotation=None, scale=1.0) -> np.ndarray:
+        """(N,) Euclidean distance to the region: 0 exactly where :meth:`contains`, > 0 elsewhere.
+
+        A rotated and scaled region is the static one mapped by x -> x_o + s R y: distances
+        scale with s (rotation preserves them).
+        """
         x = _points(x, self.dim, "x")
-        inside = self.contains(x, x_o)
-        outside_distance = self._geometry.distance(x - np.asarray(x_o, dtype=float))
+        inside = self.contains(x, x_o, rotation, scale)
+        if _is_plain_frame(rotation, scale):
+            outside_distance = self._geometry.distance(x - np.asarray(x_o, dtype=float))
+        else:
+            rotation, scale = _frame(rotation, scale, self.dim)
+            local = ((x - np.asarray(x_o, dtype=float)) @ rotation) / scale
+            outside_distance = scale * self._geometry.distance(local)
         return np.where(inside, 0.0, np.maximum(outside_distance, np.finfo(float).tiny))
 
-    def outline(self, x_o, n_points: int = 200) -> list[np.ndarray]:
+    def outline(self, x_o, n_points: int = 200, rotation=None, scale=1.0) -> list[np.ndarray]:
         """Closed polylines (K, 2) (first point repeated last) of the boundary, for plots."""
         if isinstance(n_points, bool) or not isinstance(n_points, numbers.Integral) or n_points < 8:
             raise ParameterError("n_points", f"must be an integer >= 8, got {n_points!r}")
-        return [loop + np.asarray(x_o, dtype=float) for loop in self._geometry.outline(int(n_points))]
+        loops = self._geometry.outline(int(n_points))
+        if not _is_plain_frame(rotation, scale):
+            rotation, scale = _frame(rotation, scale, self.dim)
+            loops = [scale * (loop @ rotation.T) for loop in loops]
+        return [loop + np.asarray(x_o, dtype=float) for loop in loops]
 
     def area(self) -> float:
         return float(self._geometry.area())

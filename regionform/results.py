@@ -145,6 +145,15 @@ def atomic_write_text(path, text: str) -> Path:
     return _atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
+def _default_file_mode() -> int:
+    umask = os.umask(0o022)  # reading the umask means setting it: put it straight back
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+_FILE_MODE = _default_file_mode()
+
+
 def _atomic_write(path, writer) -> Path:
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -158,6 +167,7 @@ def _atomic_write(path, writer) -> Path:
             writer(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, _FILE_MODE)  # mkstemp creates 0600: give results the usual permissions
         os.replace(tmp, path)
     except OSError as exc:
         _remove_quietly(tmp)

@@ -33,7 +33,9 @@ Keys (default in brackets; "required" has none)::
                   adaptation_gain [1] (number or one per parameter; diagonal of L, eq. 20)
                   theta_hat0 [0.5 x the true parameters]: one value per parameter (every
                       robot), a list of such lists (one per robot), or "true"
-    [region]      shape (required) plus that shape's keys, handed to make_region
+    [region]      shape (required) plus that shape's keys, handed to make_region;
+                  rotation [none], scale [none]: tables of a rotating / scaling region,
+                  handed to motion.make_motion (Scenario.motion; None when neither is given)
     [path]        kind ["static"] plus that path's keys, handed to make_path
     [[events]]    time (start_time <= time <= stop_time), leave [[]], join [[]]
                   (1-based robots, at least one non-empty), at [none]: one position per
@@ -63,6 +65,7 @@ from .dynamics import MODELS, make_model
 from .errors import ScenarioError
 from .paths import PATHS, make_path
 from .regions import SHAPES, make_region
+from .motion import make_motion
 from .scenario_checks import _REQUIRED, _Checker, _describe, _did_you_mean, _is_list
 from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
 
@@ -141,6 +144,7 @@ class Scenario:
     region_tolerance: float
     spacing_tolerance: float
     warnings: tuple[str, ...]
+    motion: Any = None              # motion.RegionMotion of a rotating/scaling region; None: static
 
 
 # ----------------------------------------------------------------------------- finding and reading files
@@ -226,7 +230,8 @@ def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
             parts, container = ["@"] + parts[1:], {"@": events[k - 1]}
         else:
             allowed = {(): _TOP_KEYS, **{(s,): keys for s, keys in _SECTIONS.items() if s != "events"},
-                       ("robots", "initial"): _ALL_INITIAL_KEYS, ("robots", "vessel"): None}
+                       ("robots", "initial"): _ALL_INITIAL_KEYS, ("robots", "vessel"): None,
+                       ("region", "rotation"): None, ("region", "scale"): None}
             container = result
         for depth in range(len(parts)):
             prefix = tuple(parts[:depth])
@@ -246,10 +251,11 @@ def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
     return result
 
 
-def _demand_warnings(region, kl, alpha, x, x_o, robots, when: str) -> list[str]:
+def _demand_warnings(region, kl, alpha, x, x_o, robots, when: str, frame=None) -> list[str]:
     """A warning when alpha |dxi| (eq. 8: dxi = sum_l k_l max(0, f_l) grad f_l) exceeds 50 m/s."""
+    rotation, scale = (None, 1.0) if frame is None else (frame.rotation, frame.scale)
     with np.errstate(all="ignore"):  # absurdly far starts overflow to inf: still a warning
-        f, grad, _ = region.evaluate(x, np.asarray(x_o, float))
+        f, grad, _ = region.evaluate(x, np.asarray(x_o, float), rotation, scale)
         demand = alpha * np.linalg.norm(np.einsum("nm,nmd->nd", kl * np.maximum(0.0, f), grad), axis=1)
     demand = np.where(np.isnan(demand), np.inf, demand)
     fast = np.flatnonzero(demand > DEMAND_WARNING)
@@ -393,6 +399,28 @@ def _factory_section(chk, doc, section, name_key, options, default, factory):
     return built, {name_key: name, **(reported if isinstance(reported, dict) else params)}
 
 
+_MOTION_KEYS = ("rotation", "scale")
+
+
+def _region_section(chk, doc):
+    """The region, its motion (None without rotation/scale tables) and the raw section.
+
+    ``rotation`` and ``scale`` (regionform.motion) are the region's own keys in files but not
+    the shape's: they are split off before the shape sees the table.
+    """
+    table = doc.get("region")
+    tables = {}
+    if isinstance(table, Mapping):
+        tables = {k: chk.plain(table[k], f"region.{k}") for k in _MOTION_KEYS if k in table}
+        doc = {**doc, "region": {k: v for k, v in table.items() if k not in _MOTION_KEYS}}
+    region, raw = _factory_section(chk, doc, "region", "shape", SHAPES, None, make_region)
+    if not tables:
+        return region, None, raw
+    motion = chk.build(make_motion, "region", **tables)
+    raw.update({k: v for k, v in motion.params.items() if v is not None})
+    return region, motion, raw
+
+
 def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     """Validate a parsed TOML document (keys: see the module docstring); files resolve from ``base_dir``."""
     chk = _Checker(source)
@@ -410,7 +438,7 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     n, model, theta, raw["robots"] = _robots(chk, rob)
     dim, dof = int(model.dim), int(model.dof)
     path, raw["path"] = _factory_section(chk, doc, "path", "kind", PATHS, "static", make_path)
-    region, raw["region"] = _factory_section(chk, doc, "region", "shape", SHAPES, None, make_region)
+    region, motion, raw["region"] = _region_section(chk, doc)
     x_start = chk.position(path, sim["start_time"], dim)
     xy, raw["robots"]["initial"] = _initial_positions(chk, rob.get("initial"), n, dim, x_start,
                                                       raw["robots"]["seed"], base_dir)
@@ -426,7 +454,7 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     met = chk.table(doc.get("metrics"), "metrics", _SECTIONS["metrics"])
     raw["metrics"] = tol = {k: chk.number(met, k, "metrics", 0.02, nonnegative=True) for k in _SECTIONS["metrics"]}
     warnings += _demand_warnings(region, gains["kl"], gains["alpha"], xy[active], x_start, np.flatnonzero(active),
-                                 "start")
+                                 "start", None if motion is None else motion.frame(sim["start_time"]))
     arrays = dict(theta=theta, initial_positions=positions, initial_velocities=np.zeros((n, dof)),
                   initially_active=active, **{k: v for k, v in gains.items() if isinstance(v, np.ndarray)})
     for value in arrays.values():
@@ -434,4 +462,4 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     scalars = {k: v for k, v in gains.items() if not isinstance(v, np.ndarray)}
     return Scenario(name=raw["name"], description=raw["description"], source=source, raw=raw, **sim,
                     n_robots=n, model=model, **arrays, **scalars, region=region, path=path, events=events,
-                    warnings=tuple(warnings), **tol)
+                    warnings=tuple(warnings), **tol, motion=motion)

@@ -12,10 +12,10 @@ if str(REPO) not in sys.path:
 # Each FMU is built ONCE per test session into a temporary folder, with the build's
 # default wrapper (the native one unless REGIONFORM_FMU_NATIVE=0).
 
-import ctypes  # noqa: E402
+import ctypes
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
 FMI_STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
 _ABANDONED = []
@@ -53,7 +53,12 @@ class SlaveHandle:
 
     def __init__(self, fmu_path, unzip_dir, instance_name="test"):
         from fmpy import read_model_description
-        from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            defaultCallbacks,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
         from fmpy.logging import addLoggerProxy
 
         md = read_model_description(str(fmu_path))
@@ -122,7 +127,7 @@ class SlaveHandle:
             return
         try:
             self.fmu.terminate()
-        except Exception:  # a failed instance may refuse terminate; freeing is what matters
+        except Exception:  # noqa: BLE001, S110 - a failed instance may refuse terminate; freeing matters
             pass
         self.fmu.freeInstance()
 

@@ -110,28 +110,38 @@ _BALANCE_CASES = {
                                   "damping": _RNG.uniform(0.0, 1.5, 36).tolist()}),
     # known parameters, no adaptation: the estimate term of V is constant
     "no_adaptation": dict(controller={"adapt": False, "theta_hat0": "true"}),
-    # Fossen's vessel: dof 3, M(q) rotating with the heading, C != 0, D(q') nonlinear
-    "vessel": dict(robots={"model": "vessel", "heading": 30.0},
-                   controller={"Ks": [10.0, 10.0, 5.0], "theta_hat0": [13, 17, 1.4, 0.4, 0.4, 1, 0.7, 18, 0.4]}),
     # a crescent: two objectives with different centres
     "crescent": dict(region={"shape": "crescent", "r1": 1.8, "r2": 1.1, "offset": [-0.8, -0.8]},
                      controller={"Ks": 5.0, "kp": 5.0, "kij": 50.0}),
 }
+# Fossen's vessel: dof 3, M(q) turning with the heading, C != 0, D(q') nonlinear. Only the
+# numpy path runs it. Its estimate term (the masses are tens of kg) dominates V(0), hence
+# the balance is judged against the energy that moved, not against V(0).
+_VESSEL = dict(robots={"model": "vessel", "heading": 30.0},
+               controller={"Ks": [10.0, 10.0, 5.0], "theta_hat0": [13, 17, 1.4, 0.4, 0.4, 1, 0.7, 18, 0.4]})
+
+
+def _check_balance(scenario):
+    """V(0) - V(T) = int_0^T dissipation dt over 0.2 s at step 1e-3. Measured: mismatch at most
+    1.3e-5 of the energy dissipated for the correct engine (quadrature and RK4 error at the
+    switching points); a sign flip in eqs. 15, 19, 20 or 31-34, or a dropped term of them,
+    leaves far more."""
+    dropped, dissipated, V0 = _energy_balance(scenario, 0.2)
+    assert dropped > 0.005 * V0  # the run does something: the grid starts far from the ring
+    assert abs(dropped - dissipated) < 2e-4 * dropped, (dropped, dissipated, V0)
 
 
 @pytest.mark.parametrize("case", sorted(_BALANCE_CASES))
 def test_energy_balance_eq_30(case, kernel):
-    """V(0) - V(T) = int_0^T dissipation dt. Measured (step 1e-3, 0.3 s): mismatch below 1e-5 V(0)
-    for the correct engine; a sign flip in eqs. 14, 15, 19, 20 or 31-34, or a dropped Hessian or
-    Coriolis term, gives 1e-3 V(0) or more."""
-    if kernel == "numba" and case == "vessel":
-        pytest.skip("the compiled path covers the point mass only")
     scenario = _scenario(**_BALANCE_CASES[case])
-    engine_kernel = Engine(scenario).kernel_name
-    assert engine_kernel == kernel or case == "vessel"
-    dropped, dissipated, V0 = _energy_balance(scenario, 0.2)
-    assert dropped > 0.005 * V0  # the run does something: the grid starts far from the ring
-    assert abs(dropped - dissipated) < 2e-4 * dropped, (dropped, dissipated, V0)
+    assert Engine(scenario).kernel_name == kernel
+    _check_balance(scenario)
+
+
+def test_energy_balance_eq_30_vessel():
+    scenario = _scenario(**_VESSEL)
+    assert scenario.model.dof == 3 and Engine(scenario).kernel_name == "numpy"
+    _check_balance(scenario)
 
 
 # ----------------------------------------------------------------------------- engine vs naive
@@ -150,6 +160,7 @@ def test_engine_matches_the_naive_all_pairs_baseline_on_the_paper_ring(kernel, n
     # the scenario file's grid is the paper grid of the baseline, robot for robot
     np.testing.assert_array_equal(ring.initial_positions, start)
     scenario = load_scenario("ring", overrides={"simulation.stop_time": 0.5})
+    assert Engine(scenario).kernel_name == kernel
     result = simulate(scenario, "engine")
     np.testing.assert_allclose(result.time, expected["time"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(result.positions, expected["positions"], rtol=0, atol=1e-9)
@@ -163,7 +174,7 @@ def test_engine_matches_the_naive_all_pairs_baseline_on_the_paper_ring(kernel, n
 def _run(scenario, duration, skin=None):
     engine = Engine(scenario, skin=skin)
     positions = []
-    for k in range(round(duration / 0.05)):
+    for _ in range(round(duration / 0.05)):
         engine.advance(engine.time, 0.05)
         positions.append(engine.q.copy())
     return engine, np.array(positions)
@@ -280,20 +291,30 @@ def test_join_leave_scenario_keeps_numbering_and_v_falls_between_events():
     join, leave = scenario.events
     result = simulate(scenario, "engine")
     assert result.status == "complete"
-    t = result.time
-    k_join, k_leave = int(np.argmin(np.abs(t - join.time))), int(np.argmin(np.abs(t - leave.time)))
+    t, tol = result.time, 1e-9
+    # The row at an event time itself may show the state before or after the event (the
+    # master's co-simulation order decides); every other row is unambiguous.
+    before_join, after_join = t < join.time - tol, t > join.time + tol
+    before_leave, after_leave = t < leave.time - tol, t > leave.time + tol
     n_active = result.metrics["n_active"]
-    assert set(n_active[:k_join]) == {90} and set(n_active[k_join:k_leave]) == {100} and set(n_active[k_leave:]) == {85}
-    # the robots by number: joiners inactive, then at rest at their entry points; leavers frozen
-    assert not result.active[:k_join, 90:].any() and result.active[k_join:, 90:].all()
-    np.testing.assert_array_equal(result.positions[:k_join, 90:],
-                                  np.broadcast_to(scenario.initial_positions[90:], (k_join, 10, 2)))
-    np.testing.assert_array_equal(result.positions[k_join, 90:], join.join_positions)
-    np.testing.assert_array_equal(result.velocities[k_join, 90:], 0.0)
-    assert not result.active[k_leave:, :15].any() and result.active[:k_leave, :15].all()
-    np.testing.assert_array_equal(result.positions[k_leave:, :15],
-                                  np.broadcast_to(result.positions[k_leave, :15], (len(t) - k_leave, 15, 2)))
-    assert np.abs(result.positions[-1, 15:] - result.positions[k_leave, 15:]).max() > 0.1  # the rest go on
+    assert set(n_active[before_join]) == {90}
+    assert set(n_active[after_join & before_leave]) == {100}
+    assert set(n_active[after_leave]) == {85}
+    # the robots by number: joiners inactive and untouched, then moving off from their entry points
+    assert not result.active[before_join, 90:].any() and result.active[after_join, 90:].all()
+    np.testing.assert_array_equal(result.positions[before_join, 90:],
+                                  np.broadcast_to(scenario.initial_positions[90:], (before_join.sum(), 10, 2)))
+    first_in = int(np.argmax(result.active[:, 90:].all(axis=1)))
+    assert t[first_in] - join.time <= scenario.output_interval + tol
+    assert np.abs(result.positions[first_in, 90:] - join.join_positions).max() < 0.02  # at most one interval on
+    # leavers: active until the event, then frozen where they were
+    assert result.active[before_leave, :15].all() and not result.active[after_leave, :15].any()
+    first_out = int(np.argmax(~result.active[:, :15].any(axis=1)))
+    np.testing.assert_array_equal(result.positions[first_out:, :15],
+                                  np.broadcast_to(result.positions[first_out, :15], (len(t) - first_out, 15, 2)))
+    np.testing.assert_array_equal(result.velocities[first_out:, :15],
+                                  np.broadcast_to(result.velocities[first_out, :15], (len(t) - first_out, 15, 2)))
+    assert np.abs(result.positions[-1, 15:] - result.positions[first_out, 15:]).max() > 0.1  # the rest go on
     _, relative_rise = lyapunov_increase(t, result.metrics["V"], breaks=[e.time for e in scenario.events])
     assert relative_rise < 1e-3
     assert np.all(np.isfinite(result.metrics["V"]))

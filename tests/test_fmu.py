@@ -10,6 +10,7 @@ wrapper, the FMU's copy of the package and its parameter mapping), or the FMU wi
 from __future__ import annotations
 
 import html
+import itertools
 import math
 import re
 import zipfile
@@ -29,7 +30,7 @@ H = 0.01  # the FMU's default communication step (DefaultExperiment stepSize)
 def run_steps(handle, points):
     """doStep over consecutive communication ``points``; outputs after each step."""
     outs = []
-    for t0, t1 in zip(points[:-1], points[1:]):
+    for t0, t1 in itertools.pairwise(points):
         handle.fmu.doStep(currentCommunicationPoint=float(t0), communicationStepSize=float(t1 - t0))
         outs.append(handle.outputs())
     return np.array(outs)
@@ -37,7 +38,7 @@ def run_steps(handle, points):
 
 def run_engine(engine, points):
     outs = []
-    for t0, t1 in zip(points[:-1], points[1:]):
+    for t0, t1 in itertools.pairwise(points):
         engine.advance(float(t0), float(t1 - t0))
         outs.append(engine_outputs(engine))
     return np.array(outs)
@@ -67,10 +68,17 @@ def test_simulate_fmu_with_its_own_defaults_reproduces_the_paper_ring(fmu100, ri
 
 
 def test_fmpy_validation_reports_no_problems(fmu100, fmu9):
+    from fmpy import read_model_description
     from fmpy.validation import validate_fmu
 
-    assert validate_fmu(str(fmu100)) == []
+    # The full validation parses every variable name with a grammar (~20 ms per name, 30 s
+    # for the 1,377 variables of 100 robots): run it on the 9-robot build, whose variables
+    # are the same apart from the count, and the model-structure checks on the 100-robot one.
     assert validate_fmu(str(fmu9)) == []
+    md = read_model_description(str(fmu100), validate=True, validate_model_structure=True)
+    outputs = [v for v in md.modelVariables if v.causality == "output"]
+    assert len(outputs) == 4 * 100 + 5
+    assert {u.variable.name for u in md.initialUnknowns} == {v.name for v in outputs}
 
 
 def _model_variables(fmu):
@@ -88,7 +96,7 @@ def test_documentation_lists_every_variable_with_unit_and_meaning(fmu9):
     variables = _model_variables(fmu9)
     assert len(cells) == len(variables)
     for v in variables:
-        vr, name, type_, causality, unit, _start, meaning = documented[v.name]
+        vr, _name, type_, causality, unit, _start, meaning = documented[v.name]
         assert (int(vr), type_, causality) == (v.valueReference, v.type, v.causality), v.name
         assert unit == (v.unit or ""), v.name
         assert meaning.strip(), v.name
@@ -302,19 +310,23 @@ def test_divergence_returns_an_error_with_a_message_not_nans(fmu9, open_slave):
 
 # ------------------------------------------------------------------- external reference
 
-def paper_path(t, start=(0.0, 0.0)):
-    """x_o = start + (t/2, 2 sin(t/2)) and its first two derivatives, written out anew."""
-    p = np.array([start[0] + t / 2, start[1] + 2 * math.sin(t / 2)])
-    v = np.array([0.5, math.cos(t / 2)])
-    a = np.array([0.0, -0.5 * math.sin(t / 2)])
-    return p, v, a
+def paper_path(t):
+    """x_o = (t/2, 2 sin(t/2)) and its first two derivatives, written out anew."""
+    return (np.array([t / 2, 2 * math.sin(t / 2)]), np.array([0.5, math.cos(t / 2)]),
+            np.array([0.0, -0.5 * math.sin(t / 2)]))
 
 
-def run_external(handle, points, start):
+def line_path(t, start=(0.3, -0.2), velocity=(0.6, 0.25)):
+    start, velocity = np.asarray(start), np.asarray(velocity)
+    return start + velocity * t, velocity, np.zeros(2)
+
+
+def run_external(handle, points, reference):
+    """Step with reference.use_external on, the inputs set from ``reference(t)`` at each point."""
     handle.set({"reference.use_external": True})
     outs = []
-    for t0, t1 in zip(points[:-1], points[1:]):
-        p, v, a = paper_path(float(t0), start)
+    for t0, t1 in itertools.pairwise(points):
+        p, v, a = reference(float(t0))
         handle.set({"reference.x": p[0], "reference.y": p[1], "reference.vx": v[0], "reference.vy": v[1],
                     "reference.ax": a[0], "reference.ay": a[1]})
         handle.fmu.doStep(currentCommunicationPoint=float(t0), communicationStepSize=float(t1 - t0))
@@ -322,33 +334,41 @@ def run_external(handle, points, start):
     return np.array(outs)
 
 
-# Over one step the FMU extrapolates x_o + v dt + a dt^2/2. The paper path's third
-# derivative is (0, -cos(t/2)/4), so within a step of h = 0.01 s the extrapolated reference
-# is off by at most h^3/24 = 4e-8 m in position, h^2/8 = 1.3e-5 m/s in velocity and
-# h/4 = 2.5e-3 m/s^2 in acceleration, all reset to exact values at the next communication
-# point. The acceleration error acts on the robots for one step only (a velocity error of
-# at most h^2/8 per step), and the closed loop (Ks/m = 10 1/s, kp = 10 1/s) damps it rather
-# than summing it: the positions stay within ~1e-6 m. 1e-5 m leaves a factor of 10.
-EXTERNAL_TOLERANCE = 1e-5
+def positions(outputs):
+    return outputs[:, :-3].reshape(len(outputs), -1, 4)[:, :, :2]
 
 
-def test_external_reference_follows_the_paper_path(fmu100, open_slave):
+def test_external_reference_with_exact_extrapolation_equals_the_builtin_path(fmu100, open_slave):
+    # Over a step the FMU extrapolates x_o + v dt + a dt^2/2: exact for a straight line,
+    # so steering from outside must give the built-in line path to round-off.
+    points = grid(0, 30)
+    builtin = open_slave(fmu100, "builtin_line")
+    builtin.initialize({"path.kind": 3, "path.start_x": 0.3, "path.start_y": -0.2,
+                        "path.velocity_x": 0.6, "path.velocity_y": 0.25})
+    expected = run_steps(builtin, points)
+    external = open_slave(fmu100, "external_line")
+    external.initialize()  # its built-in path is the paper's: only the inputs make it a line
+    np.testing.assert_allclose(run_external(external, points, line_path), expected, rtol=0, atol=1e-9)
+
+
+# The paper path's third derivative is (0, -cos(t/2)/4), |x'''| <= 1/4. Within a step the
+# extrapolated reference acceleration lags the true one by |x'''| dt, on average
+# |x'''| h/2 = 1.25e-3 m/s^2 at h = 0.01 s (the position and velocity errors, h^3/24 and
+# h^2/8, are far smaller). The velocity loop (Ks/m = 10 1/s) turns that into a velocity
+# offset of about 1.25e-3 / 10 = 1.25e-4 m/s, and a robot inside the region feels no
+# position feedback, so its position drifts by that offset times t: 6e-5 m after 0.5 s
+# (measured: 5.4e-5 m; 3.5e-5 m at h = 0.005 s). 2e-4 m allows a factor 3.
+EXTERNAL_POSITION_TOLERANCE = 2e-4
+
+
+def test_external_reference_following_the_paper_path(fmu100, open_slave):
     points = grid(0, 50)
     builtin = open_slave(fmu100, "builtin")
     builtin.initialize()
     expected = run_steps(builtin, points)
-
     external = open_slave(fmu100, "external")
-    external.initialize()
-    steered = run_external(external, points, start=(0.0, 0.0))
-    np.testing.assert_allclose(steered, expected, rtol=0, atol=EXTERNAL_TOLERANCE)
-
-    # The inputs really steer: a reference shifted by 0.5 m gives the built-in path
-    # shifted by 0.5 m, and not the unshifted run.
-    shifted = open_slave(fmu100, "shifted")
-    shifted.initialize()
-    steered_shifted = run_external(shifted, points, start=(0.5, 0.0))
-    builtin_shifted = open_slave(fmu100, "builtin_shifted")
-    builtin_shifted.initialize({"path.start_x": 0.5})
-    np.testing.assert_allclose(steered_shifted, run_steps(builtin_shifted, points), rtol=0, atol=EXTERNAL_TOLERANCE)
-    assert np.max(np.abs(steered_shifted - expected)) > 0.01
+    external.initialize({"path.kind": 2, "path.position_x": 5.0})  # a static path far away: inputs only
+    steered = run_external(external, points, paper_path)
+    difference = np.abs(positions(steered) - positions(expected))
+    assert difference.max() <= EXTERNAL_POSITION_TOLERANCE
+    assert difference.max() > 1e-7  # the extrapolation is visible: the inputs were not ignored

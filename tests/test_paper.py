@@ -81,7 +81,8 @@ def test_crescent_keeps_spacing_and_v_falls():
 
 @pytest.mark.xfail(strict=True, reason=(
     "measured: with the paper's crescent gains and the shipped start the swarm is still settling at "
-    "25 s (max_violation ~5.5 cm, V still falling): 100 robots at 0.3 m barely fit the 7.07 m^2 "
+    "25 s (max_violation 5.5 cm, V still falling); run to 60 s it first passes the 2 cm test at 30.5 s "
+    "and holds it from 40.1 s (5 cm: from 26.0 s). 100 robots at 0.3 m barely fit the 7.07 m^2 "
     "crescent and the last ones are squeezed into its horns; the paper's 10 s is not reproduced"))
 def test_crescent_converges_as_in_the_paper():
     scenario, result, wall = _run("crescent")

@@ -1,0 +1,285 @@
+"""Dynamic regions: the region rotates by theta(t) and scales by s(t) > 0 about x_o(t).
+
+Beyond the paper (issue 8, item 1; Hou, Cheah and Slotine, ICRA 2009). Every objective of
+eq. (3) is evaluated in the region's own frame,
+
+    f_l(x, t) = f0_l(d'),   d' = R(theta)^T (x - x_o(t)) / s(t) - c_l,
+
+so the region is carried by the velocity field w(x, t) = v_o + omega x (x - x_o) +
+(s'/s)(x - x_o), along which every f_l is constant. The controller uses w in place of v_o
+in x_r' (eq. 14); the derivation, including what happens to V (eq. 22), is written out in
+``docs/dynamic_regions.md``.
+
+``make_motion(rotation=None, scale=None)`` builds a :class:`RegionMotion` from tables:
+
+rotation (degrees, degrees per second)
+    ``{kind = "rate", rate = deg/s, start = deg}``            theta = start + rate t
+    ``{kind = "sinusoid", amplitude, period, phase, mean}``   theta = mean + A sin(2 pi t / P + phase)
+    ``{kind = "waypoints", times = [...], values = [...]}``   clamped C2 spline (as paths.py's waypoints)
+scale (dimensionless, > 0 at every time)
+    ``{kind = "exponential", rate = 1/s}``                     s = exp(rate t) (a linear rate could reach 0)
+    ``{kind = "sinusoid", amplitude, period, phase, mean}``   s = mean + A sin(2 pi t / P + phase), mean > |A|
+    ``{kind = "waypoints", times = [...], values = [...]}``   values > 0; the spline must stay > 0
+
+Both are closed form with their first two time derivatives: the controller never
+differentiates numerically. The waypoint spline is paths.py's own (a one-coordinate
+waypoint path), held at both ends with zero rate.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import numbers
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import ParameterError
+from .paths import make_path
+
+ROTATION_KINDS = ("rate", "sinusoid", "waypoints")
+SCALE_KINDS = ("exponential", "sinusoid", "waypoints")
+_KEYS = {  # kind -> (required, optional)
+    "rate": (("rate",), ("start",)),
+    "exponential": (("rate",), ()),
+    "sinusoid": (("amplitude", "period"), ("phase", "mean")),
+    "waypoints": (("times", "values"), ()),
+}
+_SKEW = np.array([[0.0, -1.0], [1.0, 0.0]])  # omega x y = omega J y in the plane
+_SPLINE_CHECK = 64  # samples per spline interval when checking that a scale spline stays > 0
+
+
+class MotionFrame(NamedTuple):
+    """The region frame at one time: what the controller needs from a :class:`RegionMotion`."""
+
+    rotation: np.ndarray   # R(theta), (2, 2)
+    scale: float           # s
+    spin: np.ndarray       # Omega = omega J, the skew matrix of omega, (2, 2)
+    spin_rate: np.ndarray  # Omega' = omega' J
+    growth: float          # s'/s
+    growth_rate: float     # (s'/s)' = s''/s - (s'/s)^2
+
+    @property
+    def frame_rate(self) -> np.ndarray:
+        """Omega - (s'/s) I: d/dt grad f = hess f (x' - w) + (Omega - (s'/s) I) grad f."""
+        return self.spin - self.growth * np.eye(2)
+
+    def velocity(self, rel, v_o) -> np.ndarray:
+        """w = v_o + Omega (x - x_o) + (s'/s)(x - x_o), rel = x - x_o of shape (N, 2)."""
+        return v_o + (rel @ self.spin.T + self.growth * rel)
+
+    def acceleration(self, rel, rel_vel, a_o) -> np.ndarray:
+        """dw/dt along a trajectory: a_o + Omega'(x - x_o) + Omega (x' - v_o)
+        + (s'/s)'(x - x_o) + (s'/s)(x' - v_o); rel_vel = x' - v_o."""
+        return a_o + (rel @ self.spin_rate.T + rel_vel @ self.spin.T + self.growth_rate * rel + self.growth * rel_vel)
+
+
+class RegionMotion:
+    """theta(t) and s(t) of a region, each with two time derivatives; immutable."""
+
+    __slots__ = ("_rotation", "_scale", "_params")
+
+    def __init__(self, rotation, scale, params: dict):
+        object.__setattr__(self, "_rotation", rotation)
+        object.__setattr__(self, "_scale", scale)
+        object.__setattr__(self, "_params", params)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"a RegionMotion is immutable (tried to set {name!r})")
+
+    def __reduce__(self):
+        return (_rebuild, (self.params,))
+
+    def __repr__(self):
+        return f"make_motion(**{self._params!r})"
+
+    def __eq__(self, other):
+        return isinstance(other, RegionMotion) and self._params == other._params
+
+    def __hash__(self):
+        return hash(repr(self._params))
+
+    @property
+    def params(self) -> dict:
+        """{"rotation": table or None, "scale": table or None}, defaults filled in; a copy."""
+        return {k: None if v is None else {kk: list(vv) if isinstance(vv, list) else vv for kk, vv in v.items()}
+                for k, v in self._params.items()}
+
+    def angle(self, t: float) -> tuple[float, float, float]:
+        """(theta, omega, omega') in rad, rad/s, rad/s^2."""
+        return (0.0, 0.0, 0.0) if self._rotation is None else self._rotation(float(t))
+
+    def scale(self, t: float) -> tuple[float, float, float]:
+        """(s, s', s'')."""
+        return (1.0, 0.0, 0.0) if self._scale is None else self._scale(float(t))
+
+    def frame(self, t: float) -> MotionFrame:
+        theta, omega, omega_dot = self.angle(t)
+        s, s_dot, s_ddot = self.scale(t)
+        c, sn = math.cos(theta), math.sin(theta)
+        growth = s_dot / s
+        return MotionFrame(np.array([[c, -sn], [sn, c]]), s, omega * _SKEW, omega_dot * _SKEW,
+                           growth, s_ddot / s - growth * growth)
+
+
+def _rebuild(params):
+    return make_motion(**params)
+
+
+# ----------------------------------------------------------------------------- frames given to Region
+
+def is_plain_frame(rotation, scale) -> bool:
+    """True for the static frame (no rotation or R = I, s = 1): the paper's own evaluation."""
+    if not (isinstance(scale, numbers.Real) and scale == 1.0):
+        return False
+    return rotation is None or np.array_equal(rotation, np.eye(len(rotation)))
+
+
+def checked_frame(rotation, scale, dim: int):
+    """Validated (R, s): R a (dim, dim) rotation matrix (or None: I), s > 0 and finite."""
+    if isinstance(scale, (bool, np.bool_)) or not isinstance(scale, numbers.Real) or not (math.isfinite(scale) and scale > 0):
+        raise ParameterError("scale", f"must be a finite number > 0, got {scale!r}")
+    if rotation is None:
+        return np.eye(dim), float(scale)
+    try:
+        r = np.asarray(rotation, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError("rotation", f"must be a {dim} x {dim} rotation matrix, got {rotation!r}") from None
+    # called in every right-hand side evaluation: a cheap test (finite, orthonormal, det > 0)
+    if r.shape != (dim, dim) or not float(np.max(np.abs(r.T @ r - np.eye(dim)))) <= 1e-9 or np.linalg.det(r) <= 0.0:
+        raise ParameterError("rotation", f"must be a {dim} x {dim} rotation matrix (R^T R = I, det R = 1), got {rotation!r}")
+    return r, float(scale)
+
+
+# ----------------------------------------------------------------------------- laws of motion
+
+def _rate(start_rad, rate_rad):
+    return lambda t: (start_rad + rate_rad * t, rate_rad, 0.0)
+
+
+def _exponential(rate):
+    def law(t):
+        s = math.exp(rate * t)
+        return s, rate * s, rate * rate * s
+    return law
+
+
+def _sinusoid(mean, amplitude, period, phase_rad):
+    w = 2.0 * math.pi / period
+
+    def law(t):
+        arg = w * t + phase_rad
+        sn = math.sin(arg)
+        return mean + amplitude * sn, amplitude * w * math.cos(arg), -amplitude * w * w * sn
+    return law
+
+
+def _spline(path):
+    def law(t):
+        p, v, a = path(t)
+        return float(p[0]), float(v[0]), float(a[0])
+    return law
+
+
+# ----------------------------------------------------------------------------- validation
+
+def _real(key, value, *, positive=False):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ParameterError(key, f"must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(key, f"must be finite, got {value!r}")
+    if positive and value <= 0.0:
+        raise ParameterError(key, f"must be > 0, got {value!r}")
+    return value
+
+
+def _reals(key, value):
+    if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple, np.ndarray)):
+        raise ParameterError(key, f"must be a list of numbers, got {value!r}")
+    return [_real(key, v) for v in value]
+
+
+def _table(which, table, kinds):
+    if not isinstance(table, dict):
+        raise ParameterError(which, f"must be a table with a 'kind', got {table!r}")
+    kind = table.get("kind")
+    if kind not in kinds:
+        close = difflib.get_close_matches(str(kind), kinds, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ParameterError(f"{which}.kind", f"unknown kind {kind!r} (choose one of {', '.join(kinds)}){hint}")
+    required, optional = _KEYS[kind]
+    allowed = ("kind",) + required + optional
+    for key in table:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ParameterError(f"{which}.{key}", f"unknown key for a {kind!r} {which} (allowed: {', '.join(allowed)}){hint}")
+    for key in required:
+        if key not in table:
+            raise ParameterError(f"{which}.{key}", f"a {kind!r} {which} needs {key!r}")
+    return kind
+
+
+def _waypoint_law(which, table, positive, factor=1.0):
+    """The spline law (values times ``factor``, e.g. degrees to radians) and the clean table."""
+    times, values = _reals(f"{which}.times", table["times"]), _reals(f"{which}.values", table["values"])
+    if len(values) != len(times):
+        raise ParameterError(f"{which}.values", f"needs one value per time ({len(times)}), got {len(values)}")
+    if positive and min(values, default=1.0) <= 0.0:
+        raise ParameterError(f"{which}.values", f"must all be > 0, got {values}")
+    try:  # the same clamped spline as a waypoint path, on one coordinate
+        path = make_path("waypoints", points=[[factor * v, 0.0] for v in values], times=times)
+    except ParameterError as exc:
+        key = "values" if exc.key == "points" else exc.key
+        raise ParameterError(f"{which}.{key}", exc.message) from None
+    if positive:  # a clamped cubic can dip between positive knots
+        knots = np.asarray(times)
+        fine = np.concatenate([np.linspace(a, b, _SPLINE_CHECK, endpoint=False) for a, b in zip(knots[:-1], knots[1:])])
+        lowest = float(np.min(path.sample(fine)[0][:, 0]))
+        if lowest <= 0.0:
+            raise ParameterError(f"{which}.values", f"the spline through these values reaches {lowest:.3g} <= 0")
+    return _spline(path), {"kind": "waypoints", "times": times, "values": values}
+
+
+def _rotation_law(table):
+    kind = _table("rotation", table, ROTATION_KINDS)
+    if kind == "rate":
+        rate, start = _real("rotation.rate", table["rate"]), _real("rotation.start", table.get("start", 0.0))
+        return _rate(math.radians(start), math.radians(rate)), {"kind": kind, "rate": rate, "start": start}
+    if kind == "sinusoid":
+        return _sinusoid_law("rotation", table, positive=False, to_radians=True)
+    return _waypoint_law("rotation", table, positive=False, factor=math.pi / 180.0)
+
+
+def _sinusoid_law(which, table, *, positive, to_radians):
+    amplitude = _real(f"{which}.amplitude", table["amplitude"])
+    period = _real(f"{which}.period", table["period"], positive=True)
+    phase = _real(f"{which}.phase", table.get("phase", 0.0))
+    mean = _real(f"{which}.mean", table.get("mean", 1.0 if positive else 0.0))
+    if positive and mean <= abs(amplitude):
+        raise ParameterError(f"{which}.mean", f"must exceed |amplitude| = {abs(amplitude):g} so that s > 0, got {mean:g}")
+    k = math.pi / 180.0 if to_radians else 1.0
+    params = {"kind": "sinusoid", "amplitude": amplitude, "period": period, "phase": phase, "mean": mean}
+    return _sinusoid(k * mean, k * amplitude, period, math.radians(phase)), params
+
+
+def _scale_law(table):
+    kind = _table("scale", table, SCALE_KINDS)
+    if kind == "exponential":
+        rate = _real("scale.rate", table["rate"])
+        return _exponential(rate), {"kind": kind, "rate": rate}
+    if kind == "sinusoid":
+        return _sinusoid_law("scale", table, positive=True, to_radians=False)
+    return _waypoint_law("scale", table, positive=True)
+
+
+def make_motion(rotation=None, scale=None) -> RegionMotion:
+    """The motion of a region from its ``rotation`` and ``scale`` tables (None: no such motion).
+
+    Raises :class:`ParameterError` naming the key (``rotation.period``, ``scale.kind``, ...).
+    """
+    rotation_law, rotation_params = (None, None) if rotation is None else _rotation_law(rotation)
+    scale_law, scale_params = (None, None) if scale is None else _scale_law(scale)
+    return RegionMotion(rotation_law, scale_law, {"rotation": rotation_params, "scale": scale_params})

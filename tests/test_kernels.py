@@ -1,0 +1,326 @@
+"""The compiled fast path (regionform.kernels) against the numpy engine, its fallbacks, and
+the FMU's stable kernel cache.
+
+The numpy path is the reference: it matches the independent naive implementation
+(benchmarks/naive.py, see test_naive_baseline.py). Every comparison runs the same scenario
+twice, with REGIONFORM_KERNEL=numpy and =numba, and asks for agreement within 1e-9.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import regionform
+from regionform import kernels
+from regionform.engine import Engine
+from regionform.errors import DivergenceError, ParameterError
+from regionform.neighbours import VerletPairs, nearest_spacing
+from regionform.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+TOLERANCE = 1e-9
+
+needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+
+
+def _run(scenario, kernel, monkeypatch, backend="engine", fmu_path=None):
+    monkeypatch.setenv(kernels.KERNEL_ENV, kernel)
+    return regionform.simulate(scenario, backend, fmu_path=fmu_path)
+
+
+def _assert_same(a, b):
+    assert a.status == b.status
+    np.testing.assert_array_equal(a.time, b.time)
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=TOLERANCE)
+    np.testing.assert_allclose(a.velocities, b.velocities, rtol=0, atol=TOLERANCE)
+    for name in ("V", "max_violation", "min_spacing"):
+        x, y = np.asarray(a.metrics[name], float), np.asarray(b.metrics[name], float)
+        np.testing.assert_allclose(x, y, rtol=TOLERANCE, atol=TOLERANCE, err_msg=name)
+    for name in ("n_inside", "n_active"):
+        np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)
+
+
+# ----------------------------------------------------------------------------- same numbers
+
+SCENARIOS = {
+    "ring": ("ring", {"simulation.stop_time": 0.3}),
+    "crescent": ("crescent", {"simulation.stop_time": 0.3}),
+    "square": ("square", {"simulation.stop_time": 0.3}),
+    # events moved into the short run: 2 robots join at 0.1 s, 3 leave at 0.2 s
+    "join_leave": ("join_leave", {"simulation.stop_time": 0.3, "events": [
+        {"time": 0.1, "join": [91, 92], "at": [[-1.0, 2.2], [1.0, 2.2]]},
+        {"time": 0.2, "leave": [1, 2, 3]}]}),
+    # per-robot masses and damping (theta differs per robot), no adaptation
+    "heterogeneous": ("ring", {"simulation.stop_time": 0.3, "robots.mass": list(np.linspace(0.5, 2.0, 100)),
+                               "robots.damping": list(np.linspace(0.0, 1.0, 100)), "controller.adapt": False}),
+}
+
+
+@needs_numba
+@pytest.mark.parametrize("case", sorted(SCENARIOS))
+def test_numba_path_equals_numpy_path(case, monkeypatch):
+    name, overrides = SCENARIOS[case]
+    scenario = load_scenario(name, overrides=overrides)
+    slow = _run(scenario, "numpy", monkeypatch)
+    fast = _run(scenario, "numba", monkeypatch)
+    assert slow.status == "complete"
+    _assert_same(slow, fast)
+    # the run did something: robots moved and (for the events case) the count changed
+    assert np.max(np.abs(fast.positions[-1] - fast.positions[0])) > 1e-3
+    if case == "join_leave":
+        assert set(np.unique(fast.metrics["n_active"])) == {90, 92, 89}
+
+
+def _engines(scenario, monkeypatch):
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    slow = Engine(scenario)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    fast = Engine(scenario)
+    assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
+    return slow, fast
+
+
+REGIONS = [
+    {"shape": "ring", "r1": 0.8, "r2": 1.7},
+    {"shape": "crescent", "r1": 1.8, "r2": 1.1, "offset": [-0.8, -0.8]},
+    {"shape": "ellipse", "a": 2.0, "b": 1.2, "angle": 30.0},
+    {"shape": "triangle", "vertices": [[-2.0, -1.2], [2.0, -1.2], [0.0, 2.4]]},
+    {"shape": "circle", "radius": 1.0},
+]
+
+
+@needs_numba
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(1, 25),
+    region=st.sampled_from(REGIONS),
+    seed=st.integers(0, 2**31 - 1),
+    spread=st.floats(0.2, 2.5),
+    adapt=st.booleans(),
+)
+def test_random_swarms_agree_over_one_communication_step(n, region, seed, spread, adapt):
+    """Random positions, velocities, estimates and masses, any region kind: 20 RK4 steps."""
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        scenario = load_scenario("ring", overrides={"robots.count": n, "region": region, "controller.adapt": adapt})
+        slow, fast = _engines(scenario, monkeypatch)
+    rng = np.random.default_rng(seed)
+    q, v = rng.uniform(-spread, spread, (n, 2)), rng.normal(0.0, 0.5, (n, 2))
+    th = np.column_stack([rng.uniform(0.5, 1.5, n), rng.uniform(0.0, 0.5, n)])
+    theta = np.column_stack([rng.uniform(0.5, 2.0, n), rng.uniform(0.0, 1.0, n)])
+    failures = []
+    for engine in (slow, fast):
+        engine.q, engine.v, engine.theta_hat, engine.theta = q.copy(), v.copy(), th.copy(), theta.copy()
+        engine.pairs.invalidate()
+        try:
+            engine.advance(0.0, 0.02)
+            failures.append(None)
+        except DivergenceError as exc:  # a violent random start: both must fail alike
+            failures.append(str(exc))
+    assert failures[0] == failures[1]
+    for name in ("q", "v", "theta_hat"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=TOLERANCE, atol=TOLERANCE)
+    assert fast.pairs.builds == slow.pairs.builds  # same rebuild schedule
+    if failures[0] is not None:
+        return
+    ms, mf = slow.measure(), fast.measure()
+    for key in ms:
+        assert mf[key] == pytest.approx(ms[key], rel=TOLERANCE, abs=TOLERANCE), key
+
+
+@needs_numba
+def test_external_reference_agrees(monkeypatch):
+    scenario = load_scenario("ring")
+    slow, fast = _engines(scenario, monkeypatch)
+    for engine in (slow, fast):
+        engine.advance(0.0, 0.01)
+        engine.set_external_reference(True, [0.1, 0.0], [0.6, -0.2], [0.3, 1.0])
+        engine.advance(0.01, 0.05)
+    np.testing.assert_allclose(fast.q, slow.q, rtol=0, atol=TOLERANCE)
+    np.testing.assert_allclose(fast.v, slow.v, rtol=0, atol=TOLERANCE)
+    assert fast.measure()["V"] == pytest.approx(slow.measure()["V"], rel=TOLERANCE)
+
+
+@needs_numba
+def test_divergence_is_reported_alike(monkeypatch):
+    """A start 5 m from the ring blows up (NOTES): same time, robot and last good state."""
+    scenario = load_scenario("ring", overrides={"robots.count": 16, "simulation.max_speed": 50.0,
+                                                "robots.initial": {"kind": "grid", "spacing": 0.35, "center": [6.0, 0.0]}})
+    slow, fast = _engines(scenario, monkeypatch)
+    errors = []
+    for engine in (slow, fast):
+        with pytest.raises(DivergenceError) as info:
+            for k in range(100):
+                engine.advance(0.01 * k, 0.01)
+        errors.append(info.value)
+    assert str(errors[0]) == str(errors[1])
+    assert errors[0].robot is not None
+    np.testing.assert_allclose(fast.q, slow.q, rtol=0, atol=TOLERANCE)
+    assert np.all(np.isfinite(fast.q)) and np.max(np.hypot(fast.v[:, 0], fast.v[:, 1])) <= 50.0
+
+
+# ----------------------------------------------------------------------------- measure() shortcuts
+
+@settings(max_examples=100, deadline=None)
+@given(n=st.integers(2, 60), seed=st.integers(0, 2**31 - 1), extent=st.floats(0.2, 20.0))
+def test_nearest_spacing_from_pairs_equals_tree(n, seed, extent):
+    positions = np.random.default_rng(seed).uniform(0.0, extent, (n, 2))
+    pairs = VerletPairs(0.5, 0.25)
+    pairs.update(positions, np.arange(n))
+    brute = np.sqrt(min(np.sum((positions[i] - positions[j]) ** 2) for i in range(n) for j in range(i)))
+    assert nearest_spacing(positions, pairs) == pytest.approx(brute, rel=1e-12)
+    assert nearest_spacing(positions) == pytest.approx(brute, rel=1e-12)
+
+
+def test_max_violation_screen_matches_full_distance(monkeypatch):
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    engine = Engine(load_scenario("crescent"))
+    for k in range(5):
+        engine.advance(0.01 * k, 0.01)
+        xo = engine.reference(engine.time)[0]
+        assert engine.measure()["max_violation"] == np.max(engine.region.distance(engine.q, xo))
+
+
+# ----------------------------------------------------------------------------- choosing a path
+
+def test_kernel_variable_forces_numpy_and_rejects_typos(monkeypatch):
+    scenario = load_scenario("ring", overrides={"robots.count": 4})
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    assert Engine(scenario).kernel_name == "numpy"
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numbaa")
+    with pytest.raises(ParameterError) as info:
+        Engine(scenario)
+    assert info.value.key == "REGIONFORM_KERNEL" and "did you mean 'numba'" in str(info.value)
+    monkeypatch.delenv(kernels.KERNEL_ENV)
+    assert Engine(scenario).kernel_name == ("numba" if kernels.AVAILABLE else "numpy")
+
+
+def test_falls_back_when_numba_is_missing_or_model_unsupported(monkeypatch):
+    monkeypatch.delenv(kernels.KERNEL_ENV, raising=False)
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    scenario = load_scenario("ring", overrides={"robots.count": 4})
+    assert Engine(scenario).kernel_name == "numpy"
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    with pytest.raises(ParameterError, match="numba is not installed"):
+        Engine(scenario)
+    monkeypatch.undo()
+    if kernels.AVAILABLE:
+        from regionform.dynamics import make_model
+
+        region = load_scenario("ring", overrides={"robots.count": 4}).region
+        assert kernels.unsupported_reason(make_model("point_mass"), region) is None
+        assert "point_mass" in kernels.unsupported_reason(make_model("vessel"), region)
+        assert "quadratic" in kernels.unsupported_reason(make_model("point_mass"), object())
+
+
+# ----------------------------------------------------------------------------- the FMU
+
+@pytest.fixture(scope="module")
+def small_fmu(tmp_path_factory):
+    from regionform.fmu_build import build_fmu
+
+    return build_fmu(9, tmp_path_factory.mktemp("fmu") / "small.fmu")
+
+
+@needs_numba
+def test_fmu_numpy_fallback_equals_numba_engine(small_fmu, monkeypatch):
+    scenario = load_scenario("ring", overrides={"robots.count": 9, "simulation.stop_time": 0.2})
+    reference = _run(scenario, "numba", monkeypatch)
+    through_fmu = _run(scenario, "numpy", monkeypatch, backend="fmu", fmu_path=small_fmu)
+    _assert_same(reference, through_fmu)
+
+
+_WITHOUT_NUMBA = """
+import sys
+sys.modules["numba"] = None  # any "import numba" now raises ImportError, as on a host without it
+sys.path.insert(0, {repo!r})
+import numpy as np, regionform
+sc = regionform.load_scenario("ring", overrides={{"robots.count": 9, "simulation.stop_time": 0.2}})
+r = regionform.simulate(sc, "fmu", fmu_path={fmu!r})
+np.save({out!r}, r.positions)
+print(r.status)
+"""
+
+
+@needs_numba
+def test_fmu_runs_where_numba_is_absent(small_fmu, tmp_path, monkeypatch):
+    out = tmp_path / "positions.npy"
+    env = {k: v for k, v in os.environ.items() if k != kernels.KERNEL_ENV}
+    done = subprocess.run([sys.executable, "-c", _WITHOUT_NUMBA.format(repo=str(REPO), fmu=str(small_fmu), out=str(out))],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "complete"
+    scenario = load_scenario("ring", overrides={"robots.count": 9, "simulation.stop_time": 0.2})
+    reference = _run(scenario, "numba", monkeypatch)
+    np.testing.assert_allclose(np.load(out), reference.positions, rtol=0, atol=TOLERANCE)
+
+
+@needs_numba
+def test_stable_copy_is_written_once_and_installed(tmp_path):
+    before = sys.modules.get("regionform.kernels")
+    loaded = {m: sys.modules.pop(m) for m in list(sys.modules) if m.startswith("regionform_kernels_")}  # by an FMU
+    try:
+        module = kernels.use_stable_copy("regionform", root=tmp_path)
+        target = kernels.stable_source_path(tmp_path)
+        assert Path(module.__file__) == target and target.read_bytes() == Path(kernels.__file__).read_bytes()
+        assert module.__name__.startswith("regionform_kernels_")
+        assert sys.modules["regionform.kernels"] is module and regionform.kernels is module
+        stamp = target.stat().st_mtime_ns
+        assert kernels.use_stable_copy("regionform", root=tmp_path) is module  # reused, not rewritten
+        assert target.stat().st_mtime_ns == stamp
+    finally:
+        sys.modules["regionform.kernels"] = before
+        regionform.kernels = before
+        for name in [m for m in sys.modules if m.startswith("regionform_kernels_")]:
+            del sys.modules[name]
+        sys.modules.update(loaded)
+
+
+def test_stable_copy_falls_back_when_cache_is_unwritable(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    loaded = {m: sys.modules.pop(m) for m in list(sys.modules) if m.startswith("regionform_kernels_")}  # by an FMU
+    try:
+        assert kernels.use_stable_copy("regionform", root=blocker / "sub") is kernels
+    finally:
+        sys.modules.update(loaded)
+
+
+_CACHE_PROBE = """
+import sys
+sys.path.insert(0, {repo!r})
+import regionform
+from regionform import kernels
+module = kernels.use_stable_copy("regionform")
+from regionform.engine import Engine
+e = Engine(regionform.load_scenario("ring", overrides={{"robots.count": 9}}))
+e.advance(0.0, 0.01); e.measure()
+stats = module._advance.stats
+print(module.__file__, sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
+"""
+
+
+@needs_numba
+def test_fmu_kernel_cache_hits_in_a_fresh_process(tmp_path):
+    """What an FMU start does: load the stable copy, run; the second process must hit the cache.
+
+    Uses the real cache folder (REGIONFORM_CACHE_DIR or ~/.cache/regionform): the first run
+    after a change of kernels.py compiles once (~10 s), later ones load.
+    """
+    env = {k: v for k, v in os.environ.items() if k != kernels.KERNEL_ENV}
+    lines = []
+    for _ in range(2):
+        done = subprocess.run([sys.executable, "-c", _CACHE_PROBE.format(repo=str(REPO))], capture_output=True,
+                              text=True, env=env, cwd=tmp_path, timeout=300)
+        assert done.returncode == 0, done.stderr
+        lines.append(done.stdout.split())
+    path, hits, misses = lines[1]
+    assert Path(path) == kernels.stable_source_path()
+    assert int(hits) >= 1 and int(misses) == 0
