@@ -35,7 +35,6 @@ again by the next campaign in the same folder.
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import itertools
 import json
@@ -45,16 +44,15 @@ import os
 import re
 import shutil
 import sys
-import tomllib
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from .campaign_plots import METRICS, plot_campaign, failed_row, finished_on_disk, summary_frame, summary_row, write_summary
-from .errors import ParameterError, RegionformError, ScenarioError
+from .errors import ParameterError, RegionformError, ScenarioError, did_you_mean
+from .scenario import read_toml_file
 
 __all__ = ["RunSpec", "Sweep", "load_sweep", "run", "add_parser", "METRICS"]
 
@@ -93,10 +91,6 @@ class Sweep:
 
 # ----------------------------------------------------------------------------- reading sweep files
 
-def _did_you_mean(word, known) -> str:
-    close = difflib.get_close_matches(str(word), sorted(known), n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
-
 
 def _is_number(value) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
@@ -104,27 +98,6 @@ def _is_number(value) -> bool:
 
 def _canonical(value) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def _read_toml(path: Path) -> dict:
-    where = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError("no such file", source=where) from None
-    except IsADirectoryError:
-        raise ScenarioError("is a directory, not a sweep file", source=where) from None
-    except UnicodeDecodeError:
-        raise ScenarioError("not UTF-8 text", source=where) from None
-    except OSError as exc:
-        raise ScenarioError(f"cannot read the file ({exc.strerror or exc})", source=where) from None
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"TOML syntax error: {exc}", source=where) from None
-    if not document:
-        raise ScenarioError("empty sweep file", source=where)
-    return document
 
 
 def _resolve_base(value, sweep_path: Path) -> Path:
@@ -156,7 +129,7 @@ def _random_samples(spec, where) -> list[dict]:
     """n draws from [random.ranges]: uniform, integer or log-uniform per key, seeded."""
     unknown = [k for k in spec if k not in RANDOM_KEYS]
     if unknown:
-        raise ScenarioError(f"unknown key{_did_you_mean(unknown[0], RANDOM_KEYS)}", source=where,
+        raise ScenarioError(f"unknown key{did_you_mean(unknown[0], RANDOM_KEYS)}", source=where,
                             key=f"random.{unknown[0]}")
     n, seed = spec.get("n"), spec.get("seed", 0)
     if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_RUNS:
@@ -175,7 +148,7 @@ def _random_samples(spec, where) -> list[dict]:
         if isinstance(bounds, dict):
             bad = [k for k in bounds if k not in RANGE_KEYS]
             if bad:
-                raise ScenarioError(f"unknown key{_did_you_mean(bad[0], RANGE_KEYS)}", source=where,
+                raise ScenarioError(f"unknown key{did_you_mean(bad[0], RANGE_KEYS)}", source=where,
                                     key=f"{where_key}.{bad[0]}")
             log = bounds.get("log", False)
             if not isinstance(log, bool):
@@ -222,19 +195,17 @@ def load_sweep(source) -> Sweep:
 
     path = Path(source)
     where = str(path)
-    doc = _read_toml(path)
+    doc = read_toml_file(path, "sweep")
     unknown = [k for k in doc if k not in SWEEP_KEYS]
     if unknown:
-        raise ScenarioError(f"unknown key{_did_you_mean(unknown[0], SWEEP_KEYS)}", source=where, key=unknown[0])
+        raise ScenarioError(f"unknown key{did_you_mean(unknown[0], SWEEP_KEYS)}", source=where, key=unknown[0])
     if "base" not in doc:
         raise ScenarioError("missing required key (the base scenario: a name or a file)", source=where, key="base")
     for key in ("name", "description"):
         if not isinstance(doc.get(key, ""), str):
             raise ScenarioError("expected a string", source=where, key=key)
     base = _resolve_base(doc["base"], path)
-    from .scenario import _read_document  # the scenario loader's own reader: same messages
-
-    base_doc = _read_document(base)
+    base_doc = read_toml_file(base)
     fixed = _table(doc.get("fixed"), where, "fixed")
     grid = _table(doc.get("grid"), where, "grid")
     for key, values in grid.items():
@@ -386,7 +357,7 @@ def execute_run(task: dict) -> dict:
 
 def _check_options(options: dict, known) -> None:
     for key in options:
-        raise ParameterError(key, f"unknown keyword argument{_did_you_mean(key, known)}")
+        raise ParameterError(key, f"unknown keyword argument{did_you_mean(key, known)}")
 
 
 def _start_client(client, scheduler, workers):
@@ -433,7 +404,7 @@ def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str
     _check_options(options, ("client", "out", "backend", "scheduler", "workers", "fmu_dir", "progress", "figures"))
     if backend not in BACKENDS:
         raise ParameterError("backend", f"expected one of {', '.join(BACKENDS)}, got {backend!r}"
-                                        f"{_did_you_mean(backend, BACKENDS)}")
+                                        f"{did_you_mean(backend, BACKENDS)}")
     if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
         raise ParameterError("workers", f"expected a whole number >= 1, got {workers!r}")
     if client is not None and scheduler is not None:

@@ -22,21 +22,16 @@ they run 4 times per RK4 step.
 
 from __future__ import annotations
 
-import difflib
 import numbers
 from types import MappingProxyType
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import ParameterError, did_you_mean
 
 _NONNEGATIVE = "nonnegative"
 _POSITIVE = "positive"
 
-
-def _did_you_mean(word: str, choices) -> str:
-    close = difflib.get_close_matches(str(word), list(choices), n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def _per_robot(key: str, value, n_robots: int, sign: str) -> np.ndarray:
@@ -111,7 +106,7 @@ class DynamicsModel:
                 raise ParameterError(
                     key,
                     f"unknown parameter of the {self.name!r} model (allowed: {', '.join(self.param_names)})"
-                    + _did_you_mean(key, self.param_names),
+                    + did_you_mean(key, self.param_names),
                 )
         theta = np.empty((n_robots, len(self.param_names)))
         for column, key in enumerate(self.param_names):
@@ -408,6 +403,6 @@ def make_model(name: str) -> DynamicsModel:
     """
     if not isinstance(name, str) or name not in _MODEL_CLASSES:
         raise ParameterError(
-            "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS)})" + _did_you_mean(name, MODELS)
+            "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS)})" + did_you_mean(name, MODELS)
         )
     return _MODEL_CLASSES[name]()

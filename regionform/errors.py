@@ -49,3 +49,11 @@ class DivergenceError(RegionformError):
 
 class FMUError(RegionformError):
     """Building, loading or stepping the FMU failed."""
+
+
+def did_you_mean(word, known) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``known`` to ``word``, or ``""``."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), sorted(map(str, known)), n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""

@@ -41,7 +41,6 @@ per RK4 step: the scalar call works on Python floats (``math.sin``) and allocate
 
 from __future__ import annotations
 
-import difflib
 import math
 import numbers
 from bisect import bisect_right
@@ -49,7 +48,7 @@ from bisect import bisect_right
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .errors import ParameterError
+from .errors import ParameterError, did_you_mean
 
 PATHS: tuple[str, ...] = ("paper", "static", "line", "circle", "waypoints")
 
@@ -58,10 +57,6 @@ _DIM = 2
 
 # ----------------------------------------------------------------------------- validation
 
-
-def _did_you_mean(word: str, choices) -> str:
-    close = difflib.get_close_matches(str(word), list(choices), n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def _real(key: str, value, *, positive: bool = False) -> float:
@@ -104,7 +99,7 @@ def _check_keys(kind: str, params: dict, allowed: tuple[str, ...], required: tup
             raise ParameterError(
                 key,
                 f"unknown key for a {kind!r} path (allowed: {', '.join(allowed)})"
-                + _did_you_mean(key, allowed),
+                + did_you_mean(key, allowed),
             )
     for key in required:
         if key not in params:
@@ -417,6 +412,6 @@ def make_path(kind: str, **params) -> Path:
     """
     if not isinstance(kind, str) or kind not in _BUILDERS:
         raise ParameterError(
-            "kind", f"unknown path kind {kind!r} (choose one of {', '.join(PATHS)})" + _did_you_mean(kind, PATHS)
+            "kind", f"unknown path kind {kind!r} (choose one of {', '.join(PATHS)})" + did_you_mean(kind, PATHS)
         )
     return _BUILDERS[kind](params)

@@ -62,11 +62,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from .dynamics import MODELS, make_model
-from .errors import ScenarioError
+from .errors import ScenarioError, did_you_mean
 from .paths import PATHS, make_path
 from .regions import SHAPES, make_region
 from .motion import make_motion
-from .scenario_checks import _REQUIRED, _Checker, _describe, _did_you_mean, _is_list
+from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list
 from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
 
 __all__ = ["Event", "Scenario", "load_scenario", "parse_scenario", "scenario_path", "list_scenarios",
@@ -165,18 +165,19 @@ def scenario_path(name: str) -> Path:
         if (folder / f"{name}.toml").is_file():
             return folder / f"{name}.toml"
     known = list_scenarios()
-    raise ScenarioError(f"unknown scenario{_did_you_mean(name, known)} (available: {', '.join(known) or 'none'})",
+    raise ScenarioError(f"unknown scenario{did_you_mean(name, known)} (available: {', '.join(known) or 'none'})",
                         source=str(name))
 
 
-def _read_document(path: Path) -> dict:
+def read_toml_file(path: Path, what: str = "scenario") -> dict:
+    """A TOML document from ``path``; every way the file can be wrong is a one-line ScenarioError."""
     where = str(path)
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         raise ScenarioError("no such file", source=where) from None
     except IsADirectoryError:
-        raise ScenarioError("is a directory, not a scenario file", source=where) from None
+        raise ScenarioError(f"is a directory, not a {what} file", source=where) from None
     except OSError as exc:
         raise ScenarioError(f"cannot read the file ({exc.strerror or exc})", source=where) from None
     if b"\x00" in data:
@@ -191,7 +192,7 @@ def _read_document(path: Path) -> dict:
     except tomllib.TOMLDecodeError as exc:  # its message ends "(at line L, column C)"
         raise ScenarioError(f"TOML syntax error: {exc}", source=where) from None
     if not document:
-        raise ScenarioError("empty scenario file", source=where)
+        raise ScenarioError(f"empty {what} file", source=where)
     return document
 
 
@@ -202,7 +203,7 @@ def load_scenario(source: str | os.PathLike, overrides: Mapping[str, Any] | None
     """
     is_name = isinstance(source, str) and not Path(source).suffix and not re.search(r"[\\/]", source)
     path = scenario_path(source) if is_name else Path(source)
-    document = _read_document(path)
+    document = read_toml_file(path)
     if overrides:
         try:
             document = apply_overrides(document, overrides)
@@ -238,7 +239,7 @@ def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
             if prefix not in allowed:
                 raise ScenarioError("not a valid override key (too deep)", key=dotted)
             if allowed[prefix] is not None and parts[depth] not in allowed[prefix]:
-                raise ScenarioError(f"unknown override key{_did_you_mean(parts[depth], allowed[prefix])}", key=dotted)
+                raise ScenarioError(f"unknown override key{did_you_mean(parts[depth], allowed[prefix])}", key=dotted)
         table = container
         for i, part in enumerate(parts[:-1]):
             inner = table.get(part, {})

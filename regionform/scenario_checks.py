@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
-import difflib
 import math
 import numbers
 from typing import Mapping
 
 import numpy as np
 
-from .errors import ParameterError, ScenarioError
+from .errors import ParameterError, ScenarioError, did_you_mean
 
 _REQUIRED = object()
 
-
-def _did_you_mean(word, known) -> str:
-    close = difflib.get_close_matches(str(word), sorted(known), n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 
@@ -69,7 +64,7 @@ class _Checker:
             self.fail(key, f"expected a table, got {_describe(value)}")
         unknown = [name for name in value if known is not None and name not in known]
         if unknown:
-            self.fail(f"{key}.{unknown[0]}", f"unknown key{_did_you_mean(unknown[0], known)}")
+            self.fail(f"{key}.{unknown[0]}", f"unknown key{did_you_mean(unknown[0], known)}")
         return dict(value)
 
     def finite(self, value, key: str, kind: str = "number") -> float:
@@ -153,7 +148,7 @@ class _Checker:
         if value is None:
             self.fail(key, f"missing required key (one of {', '.join(options)})")
         if not isinstance(value, str) or value not in options:
-            hint = _did_you_mean(value, options) if isinstance(value, str) else ""
+            hint = did_you_mean(value, options) if isinstance(value, str) else ""
             self.fail(key, f"unknown {key.rsplit('.', 1)[-1]} {_describe(value)}{hint} "
                            f"(known: {', '.join(options)})")
         return value

@@ -1,6 +1,6 @@
 """System test of the paper's two simulations (Cheah, Hou and Slotine, sec. IV) on the engine.
 
-Runs ``scenarios/ring.toml`` (20 s) and ``scenarios/crescent.toml`` (25 s) as shipped and
+Runs ``scenarios/ring.toml`` (20 s) and ``scenarios/crescent.toml`` (45 s) as shipped and
 checks the paper's claims: the swarm converges (every robot within 2 cm of the region and
 every pair at least r - 2 cm = 0.28 m apart, from some time to the end of the run), and V
 (eq. 22) never rises by more than 1e-3 relative between output points.
@@ -79,14 +79,12 @@ def test_crescent_keeps_spacing_and_v_falls():
     assert violation[-1] < 0.1 and violation[-1] < 0.2 * violation[np.argmin(np.abs(t - 5.0))]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: with the paper's crescent gains and the shipped start the swarm is still settling at "
-    "25 s (max_violation 5.5 cm, V still falling); run to 60 s it first passes the 2 cm test at 30.5 s "
-    "and holds it from 40.1 s (5 cm: from 26.0 s). 100 robots at 0.3 m barely fit the 7.07 m^2 "
-    "crescent and the last ones are squeezed into its horns; the paper's 10 s is not reproduced"))
-def test_crescent_converges_as_in_the_paper():
+def test_crescent_converges():
+    # Measured: first within the 2 cm test at ~30.5 s, for good from ~40.1 s (5 cm: from 26.0 s).
+    # The paper's 10 s is not reproduced: 100 robots at 0.3 m barely fit the 7.07 m^2 crescent and
+    # the last ones are squeezed slowly into its horns (see scenarios/crescent.toml).
     scenario, result, wall = _run("crescent")
     first, settled = _report("crescent", scenario, result, wall)
-    assert settled is not None
+    assert settled is not None and 25.0 <= first <= settled <= 44.0
     assert result.metrics["max_violation"][-1] <= 0.02
     assert result.metrics["min_spacing"][-1] >= 0.28

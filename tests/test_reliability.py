@@ -4,8 +4,10 @@ Everything here runs ``python -m regionform.cli`` as a user would, in a subproce
 checks what the user gets: the exit status, exactly one line on stderr naming the file and
 the key (never a traceback), and an output folder that holds either nothing or a complete
 result marked for what it is. The loader's own validation is fuzzed in test_scenario.py;
-here each kind of bad input is tried once, end to end. The non-interactive runs are started
-together (module fixture ``runs``) so that the subprocesses overlap.
+here each kind of bad input is tried once, end to end: the representative set of the brief
+(SUBPROCESS) as real processes, the rest through ``regionform.cli.main`` in this process
+(same code path, without ~1 s of interpreter start and imports each). The non-interactive
+runs are started together (module fixture ``runs``) so that the subprocesses overlap.
 
 Faults injected: divergence (a start 20 m and 3 m from the region, adaptation on, both
 backends), SIGINT and SIGTERM during a long run, an output folder below a regular file, a
@@ -17,6 +19,8 @@ compilation costs ~30 s per process, and what is tested does not depend on the k
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import os
@@ -29,6 +33,7 @@ import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -154,6 +159,14 @@ BAD_INPUTS = [
      [], ["sweep.toml", "base"]),
 ]
 
+# Run as real processes; the other cases go through cli.main in-process.
+SUBPROCESS = {
+    "toml syntax error", "empty file", "binary file", "unknown key", "nan gain", "negative gain", "rN equal to r",
+    "empty ring", "unknown shape", "initial file missing", "initial file wrong columns", "initial file too few rows",
+    "initial file nan", "initial file coincident robots", "robot count above the FMU's", "event at negative time",
+    "event for a missing robot", "sweep syntax error", "sweep unknown section", "sweep unknown key",
+}
+
 
 def cli_env(**extra) -> dict:
     env = dict(os.environ)
@@ -166,6 +179,20 @@ def cli_env(**extra) -> dict:
 def cli(args, cwd, *, preexec_fn=None, env=None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "regionform.cli", *map(str, args)], cwd=cwd, capture_output=True,
                           text=True, timeout=TIMEOUT, preexec_fn=preexec_fn, env=env or cli_env())
+
+
+def cli_in_process(args) -> SimpleNamespace:
+    """``regionform.cli.main(args)`` with its exit status and output, like a finished process."""
+    from regionform.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), pytest.MonkeyPatch.context() as mp:
+        mp.setenv("REGIONFORM_KERNEL", cli_env()["REGIONFORM_KERNEL"])
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse
+            code = exc.code
+    return SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
 
 
 def stderr_lines(proc) -> list[str]:
@@ -193,7 +220,7 @@ def far_start(distance: float, output_interval: float = 1e-3) -> str:
                 ("output_interval = 0.01", f"output_interval = {output_interval}"))
 
 
-DIVERGING = [("engine", 20.0), ("fmu", 20.0), ("engine", 3.0), ("fmu", 3.0)]
+DIVERGING = [("engine", 20.0), ("fmu", 20.0), ("engine", 3.0), ("fmu", 3.0)]  # the 3 m runs go in-process
 
 
 @pytest.fixture(scope="module")
@@ -209,19 +236,21 @@ def runs(tmp_path_factory, fmu9):
         args = [command, folder / target, "--out", folder / "out", "--quiet", *extra]
         if command == "run" and "--backend" not in extra:
             args += ["--backend", "engine"]
-        jobs[case_id] = (folder, [str(a).replace("{fmu9}", str(fmu9)) for a in args], {})
+        jobs[case_id] = (folder, [str(a).replace("{fmu9}", str(fmu9)) for a in args],
+                         {} if case_id in SUBPROCESS else None)
     for backend, distance in DIVERGING:
         folder = root / f"diverge_{backend}_{distance:g}"
         write_files(folder, {"scenario.toml": far_start(distance)})
         args = ["run", folder / "scenario.toml", "--out", folder / "out", "--backend", backend, "--no-figures"]
-        jobs[("diverge", backend, distance)] = (folder, args + (["--fmu", fmu9] if backend == "fmu" else []), {})
+        jobs[("diverge", backend, distance)] = (folder, args + (["--fmu", fmu9] if backend == "fmu" else []),
+                                                {} if distance == 20.0 else None)
     for name, text in (("far", edit(("center = [0.0, 0.0]", "center = [4.0, 0.0]"), ("adapt = true", "adapt = false"),
                                      ("stop_time = 0.5", "stop_time = 0.2"))),
                        ("near", edit(("stop_time = 0.5", "stop_time = 0.2")))):
         folder = root / f"warning_{name}"
         write_files(folder, {"scenario.toml": text})
         jobs[("warning", name)] = (folder, ["run", folder / "scenario.toml", "--out", folder / "out", "--backend",
-                                            "engine", "--no-figures", "--quiet"], {})
+                                            "engine", "--no-figures", "--quiet"], {} if name == "far" else None)
     folder = root / "unwritable"
     write_files(folder, {"scenario.toml": edit(("stop_time = 0.5", "stop_time = 0.05")), "a_file": "keep me\n"})
     jobs["unwritable"] = (folder, ["run", folder / "scenario.toml", "--out", folder / "a_file" / "out",
@@ -236,8 +265,11 @@ def runs(tmp_path_factory, fmu9):
         key, (folder, args, options) = item
         return key, cli(args, folder, **options)
 
-    with ThreadPoolExecutor(max_workers=6) as pool:
-        done = dict(pool.map(launch, jobs.items()))
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        started = pool.map(launch, [(k, job) for k, job in jobs.items() if job[2] is not None])
+        # meanwhile, the in-process runs (the main thread: cli.main installs a signal handler)
+        done = {key: cli_in_process(args) for key, (_, args, options) in jobs.items() if options is None}
+        done.update(started)
     return {key: (done[key], jobs[key][0], jobs[key][0] / "out") for key in jobs}
 
 

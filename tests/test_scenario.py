@@ -159,7 +159,7 @@ def test_crescent_has_the_papers_numbers():
     s = load_scenario("crescent")
     assert {"shape": "crescent", "r1": 1.8, "r2": 1.1, "offset": [-0.8, -0.8]}.items() <= s.raw["region"].items()
     np.testing.assert_array_equal(s.Ks, [5.0, 5.0])
-    assert (s.kp, s.kij, s.stop_time, s.n_robots) == (5.0, 50.0, 25.0, 100)
+    assert (s.kp, s.kij, s.stop_time, s.n_robots) == (5.0, 50.0, 45.0, 100)
 
 
 def test_join_leave_events():
