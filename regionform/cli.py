@@ -52,12 +52,12 @@ def cmd_run(args) -> int:
         print(f"warning: {w}", file=sys.stderr)
     out = Path(args.out) if args.out else Path("results") / scenario.name
     result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet)
-    result.write_csv(out / "result.csv")
     summary = result.summary()
-    (out / "summary.json").parent.mkdir(parents=True, exist_ok=True)
     from .results import atomic_write_text
 
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    with _signals_deferred():  # result.csv and summary.json land together or not at all
+        result.write_csv(out / "result.csv")
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     if not args.no_figures:
         plot_snapshots(result, out / "snapshots.png")
         plot_metrics(result, out / "metrics.png", summary)
@@ -67,6 +67,19 @@ def cmd_run(args) -> int:
         print(f"regionform: run incomplete: {result.message}", file=sys.stderr)
         return EXIT_INCOMPLETE
     return 0
+
+
+class _signals_deferred:
+    """Hold SIGINT and SIGTERM while a result's files are written; deliver them afterwards."""
+
+    SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+    def __enter__(self):
+        self._previous = signal.pthread_sigmask(signal.SIG_BLOCK, self.SIGNALS)
+
+    def __exit__(self, *exc):
+        signal.pthread_sigmask(signal.SIG_SETMASK, self._previous)
+        return False
 
 
 def _print_summary(s: dict, out: Path) -> None:

@@ -392,8 +392,26 @@ class VesselModel(DynamicsModel):
         return np.einsum("nk,nk->n", self._body_damping(nu, theta), sb * sb)
 
 
+class PointMass3DModel(PointMassModel):
+    """The paper's point mass in space (issue 8, item 3): M = m I3, C = 0, D = d I3, theta = (m, d).
+
+    Fully actuated vehicles in a position loop (an underwater vehicle, a quadrotor): g = 0
+    because the vehicle's own loop holds its weight (buoyancy, hover thrust). dof = dim = 3;
+    every method is PointMassModel's, which never assumed the plane.
+    """
+
+    name = "point_mass_3d"
+    dof = 3
+    dim = 3
+
+
 _MODEL_CLASSES = {"point_mass": PointMassModel, "vessel": VesselModel}
-MODELS: tuple[str, ...] = tuple(_MODEL_CLASSES)
+_MODEL_CLASSES["point_mass_3d"] = PointMass3DModel  # robots in space (issue 8, item 3)
+MODELS_3D: tuple[str, ...] = ("point_mass_3d",)
+# The kinematic unicycle (issue 8, item 4; regionform.unicycle) subclasses DynamicsModel:
+# imported on demand in make_model, so that neither module needs the other at import time.
+_KINEMATIC_MODELS = ("unicycle",)
+MODELS: tuple[str, ...] = tuple(_MODEL_CLASSES) + _KINEMATIC_MODELS
 
 
 def make_model(name: str) -> DynamicsModel:
@@ -401,6 +419,10 @@ def make_model(name: str) -> DynamicsModel:
 
     Raises :class:`ParameterError` with key ``"name"`` for an unknown name.
     """
+    if name in _KINEMATIC_MODELS:
+        from .unicycle import UnicycleModel
+
+        return UnicycleModel()
     if not isinstance(name, str) or name not in _MODEL_CLASSES:
         raise ParameterError(
             "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS)})" + did_you_mean(name, MODELS)

@@ -22,6 +22,11 @@ Kinds (``make_path(kind, **params)``):
     A clamped cubic spline through ``points`` (>= 2 points [[x, y], ...]) at ``times``
     (strictly increasing, one per point) or, instead, at times from the chord lengths
     divided by ``speed`` (> 0), starting at t = 0.
+``helix`` (3-D, :data:`PATHS_3D`)
+    x_o = center + (radius cos phi, radius sin phi, climb t), phi as for ``circle``. Keys:
+    ``center`` ([x, y, z]), ``radius``, ``period`` (required), ``climb`` (m/s, default 0),
+    ``phase``, ``clockwise``. ``static`` and ``line`` given 3-vectors are 3-D paths
+    (``dim`` = 3); with 2-vectors they are the planar ones, unchanged.
 
 Why the waypoint spline is clamped and held (the design choice): the controller feeds
 x_o'' into xr'' (eq. 15) and from there into the control law (eq. 19), so a path whose
@@ -51,6 +56,8 @@ from scipy.interpolate import CubicSpline
 from .errors import ParameterError, did_you_mean
 
 PATHS: tuple[str, ...] = ("paper", "static", "line", "circle", "waypoints")
+# 3-D reference paths (issue 8, item 3); ``static`` and ``line`` are 3-D when given 3-vectors
+PATHS_3D: tuple[str, ...] = ("helix",)
 
 _DIM = 2
 
@@ -170,7 +177,7 @@ class Path:
         """
         times = np.asarray(t, dtype=float)
         position, velocity, acceleration = self._sample(times.ravel())
-        shape = times.shape + (_DIM,)
+        shape = times.shape + (self.dim,)
         return position.reshape(shape), velocity.reshape(shape), acceleration.reshape(shape)
 
     def _sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -335,12 +342,18 @@ def _build_paper(params):
 
 def _build_static(params):
     _check_keys("static", params, ("position",), ())
+    if _is_triple(params.get("position")):
+        position = _vector3("position", params["position"])
+        return _Line3DPath("static", {"position": list(position)}, position, (0.0, 0.0, 0.0))
     position = _vector("position", params.get("position", (0.0, 0.0)))
     return _LinePath("static", {"position": list(position)}, position, (0.0, 0.0))
 
 
 def _build_line(params):
     _check_keys("line", params, ("start", "velocity"), ("start", "velocity"))
+    if _is_triple(params["start"]):
+        start, velocity = _vector3("start", params["start"]), _vector3("velocity", params["velocity"])
+        return _Line3DPath("line", {"start": list(start), "velocity": list(velocity)}, start, velocity)
     start = _vector("start", params["start"])
     velocity = _vector("velocity", params["velocity"])
     return _LinePath("line", {"start": list(start), "velocity": list(velocity)}, start, velocity)
@@ -401,6 +414,7 @@ _BUILDERS = {
     "line": _build_line,
     "circle": _build_circle,
     "waypoints": _build_waypoints,
+    "helix": lambda params: _build_helix(params),
 }
 
 
@@ -412,6 +426,101 @@ def make_path(kind: str, **params) -> Path:
     """
     if not isinstance(kind, str) or kind not in _BUILDERS:
         raise ParameterError(
-            "kind", f"unknown path kind {kind!r} (choose one of {', '.join(PATHS)})" + did_you_mean(kind, PATHS)
+            "kind", f"unknown path kind {kind!r} (choose one of {', '.join(PATHS + PATHS_3D)})"
+            + did_you_mean(kind, PATHS + PATHS_3D)
         )
     return _BUILDERS[kind](params)
+
+
+# ----------------------------------------------------------------------------- 3-D paths (issue 8, item 3)
+
+
+def _is_triple(value) -> bool:
+    """A 3-vector selects the 3-D form of ``static`` / ``line``; anything else keeps the planar checks."""
+    return isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3
+
+
+def _vector3(key: str, value) -> tuple[float, float, float]:
+    array = _real_array(key, value, "a list of 3 numbers [x, y, z]")
+    if array.shape != (3,):
+        raise ParameterError(key, f"must be a list of 3 numbers [x, y, z], got {value!r}")
+    return float(array[0]), float(array[1]), float(array[2])
+
+
+def _rows3(values):
+    out = np.array(values)
+    return out[0:3], out[3:6], out[6:9]
+
+
+class _Line3DPath(Path):
+    """x_o = start + velocity t in space; ``static`` with zero velocity."""
+
+    __slots__ = ("_start", "_velocity")
+    dim = 3
+
+    def __init__(self, kind, params, start, velocity):
+        super().__init__(kind, params)
+        object.__setattr__(self, "_start", tuple(start))
+        object.__setattr__(self, "_velocity", tuple(velocity))
+
+    def __call__(self, t):
+        t = float(t)
+        (x, y, z), (vx, vy, vz) = self._start, self._velocity
+        return _rows3((x + vx * t, y + vy * t, z + vz * t, vx, vy, vz, 0.0, 0.0, 0.0))
+
+    def _sample(self, t):
+        velocity = np.array(self._velocity)
+        position = np.array(self._start) + t[:, None] * velocity
+        return position, np.broadcast_to(velocity, position.shape).copy(), np.zeros_like(position)
+
+
+class _HelixPath(Path):
+    """x_o = center + (R cos phi, R sin phi, climb t), phi = phase + sign 2 pi t / period.
+
+    The paper's path climbs through the plane at a constant rate; the helix is its 3-D
+    counterpart with a curvature that never vanishes (the region always turns).
+    """
+
+    __slots__ = ("_center", "_radius", "_phase", "_rate", "_climb")
+    dim = 3
+
+    def __init__(self, center, radius, period, climb, phase_degrees, clockwise):
+        params = {"center": list(center), "radius": radius, "period": period, "climb": climb,
+                  "phase": phase_degrees, "clockwise": clockwise}
+        super().__init__("helix", params)
+        object.__setattr__(self, "_center", tuple(center))
+        object.__setattr__(self, "_radius", radius)
+        object.__setattr__(self, "_phase", math.radians(phase_degrees))
+        object.__setattr__(self, "_rate", (-1.0 if clockwise else 1.0) * 2.0 * math.pi / period)
+        object.__setattr__(self, "_climb", climb)
+
+    def __call__(self, t):
+        t = float(t)
+        angle = self._phase + self._rate * t
+        rc, rs, w = self._radius * math.cos(angle), self._radius * math.sin(angle), self._rate
+        cx, cy, cz = self._center
+        return _rows3((cx + rc, cy + rs, cz + self._climb * t, -w * rs, w * rc, self._climb,
+                       -w * w * rc, -w * w * rs, 0.0))
+
+    def _sample(self, t):
+        angle = self._phase + self._rate * t
+        rc, rs, w = self._radius * np.cos(angle), self._radius * np.sin(angle), self._rate
+        cx, cy, cz = self._center
+        position = np.column_stack((cx + rc, cy + rs, cz + self._climb * t))
+        velocity = np.column_stack((-w * rs, w * rc, np.full_like(t, self._climb)))
+        acceleration = np.column_stack((-w * w * rc, -w * w * rs, np.zeros_like(t)))
+        return position, velocity, acceleration
+
+
+def _build_helix(params):
+    _check_keys("helix", params, ("center", "radius", "period", "climb", "phase", "clockwise"),
+                ("center", "radius", "period"))
+    center = _vector3("center", params["center"])
+    radius = _real("radius", params["radius"], positive=True)
+    period = _real("period", params["period"], positive=True)
+    climb = _real("climb", params.get("climb", 0.0))
+    phase = _real("phase", params.get("phase", 0.0))
+    clockwise = params.get("clockwise", False)
+    if not isinstance(clockwise, (bool, np.bool_)):
+        raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")
+    return _HelixPath(center, radius, period, climb, phase, bool(clockwise))

@@ -55,6 +55,8 @@ from .region_geometry import (
 )
 
 SHAPES = ("ring", "crescent", "circle", "ellipse", "rectangle", "square", "triangle", "polygon", "primitives")
+# 3-D shapes (issue 8, item 3): built by regionform.regions3d, for robots with dim = 3
+SHAPES_3D = ("sphere", "spherical_shell", "ellipsoid", "box", "cylinder")
 PRIMITIVE_KINDS = ("circle_inside", "circle_outside", "ellipse", "half_plane")
 _EMPTY_GRID = 201
 _HUGE = 1e6
@@ -497,11 +499,15 @@ _SPECS = {
 
 
 def make_region(shape: str, **params) -> Region:
-    """The region ``shape`` (one of :data:`SHAPES`) with its keys; raises ParameterError(key, message)."""
+    """The region ``shape`` (one of :data:`SHAPES` or :data:`SHAPES_3D`) with its keys; raises ParameterError(key, message)."""
+    if isinstance(shape, str) and shape in SHAPES_3D:
+        from .regions3d import make_region_3d  # imports this module: loaded on first use
+
+        return make_region_3d(shape, **params)
     if not isinstance(shape, str) or shape not in _SPECS:
-        close = difflib.get_close_matches(str(shape), SHAPES, n=1)
+        close = difflib.get_close_matches(str(shape), SHAPES + SHAPES_3D, n=1)
         hint = f"did you mean {close[0]!r}? " if close else ""
-        raise ParameterError("shape", f"unknown shape {shape!r}; {hint}(known: {', '.join(SHAPES)})")
+        raise ParameterError("shape", f"unknown shape {shape!r}; {hint}(known: {', '.join(SHAPES + SHAPES_3D)})")
     required, optional, build = _SPECS[shape]
     _check_keys(params, required, optional)
     return build(params)

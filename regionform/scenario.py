@@ -13,8 +13,9 @@ Keys (default in brackets; "required" has none)::
     [simulation]  stop_time (required, > start_time)   start_time [0.0]
                   output_interval [0.01] (> 0, >= step)  step [1e-3] (RK4 step, > 0)
                   max_speed [1e3] (m/s, the divergence guard)
-    [robots]      count (required, whole number >= 1)   model ["point_mass"] (or "vessel")
-                  mass [1.0], damping [0.0]: point_mass only; a number or one per robot
+    [robots]      count (required, whole number >= 1)   model ["point_mass"] (or "vessel", or
+                  "point_mass_3d": robots in space, with 3-D regions, paths and starts; docs/three_d.md)
+                  mass [1.0], damping [0.0]: point_mass(_3d) only; a number or one per robot
                   vessel [{}]: vessel only, table of the model's parameters (m11, ...)
                   heading [0.0]: vessel only, degrees, the same for every robot
                   seed [0] (random starts)   inactive [[]] (robots, 1-based, starting inactive)
@@ -63,8 +64,8 @@ import numpy as np
 
 from .dynamics import MODELS, make_model
 from .errors import ScenarioError, did_you_mean
-from .paths import PATHS, make_path
-from .regions import SHAPES, make_region
+from .paths import PATHS, PATHS_3D, make_path
+from .regions import SHAPES, SHAPES_3D, make_region
 from .motion import make_motion
 from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list
 from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
@@ -295,11 +296,12 @@ def _robots(chk, rob):
     n = chk.integer(rob["count"], "robots.count", 1, MAX_ROBOTS)
     name = chk.choice(rob.get("model", "point_mass"), "robots.model", MODELS)
     model = make_model(name)
-    foreign = ("vessel", "heading") if name == "point_mass" else ("mass", "damping")
+    point_like = name in ("point_mass", "point_mass_3d")  # theta = (mass, damping) in the plane or in space
+    foreign = ("vessel", "heading") if point_like else ("mass", "damping")
     for key in (k for k in foreign if k in rob):
         chk.fail(f"robots.{key}", f"not a parameter of the {name} model")
     raw = {"count": n, "model": name}
-    if name == "point_mass":
+    if point_like:
         params = {key: chk.per_item(rob.get(key, default), f"robots.{key}", n, "robot", strict=key == "mass")
                   for key, default in (("mass", 1.0), ("damping", 0.0))}
         raw.update({k: v.tolist() if _is_list(rob.get(k)) else float(v[0]) for k, v in params.items()})
@@ -414,12 +416,24 @@ def _region_section(chk, doc):
     if isinstance(table, Mapping):
         tables = {k: chk.plain(table[k], f"region.{k}") for k in _MOTION_KEYS if k in table}
         doc = {**doc, "region": {k: v for k, v in table.items() if k not in _MOTION_KEYS}}
-    region, raw = _factory_section(chk, doc, "region", "shape", SHAPES, None, make_region)
+    region, raw = _factory_section(chk, doc, "region", "shape", SHAPES + SHAPES_3D, None, make_region)
     if not tables:
         return region, None, raw
     motion = chk.build(make_motion, "region", **tables)
     raw.update({k: v for k, v in motion.params.items() if v is not None})
     return region, motion, raw
+
+
+def _check_dimensions(chk, dim, model_name, path, region, motion) -> None:
+    """Robots, path and region must live in the same space (issue 8, item 3: 3-D swarms)."""
+    if region.dim != dim:
+        chk.fail("region.shape", f"'{region.shape}' is a {region.dim}-D region but the {model_name} robots move in "
+                                 f"{dim}-D" + ("" if dim == 3 else f" (3-D shapes: {', '.join(SHAPES_3D)})"))
+    if getattr(path, "dim", 2) != dim:
+        chk.fail("path", f"the '{path.kind}' path is {path.dim}-D but the {model_name} robots move in {dim}-D"
+                         + (": give 3-vectors ([x, y, z]) or a helix" if dim == 3 else ""))
+    if motion is not None and dim != 2:
+        chk.fail("region.rotation", "rotating and scaling regions are planar only (not yet for 3-D regions)")
 
 
 def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
@@ -438,8 +452,9 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     rob = chk.table(doc.get("robots"), "robots", _SECTIONS["robots"], required=True)
     n, model, theta, raw["robots"] = _robots(chk, rob)
     dim, dof = int(model.dim), int(model.dof)
-    path, raw["path"] = _factory_section(chk, doc, "path", "kind", PATHS, "static", make_path)
+    path, raw["path"] = _factory_section(chk, doc, "path", "kind", PATHS + PATHS_3D, "static", make_path)
     region, motion, raw["region"] = _region_section(chk, doc)
+    _check_dimensions(chk, dim, model.name, path, region, motion)
     x_start = chk.position(path, sim["start_time"], dim)
     xy, raw["robots"]["initial"] = _initial_positions(chk, rob.get("initial"), n, dim, x_start,
                                                       raw["robots"]["seed"], base_dir)
