@@ -53,10 +53,15 @@ def _slots(names):
     return np.array([_SLOT[_VR[n]] for n in names], dtype=np.intp)
 
 
-_ROBOT_OUT = _slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1) for a in ("x", "y", "vx", "vy")]).reshape(N_ROBOTS, 4)
+_DIM = _MODEL.dim  # 2, or 3 for FMUs built with --dim 3 (robot[i].z, robot[i].vz, ...)
+_AXES = ("x", "y", "z")[:_DIM]
+_ROBOT_OUT = _slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1)
+                     for a in (*_AXES, *(f"v{a}" for a in _AXES))]).reshape(N_ROBOTS, 2 * _DIM)
 _ACTIVE = _slots([f"robot[{i}].active" for i in range(1, N_ROBOTS + 1)])
-_ENTRY = _slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in ("x", "y")]).reshape(N_ROBOTS, 2)
-_REF = _slots([f"reference.{a}" for a in ("x", "y", "vx", "vy", "ax", "ay")])
+_ENTRY = _slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in _AXES]).reshape(N_ROBOTS, _DIM)
+_REF = _slots([f"reference.{p}{a}" for p in ("", "v", "a") for a in _AXES])
+# unicycles (regionform.unicycle) also publish their headings, the stored coordinate after p
+_HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) if "robot[1].heading" in _VR else None
 
 
 class __CLASS_NAME__(Fmi2Slave):
@@ -67,6 +72,7 @@ class __CLASS_NAME__(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._values = [np.zeros(int(np.count_nonzero(_KIND == k)), dtype=t) for k, t in enumerate((float, np.int32, bool))]
+        self._get_cache = [None, None, None]  # (value references, slots) of the last get per type
         defaults = _read_defaults(kwargs.get("resources"))
         for vr, var in enumerate(_VARIABLES):
             start = defaults.get(var.name, var.start)
@@ -99,9 +105,16 @@ class __CLASS_NAME__(Fmi2Slave):
 
     # ---- FMI value access, vectorised ---------------------------------------------
     def _get(self, vrs, kind):
-        vrs = np.asarray(vrs, dtype=np.intp)
-        self._check_refs(vrs, kind)
-        return self._values[kind][_SLOT[vrs]].tolist()
+        # A master asks for the same outputs at every output point: remember the last checked
+        # request per type, so a repeat costs one list comparison instead of the checks.
+        cached = self._get_cache[kind]
+        if cached is not None and isinstance(vrs, list) and cached[0] == vrs:
+            return self._values[kind][cached[1]].tolist()
+        array = np.asarray(vrs, dtype=np.intp)
+        self._check_refs(array, kind)
+        slots = _SLOT[array]
+        self._get_cache[kind] = (list(vrs), slots)
+        return self._values[kind][slots].tolist()
 
     def _set(self, vrs, values, kind):
         vrs = np.asarray(vrs, dtype=np.intp)
@@ -179,7 +192,8 @@ class __CLASS_NAME__(Fmi2Slave):
         reals, bools = self._values[0], self._values[2]
         engine.apply_inputs(bools[_ACTIVE], reals[_ENTRY])
         ref = reals[_REF]
-        engine.set_external_reference(bool(bools[_SLOT[_VR["reference.use_external"]]]), ref[0:2], ref[2:4], ref[4:6])
+        engine.set_external_reference(bool(bools[_SLOT[_VR["reference.use_external"]]]),
+                                      ref[0:_DIM], ref[_DIM:2 * _DIM], ref[2 * _DIM:3 * _DIM])
         try:
             engine.advance(current_time, step_size)
         except rf.errors.DivergenceError as exc:
@@ -200,8 +214,10 @@ class __CLASS_NAME__(Fmi2Slave):
         """Copy the engine's state and metrics into the output variables."""
         e = self._engine
         reals, ints = self._values[0], self._values[1]
-        reals[_ROBOT_OUT[:, 0:2]] = e.q[:, 0:2]
-        reals[_ROBOT_OUT[:, 2:4]] = e.v[:, 0:2]
+        reals[_ROBOT_OUT[:, 0:_DIM]] = e.q[:, 0:_DIM]
+        reals[_ROBOT_OUT[:, _DIM:]] = e.v[:, 0:_DIM]
+        if _HEADING_OUT is not None:
+            reals[_HEADING_OUT] = e.q[:, 2]
         m = e.measure()
         spacing = m["min_spacing"] if np.isfinite(m["min_spacing"]) else fv.NO_PAIR_SPACING
         for name, value in (("V", m["V"]), ("max_violation", m["max_violation"]), ("min_spacing", spacing)):

@@ -98,7 +98,12 @@ def _print_summary(s: dict, out: Path) -> None:
 def cmd_build(args) -> int:
     from .fmu_build import build_fmu
 
-    path = build_fmu(args.robots, args.output, model=args.model)
+    model = args.model
+    if args.dim == 3:
+        if model != "point_mass":
+            raise RegionformError(f"--dim 3 builds 3-D point masses; --model {model} is planar")
+        model = "point_mass_3d"
+    path = build_fmu(args.robots, args.output, model=model)
     print(path)
     return 0
 
@@ -181,7 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", help="build the FMU (robot count fixed at build time)")
     b.add_argument("--robots", type=int, default=100)
     b.add_argument("--output", help="FMU file or folder (default dist/)")
-    b.add_argument("--model", default="point_mass", choices=("point_mass",))
+    b.add_argument("--model", default="point_mass", choices=("point_mass", "unicycle"))  # unicycle: docs/unicycle.md
+    b.add_argument("--dim", type=int, default=2, choices=(2, 3),
+                   help="3: robots in space (model point_mass_3d, robot[i].z / vz outputs; docs/three_d.md)")
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="list an FMU's parameters, inputs and outputs")

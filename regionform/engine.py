@@ -67,8 +67,18 @@ class Engine:
         self._external = None  # (time, position, velocity, acceleration) when a host steers x_o
         # a rotating / scaling region (regionform.motion): numpy path only, see _rhs_moving
         self.motion = getattr(scenario, "motion", None)
+        # several groups (regionform.groups): numpy path only, see groups.group_rhs
+        self.groups = getattr(scenario, "groups", None)
+        # A kinematic model (regionform.unicycle) has its own branch in advance(); its
+        # parameters are known, so the estimates are the true values (nothing adapts).
+        self.kinematic = bool(getattr(self.model, "kinematic", False))
         self._refresh_members()
         self._kernel = self._select_kernel()
+        if self.kinematic:
+            from .unicycle import refresh_point_velocity
+
+            self.theta_hat = self.theta.copy()
+            refresh_point_velocity(self, self.time)  # v holds p' of the state, from the start
 
     def _select_kernel(self):
         """The compiled point-mass path (regionform.kernels) when it can run this swarm, else None.
@@ -87,6 +97,10 @@ class Engine:
         reason = kernels.unsupported_reason(self.model, self.region)
         if reason is None and self.motion is not None:
             reason = "the compiled path has no rotating or scaling regions (region.rotation / region.scale)"
+        if reason is None and self.dim != 2:
+            reason = "the compiled path is planar; 3-D swarms (docs/three_d.md) run on numpy"
+        if reason is None and self.groups is not None:
+            reason = "the compiled path has one region and one r for all robots, not [[groups]]"
         if reason is None:
             return kernels.PointMassKernel(self.region, self.gains, self.max_speed)
         if wanted == "numba":
@@ -135,6 +149,8 @@ class Engine:
         if not enabled:
             self._external = None
             return
+        if self.groups is not None:
+            raise RegionformError("an external region reference cannot steer [[groups]]: each group follows its path")
         values = [np.asarray(x, dtype=float).reshape(self.dim) for x in (position, velocity, acceleration)]
         if not all(np.all(np.isfinite(x)) for x in values):
             raise RegionformError("external region reference is not finite")
@@ -151,6 +167,14 @@ class Engine:
     # -------------------------------------------------------------- dynamics
     def _rhs(self, t, q, v, theta_hat, theta, details=False):
         """Time derivatives of (q, v, theta_hat) for the active robots (eqs. 1, 8-20)."""
+        if self.kinematic:  # only measure() gets here: advance() integrates unicycles itself
+            from .unicycle import point_details
+
+            return point_details(self, t, q, theta)
+        if self.groups is not None:
+            from .groups import group_rhs
+
+            return group_rhs(self, t, q, v, theta_hat, theta, details)
         if self.motion is not None:
             return self._rhs_moving(t, q, v, theta_hat, theta, details)
         dim = self.dim
@@ -232,6 +256,12 @@ class Engine:
             raise RegionformError(f"communication point t = {t!r} does not continue from t = {self.time!r}")
         n = substep_count(interval, self.step)
         h = interval / n
+        if self.kinematic:
+            from .unicycle import advance_unicycle
+
+            advance_unicycle(self, t, h, n)
+            self.time = t + interval
+            return
         if self._kernel is not None:
             self._advance_compiled(t, h, n)
             self.time = t + interval
@@ -320,6 +350,10 @@ class Engine:
         self.pairs.update(pos, np.arange(n_active))
         if self._kernel is not None:
             return self._measure_compiled(q, v, th, theta)
+        if self.groups is not None:
+            from .groups import group_measure
+
+            return group_measure(self, q, v, th, theta)
         d = self._rhs(self.time, q, v, th, theta, details=True)
         dx = pos[self.pairs.i] - pos[self.pairs.j]
         pair_g = self.gains.r**2 - np.einsum("pk,pk->p", dx, dx)
@@ -344,6 +378,8 @@ class Engine:
 
         0 for a static or only rotating region (then V is non-increasing, eq. 30).
         """
+        if self.groups is not None:  # groups moving apart or together (docs/groups.md)
+            return max(0.0, self.measure()["inter_group_rate"]) if len(self._members) >= 2 else 0.0
         if self.motion is None or len(self._members) < 2:
             return 0.0
         pos = self._active_arrays()[0][:, : self.dim]

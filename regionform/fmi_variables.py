@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import RegionformError
+from .fmi_groups import add_groups, group_parameters, group_values
 
 SHAPE_CODES = {"ring": 1, "crescent": 2, "circle": 3, "ellipse": 4, "rectangle": 5, "square": 6, "triangle": 7, "polygon": 8}
 SHAPE_KEYS = {
@@ -29,11 +30,24 @@ SHAPE_KEYS = {
     "polygon": ("vertices",),
 }
 PATH_CODES = {"paper": 1, "static": 2, "line": 3, "circle": 4}
+# FMUs built for 3-D robots (--dim 3, issue 8 item 3) use these codes and keys instead
+SHAPE_CODES_3D = {"sphere": 11, "spherical_shell": 12, "ellipsoid": 13, "box": 14, "cylinder": 15}
+SHAPE_KEYS.update({
+    "sphere": ("radius", "center"),
+    "spherical_shell": ("r1", "r2", "center"),
+    "ellipsoid": ("a", "b", "c", "yaw", "pitch", "roll", "center"),
+    "box": ("width", "depth", "height", "yaw", "pitch", "roll", "center"),
+    "cylinder": ("radius", "height", "center"),
+})
+REGION_SCALARS_3D = ("r1", "r2", "radius", "a", "b", "c", "width", "depth", "height", "yaw", "pitch", "roll")
+PATH_CODES_3D = {"static": 2, "line": 3, "helix": 5}
+AXES = ("x", "y", "z")
 PATH_KEYS = {
     "paper": ("start",),
     "static": ("position",),
     "line": ("start", "velocity"),
     "circle": ("center", "radius", "period", "phase", "clockwise"),
+    "helix": ("center", "radius", "period", "climb", "phase", "clockwise"),
 }
 # A rotating / scaling region (regionform.motion): kind codes, 0 = no such motion. Waypoint
 # motions (tables of times and values) have no scalar form.
@@ -45,7 +59,8 @@ MAX_VERTICES = 8
 MAX_OBJECTIVES = 8
 VECTOR_KEYS = {"center", "offset", "start", "position", "velocity"}
 UNITS = {"r1": "m", "r2": "m", "radius": "m", "a": "m", "b": "m", "angle": "deg", "width": "m", "height": "m",
-         "side": "m", "period": "s", "phase": "deg"}
+         "side": "m", "period": "s", "phase": "deg", "c": "m", "depth": "m", "yaw": "deg", "pitch": "deg",
+         "roll": "deg", "climb": "m/s"}
 
 
 @dataclass(frozen=True)
@@ -89,6 +104,69 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
     par("controller.adapt", "", "adapt the parameter estimates (eq. 20); false: fixed estimates", "Boolean", True)
     for k, pname in enumerate(model.param_names, start=1):
         par(f"controller.adaptation_gain[{k}]", "", f"L diagonal entry for {pname} (eq. 20)")
+    dim = model.dim
+    axes = AXES[:dim]
+    if dim == 3:
+        _region_parameters_3d(par)
+    else:
+        _region_parameters_2d(par)
+    _motion_parameters(par)
+    par("path.kind", "", "built-in path of the region reference x_o(t): "
+        + _enum_doc(PATH_CODES if dim == 2 else PATH_CODES_3D), "Integer", 1 if dim == 2 else 5)
+    for key in ("start", "position", "velocity", "center"):
+        for axis in axes:
+            unit = "m/s" if key == "velocity" else "m"
+            par(f"path.{key}_{axis}", unit, f"path {key}, {axis}")
+    par("path.radius", "m", "circle path radius" if dim == 2 else "helix path radius")
+    par("path.period", "s", "circle path period" if dim == 2 else "helix path period")
+    par("path.phase", "deg", "circle path phase" if dim == 2 else "helix path phase")
+    par("path.clockwise", "", "circle path direction" if dim == 2 else "helix path direction", "Boolean", False)
+    if dim == 3:
+        par("path.climb", "m/s", "helix path climb rate along z")
+    for i in range(1, n_robots + 1):
+        for axis in axes:
+            par(f"robot[{i}].{axis}0", "m", f"initial {axis} of robot {i}")
+        if getattr(model, "kinematic", False):  # unicycles (regionform.unicycle): x0, y0 are the point p
+            par(f"robot[{i}].heading0", "deg", f"initial heading of unicycle {i}")
+        for pname in model.param_names:
+            par(f"robot[{i}].{pname}", "", f"true {pname} of robot {i} (eq. 2)")
+        for pname in model.param_names:
+            par(f"robot[{i}].{pname}_hat0", "", f"initial estimate of {pname} for robot {i} (eq. 20)")
+
+    group_parameters(par, n_robots, model)  # [[groups]] (regionform.fmi_groups)
+
+    def inp(name, unit, desc, type_="Real", start=0.0):
+        V.append(Variable(name, type_, "input", "discrete" if type_ == "Boolean" else "continuous", start, unit, desc))
+
+    inp("reference.use_external", "", "true: the region follows the reference.* inputs instead of path.*", "Boolean", False)
+    for prefix, unit in (("", "m"), ("v", "m/s"), ("a", "m/s2")):
+        for axis in axes:
+            inp(f"reference.{prefix}{axis}", unit, f"external region reference {prefix}{axis}, extrapolated over the step")
+    for i in range(1, n_robots + 1):
+        inp(f"robot[{i}].active", "", f"robot {i} takes part (false: left / not joined yet)", "Boolean", True)
+        for axis in axes:
+            inp(f"robot[{i}].{axis}_entry", "m", f"{axis} where robot {i} appears when it joins")
+
+    def out(name, unit, desc, type_="Real"):
+        V.append(Variable(name, type_, "output", "continuous" if type_ == "Real" else "discrete", None, unit, desc))
+
+    for i in range(1, n_robots + 1):
+        for axis in axes:
+            out(f"robot[{i}].{axis}", "m", f"{axis} position of robot {i}")
+        for axis in axes:
+            out(f"robot[{i}].v{axis}", "m/s", f"{axis} velocity of robot {i}")
+    out("V", "", "Lyapunov-like function of eq. 22 over the active robots")
+    out("max_violation", "m", "largest distance of an active robot outside the region")
+    out("min_spacing", "m", "smallest distance between two active robots (1e300 with fewer than two)")
+    out("n_inside", "", "active robots inside the region", "Integer")
+    out("n_active", "", "active robots", "Integer")
+    if getattr(model, "kinematic", False):  # robot[i].x, .y, .vx, .vy are the unicycle's point p and p'
+        for i in range(1, n_robots + 1):
+            out(f"robot[{i}].heading", "rad", f"heading th of unicycle {i} (unwrapped)")
+    return V
+
+
+def _region_parameters_2d(par) -> None:
     par("region.shape", "", "region shape: " + _enum_doc(SHAPE_CODES), "Integer", 1)
     for key in ("r1", "r2", "radius", "a", "b", "angle", "width", "height", "side"):
         par(f"region.{key}", UNITS[key], f"region parameter {key} (used by the shapes that have it)")
@@ -99,49 +177,14 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
     for k in range(1, MAX_VERTICES + 1):
         for axis in ("x", "y"):
             par(f"region.vertex[{k}].{axis}", "m", f"polygon vertex {k}, {axis}, relative to the reference point")
-    _motion_parameters(par)
-    par("path.kind", "", "built-in path of the region reference x_o(t): " + _enum_doc(PATH_CODES), "Integer", 1)
-    for key in ("start", "position", "velocity", "center"):
-        for axis in ("x", "y"):
-            unit = "m/s" if key == "velocity" else "m"
-            par(f"path.{key}_{axis}", unit, f"path {key}, {axis}")
-    par("path.radius", "m", "circle path radius")
-    par("path.period", "s", "circle path period")
-    par("path.phase", "deg", "circle path phase")
-    par("path.clockwise", "", "circle path direction", "Boolean", False)
-    for i in range(1, n_robots + 1):
-        par(f"robot[{i}].x0", "m", f"initial x of robot {i}")
-        par(f"robot[{i}].y0", "m", f"initial y of robot {i}")
-        for pname in model.param_names:
-            par(f"robot[{i}].{pname}", "", f"true {pname} of robot {i} (eq. 2)")
-        for pname in model.param_names:
-            par(f"robot[{i}].{pname}_hat0", "", f"initial estimate of {pname} for robot {i} (eq. 20)")
 
-    def inp(name, unit, desc, type_="Real", start=0.0):
-        V.append(Variable(name, type_, "input", "discrete" if type_ == "Boolean" else "continuous", start, unit, desc))
 
-    inp("reference.use_external", "", "true: the region follows the reference.* inputs instead of path.*", "Boolean", False)
-    for key, unit in (("x", "m"), ("y", "m"), ("vx", "m/s"), ("vy", "m/s"), ("ax", "m/s2"), ("ay", "m/s2")):
-        inp(f"reference.{key}", unit, f"external region reference {key}, extrapolated over the step")
-    for i in range(1, n_robots + 1):
-        inp(f"robot[{i}].active", "", f"robot {i} takes part (false: left / not joined yet)", "Boolean", True)
-        inp(f"robot[{i}].x_entry", "m", f"x where robot {i} appears when it joins")
-        inp(f"robot[{i}].y_entry", "m", f"y where robot {i} appears when it joins")
-
-    def out(name, unit, desc, type_="Real"):
-        V.append(Variable(name, type_, "output", "continuous" if type_ == "Real" else "discrete", None, unit, desc))
-
-    for i in range(1, n_robots + 1):
-        out(f"robot[{i}].x", "m", f"x position of robot {i}")
-        out(f"robot[{i}].y", "m", f"y position of robot {i}")
-        out(f"robot[{i}].vx", "m/s", f"x velocity of robot {i}")
-        out(f"robot[{i}].vy", "m/s", f"y velocity of robot {i}")
-    out("V", "", "Lyapunov-like function of eq. 22 over the active robots")
-    out("max_violation", "m", "largest distance of an active robot outside the region")
-    out("min_spacing", "m", "smallest distance between two active robots (1e300 with fewer than two)")
-    out("n_inside", "", "active robots inside the region", "Integer")
-    out("n_active", "", "active robots", "Integer")
-    return V
+def _region_parameters_3d(par) -> None:
+    par("region.shape", "", "region shape (3-D): " + _enum_doc(SHAPE_CODES_3D), "Integer", 12)
+    for key in REGION_SCALARS_3D:
+        par(f"region.{key}", UNITS[key], f"region parameter {key} (used by the shapes that have it)")
+    for axis in AXES:
+        par(f"region.center_{axis}", "m", f"region center, {axis} (relative to the reference point)")
 
 
 def _motion_parameters(par) -> None:
@@ -198,8 +241,8 @@ def _motion_tables(values) -> dict:
 NO_PAIR_SPACING = 1e300
 
 
-def _xy(prefix, key, values):
-    return [float(values[f"{prefix}.{key}_x"]), float(values[f"{prefix}.{key}_y"])]
+def _xy(prefix, key, values, dim=2):
+    return [float(values[f"{prefix}.{key}_{axis}"]) for axis in AXES[:dim]]
 
 
 def parameters_from_scenario(scenario) -> dict:
@@ -234,9 +277,12 @@ def parameters_from_scenario(scenario) -> dict:
     region = dict(raw["region"])
     shape = region.pop("shape")
     values.update(_motion_values(region))
-    if shape not in SHAPE_CODES:
+    dim = model.dim
+    axes = AXES[:dim]
+    shape_codes = SHAPE_CODES if dim == 2 else SHAPE_CODES_3D
+    if shape not in shape_codes:
         raise RegionformError(f"region.shape: '{shape}' cannot be expressed as FMU parameters; use --backend engine")
-    values["region.shape"] = SHAPE_CODES[shape]
+    values["region.shape"] = shape_codes[shape]
     for key, x in region.items():
         if key == "vertices":
             if len(x) > MAX_VERTICES:
@@ -245,43 +291,49 @@ def parameters_from_scenario(scenario) -> dict:
             for k, (vx, vy) in enumerate(x, start=1):
                 values[f"region.vertex[{k}].x"], values[f"region.vertex[{k}].y"] = float(vx), float(vy)
         elif key in VECTOR_KEYS:
-            values[f"region.{key}_x"], values[f"region.{key}_y"] = float(x[0]), float(x[1])
+            values.update({f"region.{key}_{axis}": float(c) for axis, c in zip(axes, x)})
         else:
             values[f"region.{key}"] = float(x)
 
     path = dict(raw["path"])
     kind = path.pop("kind")
-    if kind not in PATH_CODES:
+    path_codes = PATH_CODES if dim == 2 else PATH_CODES_3D
+    if kind not in path_codes:
         raise RegionformError(f"path.kind: '{kind}' cannot be expressed as FMU parameters; use --backend engine")
-    values["path.kind"] = PATH_CODES[kind]
+    values["path.kind"] = path_codes[kind]
     for key, x in path.items():
         if key in VECTOR_KEYS:
-            values[f"path.{key}_x"], values[f"path.{key}_y"] = float(x[0]), float(x[1])
+            values.update({f"path.{key}_{axis}": float(c) for axis, c in zip(axes, x)})
         elif key == "clockwise":
             values["path.clockwise"] = bool(x)
         else:
             values[f"path.{key}"] = float(x)
 
-    if model.dof != model.dim:
+    if model.dof != model.dim and not getattr(model, "kinematic", False):
         raise RegionformError(f"robots.model: '{model.name}' is not available in the FMU yet; use --backend engine")
     pos = scenario.initial_positions
     for i in range(scenario.n_robots):
         n = i + 1
-        values[f"robot[{n}].x0"], values[f"robot[{n}].y0"] = float(pos[i, 0]), float(pos[i, 1])
-        values[f"robot[{n}].x_entry"], values[f"robot[{n}].y_entry"] = float(pos[i, 0]), float(pos[i, 1])
+        values.update({f"robot[{n}].{axis}0": float(pos[i, k]) for k, axis in enumerate(axes)})
+        values.update({f"robot[{n}].{axis}_entry": float(pos[i, k]) for k, axis in enumerate(axes)})
         values[f"robot[{n}].active"] = bool(scenario.initially_active[i])
+        if getattr(model, "kinematic", False):
+            values[f"robot[{n}].heading0"] = float(np.degrees(pos[i, model.dim]))
         for k, pname in enumerate(model.param_names):
             values[f"robot[{n}].{pname}"] = float(scenario.theta[i, k])
             values[f"robot[{n}].{pname}_hat0"] = float(scenario.theta_hat0[i, k])
+    values.update(group_values(scenario))
     return values
 
 
 def document_from_parameters(values, n_robots: int, model, *, start_time: float, stop_time: float) -> dict:
     """The scenario document that FMU parameter ``values`` (name -> value) describe."""
+    dim = model.dim
+    shape_codes, path_codes = (SHAPE_CODES, PATH_CODES) if dim == 2 else (SHAPE_CODES_3D, PATH_CODES_3D)
     shape_code = int(values["region.shape"])
-    shapes = {v: k for k, v in SHAPE_CODES.items()}
+    shapes = {v: k for k, v in shape_codes.items()}
     if shape_code not in shapes:
-        raise RegionformError(f"region.shape: {shape_code} is not one of {_enum_doc(SHAPE_CODES)}")
+        raise RegionformError(f"region.shape: {shape_code} is not one of {_enum_doc(shape_codes)}")
     shape = shapes[shape_code]
     region: dict = {"shape": shape}
     for key in SHAPE_KEYS[shape]:
@@ -293,20 +345,20 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
                 [float(values[f"region.vertex[{k}].x"]), float(values[f"region.vertex[{k}].y"])] for k in range(1, nv + 1)
             ]
         elif key in VECTOR_KEYS:
-            region[key] = _xy("region", key, values)
+            region[key] = _xy("region", key, values, dim)
         else:
             region[key] = float(values[f"region.{key}"])
     region.update(_motion_tables(values))
 
     kind_code = int(values["path.kind"])
-    kinds = {v: k for k, v in PATH_CODES.items()}
+    kinds = {v: k for k, v in path_codes.items()}
     if kind_code not in kinds:
-        raise RegionformError(f"path.kind: {kind_code} is not one of {_enum_doc(PATH_CODES)}")
+        raise RegionformError(f"path.kind: {kind_code} is not one of {_enum_doc(path_codes)}")
     kind = kinds[kind_code]
     path: dict = {"kind": kind}
     for key in PATH_KEYS[kind]:
         if key in VECTOR_KEYS:
-            path[key] = _xy("path", key, values)
+            path[key] = _xy("path", key, values, dim)
         elif key == "clockwise":
             path[key] = bool(values["path.clockwise"])
         else:
@@ -316,7 +368,9 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
     theta = {pn: [float(values[f"robot[{i}].{pn}"]) for i in range(1, n_robots + 1)] for pn in params}
     hat0 = [[float(values[f"robot[{i}].{pn}_hat0"]) for pn in params] for i in range(1, n_robots + 1)]
     step = float(values["simulation.step"])
-    return {
+    if getattr(model, "kinematic", False):  # unicycles: start headings (deg), one per robot
+        theta["heading"] = [float(values[f"robot[{i}].heading0"]) for i in range(1, n_robots + 1)]
+    return add_groups({
         "name": "fmu",
         "simulation": {
             "start_time": start_time,
@@ -331,7 +385,7 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
             **theta,
             "initial": {
                 "kind": "list",
-                "positions": [[float(values[f"robot[{i}].x0"]), float(values[f"robot[{i}].y0"])] for i in range(1, n_robots + 1)],
+                "positions": [[float(values[f"robot[{i}].{axis}0"]) for axis in AXES[:dim]] for i in range(1, n_robots + 1)],
             },
         },
         "controller": {
@@ -349,7 +403,7 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
         },
         "region": region,
         "path": path,
-    }
+    }, values, n_robots, model)
 
 
 def _kl_for(region: dict, values) -> list[float]:

@@ -89,7 +89,11 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
     target = output if output.suffix == ".fmu" else output / f"{ident}.fmu"
     dyn = make_model(model)
     try:
-        defaults_scenario = load_scenario("ring", overrides={"robots.count": n_robots})
+        # unicycle FMUs (--model unicycle) start from scenarios/unicycle_ring.toml
+        defaults_scenario = load_scenario("unicycle_ring" if model == "unicycle" else "ring",
+                                          overrides={"robots.count": n_robots})
+        if dyn.dim == 3:  # 3-D FMUs (--dim 3) start from scenarios/sphere_shell_3d.toml (docs/three_d.md)
+            defaults_scenario = load_scenario("sphere_shell_3d", overrides={"robots.count": n_robots})
     except RegionformError as exc:
         raise FMUError(f"cannot derive the FMU's start values from the paper's ring: {exc}") from None
     defaults = parameters_from_scenario(defaults_scenario)

@@ -57,6 +57,7 @@ class FMUDriver:
         self._active_vr = [self.vr[f"robot[{i}].active"] for i in range(1, n + 1)]
         self._entry_vr = [self.vr[f"robot[{i}].{a}_entry"] for i in range(1, n + 1) for a in axes]
         self.n, self.dim = n, dim
+        self._heading_vr = [self.vr[f"robot[{i}].heading"] for i in range(1, n + 1)] if "robot[1].heading" in self.vr else []
 
         self.unzip_dir = extract(str(fmu_path))
         self._callbacks = fmi2CallbackFunctions()
@@ -150,6 +151,10 @@ class FMUDriver:
 
     def read_positions(self):
         return np.array(self.fmu.getReal(self._pos_vr)).reshape(self.n, self.dim)
+
+    def read_headings(self):
+        """Unicycle headings (rad), outputs robot[i].heading (regionform.unicycle)."""
+        return np.array(self.fmu.getReal(self._heading_vr))
 
     def read(self):
         reals = np.array(self.fmu.getReal(self._real_out))

@@ -85,20 +85,26 @@ class SwarmGroups:
         same = a == b
         return np.where(same, self.r[a], self.inter_r), np.where(same, self.kij[a], self.inter_kij)
 
-    def evaluate(self, pos: np.ndarray, gid: np.ndarray, xo: np.ndarray):
+    def evaluate(self, pos: np.ndarray, gid: np.ndarray, xo: np.ndarray, layout=None):
         """f (n, M_max), grad (n, M_max, dim), hess (n, M_max, dim, dim) of every robot's own
-        group region (eqs. 3, 8), padded with inactive objectives."""
+        group region (eqs. 3, 8), padded with inactive objectives. ``layout`` (group_rhs's
+        cache) supplies the rows of each group and the constant Hessians."""
         n, dim = pos.shape
         m = self.max_objectives
         f = np.full((n, m), PADDED_OBJECTIVE)
         grad = np.zeros((n, m, dim))
-        hess = np.zeros((n, m, dim, dim))
+        hess = None if layout is None else layout.hess
+        if hess is None:
+            hess = np.zeros((n, m, dim, dim))
         for g, region in enumerate(self.regions):  # over groups, not robots
-            rows = np.flatnonzero(gid == g)
+            rows = np.flatnonzero(gid == g) if layout is None else layout.rows[g]
             if not len(rows):
                 continue
             k = region.n_objectives
-            f[rows, :k], grad[rows, :k], hess[rows, :k] = region.evaluate(pos[rows], xo[g])
+            if layout is None:
+                f[rows, :k], grad[rows, :k], hess[rows, :k] = region.evaluate(pos[rows], xo[g])
+            else:
+                f[rows, :k], grad[rows, :k], _ = region.evaluate(pos[rows], xo[g])
         return f, grad, hess
 
     def distance(self, pos: np.ndarray, gid: np.ndarray, xo: np.ndarray) -> np.ndarray:
@@ -139,24 +145,57 @@ def pair_spacing_terms(pos, vel, pi, pj, r_pair, k_pair, n):
     return drho, drho_dot
 
 
+class _Layout:
+    """What group_rhs derives from who is active and from the pair list, kept between calls
+    (numpy here is bound by its call count, not by N). Keys are the arrays themselves, held
+    so that ``is`` cannot match a recycled id; the values depend on nothing else."""
+
+    def __init__(self, groups, members, all_active, adapt):
+        self.members = members
+        self.gid = groups.group_of if all_active else groups.group_of[members]
+        self.rows = [np.flatnonzero(self.gid == g) for g in range(groups.count)]
+        self.gains = groups.robot_gains(self.gid, adapt)
+        n, m, dim = len(self.gid), groups.max_objectives, groups.regions[0].dim
+        self.hess = np.zeros((n, m, dim, dim))
+        for g, region in enumerate(groups.regions):  # constant Hessians (every objective is quadratic)
+            self.hess[self.rows[g], : region.n_objectives] = region.evaluate(np.zeros((1, dim)), np.zeros(dim))[2][0]
+        self.hess.setflags(write=False)
+        self.pair_i = None
+        self.pair_j = None
+        self.pair_r = self.pair_k = None
+
+    def pair_constants(self, groups, pi, pj):
+        if pi is not self.pair_i or pj is not self.pair_j:
+            self.pair_i, self.pair_j = pi, pj
+            self.pair_r, self.pair_k = groups.pair_constants(self.gid, pi, pj)
+        return self.pair_r, self.pair_k
+
+
+def _layout(engine) -> _Layout:
+    layout = getattr(engine, "_group_layout", None)
+    if layout is None or layout.members is not engine._members:
+        layout = _Layout(engine.groups, engine._members, engine._all_active, engine.gains.adapt)
+        engine._group_layout = layout
+    return layout
+
+
 def local_groups(engine) -> np.ndarray:
     """Group of each active robot, in the order of the engine's active arrays."""
-    group_of = engine.groups.group_of
-    return group_of if engine._all_active else group_of[engine._members]
+    return _layout(engine).gid
 
 
 def group_rhs(engine, t, q, v, theta_hat, theta, details=False):
     """Engine._rhs for a grouped swarm: eqs. 8-20 with each robot's own group's x_o, region and
     gains, and per-pair r_ij, k_ij (docs/groups.md)."""
     groups, dim = engine.groups, engine.dim
-    gid = local_groups(engine)
+    layout = _layout(engine)
+    gid, gains = layout.gid, layout.gains
     xo, vo, ao = groups.references(t)
     pos, vel = q[:, :dim], v[:, :dim]
-    f, grad, hess = groups.evaluate(pos, gid, xo)
-    gains = groups.robot_gains(gid, engine.gains.adapt)
+    f, grad, hess = groups.evaluate(pos, gid, xo, layout)
     vo_i, ao_i = vo[gid], ao[gid]
     dxi, dxi_dot = region_terms(f, grad, hess, gains.kl, vel - vo_i)
-    r_pair, k_pair = groups.pair_constants(gid, engine.pairs.i, engine.pairs.j)
+    r_pair, k_pair = layout.pair_constants(groups, engine.pairs.i, engine.pairs.j)
     drho, drho_dot = pair_spacing_terms(pos, vel, engine.pairs.i, engine.pairs.j, r_pair, k_pair, len(q))
     xr_dot, xr_ddot = reference_velocity(vo_i, ao_i, dxi, dxi_dot, drho, drho_dot, gains.alpha, gains.gamma,
                                          engine.dof)
@@ -235,6 +274,15 @@ def default_sections(doc: Mapping) -> Mapping:
     first = groups[0]
     extra = {key: first[key] for key in ("region", "path") if key not in doc and isinstance(first.get(key), Mapping)}
     return {**doc, **extra} if extra else doc
+
+
+def default_initial(doc: Mapping):
+    """robots.initial may be left out when every group gives its own ``initial``: the whole
+    swarm's start is then only a placeholder (a grid), overwritten group by group."""
+    groups = doc.get("groups")
+    if isinstance(groups, list) and groups and all(isinstance(t, Mapping) and "initial" in t for t in groups):
+        return {"kind": "grid"}
+    return None
 
 
 def _robot_range(chk, value, key, n):

@@ -76,6 +76,10 @@ class EngineDriver:
         e = self.engine
         return e.q[:, : e.dim].copy(), e.v[:, : e.dim].copy(), e.measure()
 
+    def read_headings(self):
+        """Unicycle headings (rad): the stored coordinate after the point p (regionform.unicycle)."""
+        return self.engine.q[:, self.engine.dim].copy()
+
     def close(self) -> None:
         pass
 
@@ -109,6 +113,7 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     positions = np.empty((n_out, N, dim))
     velocities = np.empty((n_out, N, dim))
     active_series = np.empty((n_out, N), dtype=bool)
+    headings = np.empty((n_out, N)) if getattr(scenario.model, "kinematic", False) else None
     metrics = {m: np.empty(n_out) for m in ("V", "max_violation", "min_spacing", "n_inside", "n_active")}
     events = list(scenario.events)
     tol = TIME_TOLERANCE * scenario.output_interval
@@ -125,6 +130,8 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
                 pos, vel, m = driver.read()
                 positions[recorded], velocities[recorded] = pos, vel
                 active_series[recorded] = active
+                if headings is not None:
+                    headings[recorded] = driver.read_headings()
                 for name in metrics:
                     metrics[name][recorded] = m[name]
                 recorded += 1
@@ -165,6 +172,7 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
         status=status,
         message=message,
         wall_time=wallclock.perf_counter() - started,
+        headings=None if headings is None else headings[:recorded],
     )
 
 

@@ -26,6 +26,8 @@ def snapshot_times(result, count: int = 6) -> np.ndarray:
 
 def plot_snapshots(result, path, count: int = 6) -> Path:
     """Region outline and robots at ``count`` instants, on the path of the reference point."""
+    if result.dim == 3:
+        return plot_snapshots_3d(result, path, min(count, 3))  # more overlap beyond reading in projection
     plt = _pyplot()
     sc = result.scenario
     fig, ax = plt.subplots(figsize=(10, 5.5), constrained_layout=True)
@@ -50,6 +52,46 @@ def plot_snapshots(result, path, count: int = 6) -> Path:
     ax.set_title(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
     ax.legend(loc="best", fontsize=8, ncols=2)
     ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_snapshots_3d(result, path, count: int = 4) -> Path:
+    """A 3-D swarm (docs/three_d.md): a 3-D view with the region's wireframe, and the x-y and
+    x-z projections with the region's exact silhouettes (regions3d.projected_outline)."""
+    from .regions3d import projected_outline
+
+    plt = _pyplot()
+    sc = result.scenario
+    fig = plt.figure(figsize=(15, 5.2), constrained_layout=True)
+    view = fig.add_subplot(1, 3, 1, projection="3d")
+    planes = [(fig.add_subplot(1, 3, 2), (0, 1)), (fig.add_subplot(1, 3, 3), (0, 2))]
+    ref = sc.path.sample(np.linspace(result.time[0], result.time[-1], 400))[0]
+    view.plot(ref[:, 0], ref[:, 1], ref[:, 2], "--", color="0.6", lw=1)
+    cmap = plt.get_cmap("viridis")
+    idx = snapshot_times(result, count)
+    for n, k in enumerate(idx):
+        color = cmap(n / max(len(idx) - 1, 1))
+        xo, act, pos = sc.path(result.time[k])[0], result.active[k], result.positions[k]
+        for line in sc.region.outline(xo, 60):
+            view.plot(line[:, 0], line[:, 1], line[:, 2], color=color, lw=0.6, alpha=0.6)
+        view.scatter(pos[act, 0], pos[act, 1], pos[act, 2], s=4, color=color)
+        for ax, axes in planes:
+            for m, loop in enumerate(projected_outline(sc.region, xo, axes)):
+                ax.plot(loop[:, 0], loop[:, 1], color=color, lw=1.2, ls="-" if m == 0 else ":")
+            ax.plot(pos[act, axes[0]], pos[act, axes[1]], "o", ms=2.5, color=color,
+                    label=f"t = {result.time[k]:.1f} s" if axes == (0, 1) else None)
+    for ax, axes in planes:
+        ax.plot(ref[:, axes[0]], ref[:, axes[1]], "--", color="0.6", lw=1, label="x_o(t)" if axes == (0, 1) else None)
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"{'xyz'[axes[0]]} [m]")
+        ax.set_ylabel(f"{'xyz'[axes[1]]} [m]")
+        ax.set_title(f"{'xyz'[axes[0]]}-{'xyz'[axes[1]]} projection (dotted: inner boundary)", fontsize=9)
+        ax.grid(alpha=0.3)
+    planes[0][0].legend(loc="best", fontsize=8)
+    view.set_xlabel("x [m]")
+    view.set_ylabel("y [m]")
+    view.set_zlabel("z [m]")
+    view.set_title(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
     return _save(fig, path)
 
 

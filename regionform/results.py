@@ -28,6 +28,11 @@ def robot_columns(n_robots: int, dim: int) -> list[str]:
     return names
 
 
+def heading_columns(n_robots: int) -> list[str]:
+    """Unicycle headings (rad, unwrapped; regionform.unicycle): after the metrics, as in the FMU."""
+    return [f"robot[{i}].heading" for i in range(1, n_robots + 1)]
+
+
 def software_versions() -> dict:
     from importlib import metadata
 
@@ -55,6 +60,7 @@ class Result:
     message: str | None = None
     wall_time: float | None = None
     extra: dict = field(default_factory=dict)
+    headings: np.ndarray | None = None  # (T, N) unicycle headings (rad); None for other models
 
     # -------------------------------------------------------------- views
     @property
@@ -66,7 +72,8 @@ class Result:
         return self.positions.shape[2]
 
     def columns(self) -> list[str]:
-        return ["time"] + robot_columns(self.n_robots, self.dim) + list(METRIC_NAMES)
+        headings = [] if self.headings is None else heading_columns(self.n_robots)
+        return ["time"] + robot_columns(self.n_robots, self.dim) + list(METRIC_NAMES) + headings
 
     def table(self) -> np.ndarray:
         """All columns as one float array (T, 1 + N (2 dim + 1) + 5), in :meth:`columns` order."""
@@ -75,7 +82,8 @@ class Result:
             [self.positions, self.velocities, self.active[:, :, None].astype(float)], axis=2
         ).reshape(T, N * (2 * dim + 1))
         metrics = np.column_stack([np.asarray(self.metrics[m], dtype=float) for m in METRIC_NAMES])
-        return np.column_stack([self.time, per_robot, metrics])
+        headings = np.zeros((T, 0)) if self.headings is None else self.headings
+        return np.column_stack([self.time, per_robot, metrics, headings])
 
     def to_pandas(self):
         import pandas as pd
@@ -222,7 +230,8 @@ def load_result(location) -> Result:
     except (ValueError, KeyError, json.JSONDecodeError, OSError) as exc:
         raise RegionformError(f"{folder}: unreadable result ({exc})") from None
     N, dim = scenario.n_robots, scenario.model.dim
-    if header != ["time"] + robot_columns(N, dim) + list(METRIC_NAMES):
+    kinematic = bool(getattr(scenario.model, "kinematic", False))  # unicycles: heading columns at the end
+    if header != ["time"] + robot_columns(N, dim) + list(METRIC_NAMES) + (heading_columns(N) if kinematic else []):
         raise RegionformError(f"{csv_path}: columns do not match the scenario in {summary_path}")
     per_robot = table[:, 1 : 1 + N * (2 * dim + 1)].reshape(len(table), N, 2 * dim + 1)
     metrics = {m: table[:, 1 + N * (2 * dim + 1) + k] for k, m in enumerate(METRIC_NAMES)}
@@ -237,4 +246,5 @@ def load_result(location) -> Result:
         status=summary.get("status", "complete"),
         message=summary.get("message"),
         wall_time=summary.get("wall_time"),
+        headings=table[:, -N:] if kinematic else None,
     )

@@ -18,6 +18,10 @@ Keys (default in brackets; "required" has none)::
                   mass [1.0], damping [0.0]: point_mass(_3d) only; a number or one per robot
                   vessel [{}]: vessel only, table of the model's parameters (m11, ...)
                   heading [0.0]: vessel only, degrees, the same for every robot
+                      (unicycle: also one per robot)
+                  lookahead [0.1], v_max [1.0], w_max [5.0]: unicycle only (regionform.unicycle),
+                      m, m/s, rad/s, > 0; a number or one per robot. Positions are the point p
+                      a distance lookahead ahead of the axle, the point the controller steers
                   seed [0] (random starts)   inactive [[]] (robots, 1-based, starting inactive)
                   initial (required), one of
                     { kind = "grid", spacing = 0.35, center = x_o(start_time) }
@@ -67,6 +71,7 @@ from .errors import ScenarioError, did_you_mean
 from .paths import PATHS, PATHS_3D, make_path
 from .regions import SHAPES, SHAPES_3D, make_region
 from .motion import make_motion
+from .groups import default_initial, default_sections, parse_groups
 from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list
 from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
 
@@ -79,14 +84,15 @@ DEMAND_WARNING = 50.0    # m/s; NOTES: starts this far from the region blow up
 
 _SECTIONS = {
     "simulation": ("start_time", "stop_time", "output_interval", "step", "max_speed"),
-    "robots": ("count", "model", "mass", "damping", "vessel", "heading", "seed", "inactive", "initial"),
+    "robots": ("count", "model", "mass", "damping", "vessel", "heading", "seed", "inactive", "initial",
+               "lookahead", "v_max", "w_max"),
     "controller": ("Ks", "kp", "kij", "kl", "alpha", "gamma", "r", "rN", "adapt", "adaptation_gain",
-                   "theta_hat0"),
+                   "theta_hat0", "inter_group_r", "inter_group_kij"),
     "metrics": ("region_tolerance", "spacing_tolerance"),
     "events": ("time", "leave", "join", "at"),
     "region": None, "path": None,  # their keys belong to the shape / the path kind
 }
-_TOP_KEYS = ("name", "description", *_SECTIONS)
+_TOP_KEYS = ("name", "description", *_SECTIONS, "groups")  # [[groups]]: regionform.groups
 _ALL_INITIAL_KEYS = tuple(sorted({k for keys in _INITIAL_KEYS.values() for k in keys}))
 _GAINS = {"kp": 10.0, "kij": 25.0, "alpha": 1.0, "gamma": 1.0}
 
@@ -146,6 +152,7 @@ class Scenario:
     spacing_tolerance: float
     warnings: tuple[str, ...]
     motion: Any = None              # motion.RegionMotion of a rotating/scaling region; None: static
+    groups: Any = None              # groups.SwarmGroups of a scenario with [[groups]]; None: one group
 
 
 # ----------------------------------------------------------------------------- finding and reading files
@@ -298,6 +305,7 @@ def _robots(chk, rob):
     model = make_model(name)
     point_like = name in ("point_mass", "point_mass_3d")  # theta = (mass, damping) in the plane or in space
     foreign = ("vessel", "heading") if point_like else ("mass", "damping")
+    foreign += ("vessel",) if name == "unicycle" else _UNICYCLE_KEYS
     for key in (k for k in foreign if k in rob):
         chk.fail(f"robots.{key}", f"not a parameter of the {name} model")
     raw = {"count": n, "model": name}
@@ -306,6 +314,8 @@ def _robots(chk, rob):
                   for key, default in (("mass", 1.0), ("damping", 0.0))}
         raw.update({k: v.tolist() if _is_list(rob.get(k)) else float(v[0]) for k, v in params.items()})
         theta = chk.build(model.parameters, "robots", n, **params)
+    elif name == "unicycle":
+        theta = _unicycle_robots(chk, rob, n, model, raw)
     else:
         params = chk.plain(chk.table(rob.get("vessel"), "robots.vessel", model.param_names), "robots.vessel")
         theta = chk.build(model.parameters, "robots.vessel", n, **params)
@@ -315,6 +325,24 @@ def _robots(chk, rob):
     raw["seed"] = chk.integer(rob.get("seed", 0), "robots.seed", 0)
     raw["inactive"] = [i + 1 for i in chk.robots(rob.get("inactive", []), "robots.inactive", n)]
     return n, model, np.asarray(theta, dtype=float), raw
+
+
+_UNICYCLE_KEYS = ("lookahead", "v_max", "w_max")
+
+
+def _unicycle_robots(chk, rob, n, model, raw):
+    """theta = (lookahead, v_max, w_max) per robot and the start headings (regionform.unicycle)."""
+    params = {key: chk.per_item(rob.get(key, model._defaults[key]), f"robots.{key}", n, "robot")
+              for key in _UNICYCLE_KEYS}
+    raw.update({k: v.tolist() if _is_list(rob.get(k)) else float(v[0]) for k, v in params.items()})
+    heading = rob.get("heading", 0.0)
+    if _is_list(heading):
+        if len(heading) != n:
+            chk.fail("robots.heading", f"expected a number or a list of {n} (one per robot), got {_describe(heading)}")
+        raw["heading"] = [chk.finite(h, f"robots.heading[{i + 1}]") for i, h in enumerate(heading)]
+    else:
+        raw["heading"] = chk.number(rob, "heading", "robots", 0.0)
+    return chk.build(model.parameters, "robots", n, **params)
 
 
 def _controller(chk, ctl, dof, n_objectives, theta, param_names):
@@ -442,6 +470,7 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     if not isinstance(document, Mapping):
         chk.fail("document", f"expected a table of sections, got {_describe(document)}")
     doc, warnings = chk.table(document, "document", _TOP_KEYS), []
+    doc = default_sections(doc)  # [[groups]] without top-level [region] / [path]
     raw: dict[str, Any] = {}
     for key, default in (("name", Path(source).stem if not source.startswith("<") else "unnamed"),
                          ("description", "")):
@@ -456,21 +485,28 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     region, motion, raw["region"] = _region_section(chk, doc)
     _check_dimensions(chk, dim, model.name, path, region, motion)
     x_start = chk.position(path, sim["start_time"], dim)
-    xy, raw["robots"]["initial"] = _initial_positions(chk, rob.get("initial"), n, dim, x_start,
+    xy, raw["robots"]["initial"] = _initial_positions(chk, rob.get("initial", default_initial(doc)), n, dim, x_start,
                                                       raw["robots"]["seed"], base_dir)
     positions = np.zeros((n, dof))
     positions[:, :dim] = xy
-    positions[:, dim:] = math.radians(raw["robots"].get("heading", 0.0))  # the vessel's heading column
+    # the vessel's / unicycle's heading column (one number, or one per robot for unicycles)
+    positions[:, dim:] = np.radians(np.asarray(raw["robots"].get("heading", 0.0), dtype=float)).reshape(-1, 1)
     active = np.ones(n, bool)
     active[[i - 1 for i in raw["robots"]["inactive"]]] = False
     ctl = chk.table(doc.get("controller"), "controller", _SECTIONS["controller"])
     gains, raw["controller"] = _controller(chk, ctl, dof, int(region.n_objectives), theta, model.param_names)
     events, raw["events"] = _events(chk, doc, n, sim["start_time"], sim["stop_time"], dim, active, region,
                                     gains["kl"], gains["alpha"], path, warnings)
+    groups, raw_groups, group_warnings = parse_groups(
+        chk, doc, n=n, model=model, theta=theta, gains=gains, raw_controller=raw["controller"],
+        start_time=sim["start_time"], seed=raw["robots"]["seed"], base_dir=base_dir, positions=positions)
+    if groups is not None:
+        raw["groups"] = raw_groups
     met = chk.table(doc.get("metrics"), "metrics", _SECTIONS["metrics"])
     raw["metrics"] = tol = {k: chk.number(met, k, "metrics", 0.02, nonnegative=True) for k in _SECTIONS["metrics"]}
-    warnings += _demand_warnings(region, gains["kl"], gains["alpha"], xy[active], x_start, np.flatnonzero(active),
-                                 "start", None if motion is None else motion.frame(sim["start_time"]))
+    warnings += group_warnings if groups is not None else _demand_warnings(
+        region, gains["kl"], gains["alpha"], xy[active], x_start, np.flatnonzero(active),
+        "start", None if motion is None else motion.frame(sim["start_time"]))
     arrays = dict(theta=theta, initial_positions=positions, initial_velocities=np.zeros((n, dof)),
                   initially_active=active, **{k: v for k, v in gains.items() if isinstance(v, np.ndarray)})
     for value in arrays.values():
@@ -478,4 +514,4 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     scalars = {k: v for k, v in gains.items() if not isinstance(v, np.ndarray)}
     return Scenario(name=raw["name"], description=raw["description"], source=source, raw=raw, **sim,
                     n_robots=n, model=model, **arrays, **scalars, region=region, path=path, events=events,
-                    warnings=tuple(warnings), **tol, motion=motion)
+                    warnings=tuple(warnings), **tol, motion=motion, groups=groups)

@@ -21,23 +21,49 @@ _INITIAL_KEYS = {"grid": ("kind", "spacing", "center"), "random": ("kind", "cent
 
 
 def _grid(n: int, spacing: float, center: np.ndarray) -> np.ndarray:
+    if len(center) == 3:
+        return _grid_3d(n, spacing, center)
     cols = math.isqrt(n - 1) + 1  # ceil(sqrt(n))
     rows, k = -(-n // cols), np.arange(n)
     return center + spacing * np.stack([k % cols - (cols - 1) / 2, k // cols - (rows - 1) / 2], axis=1)
 
 
+def _grid_3d(n: int, spacing: float, center: np.ndarray) -> np.ndarray:
+    """A cubic lattice: ceil(cbrt(n)) per row and column, filled x first, then y, then layer by layer in z."""
+    side = 1
+    while side**3 < n:
+        side += 1
+    k = np.arange(n)
+    counts = np.array([side, min(side, -(-n // side)), -(-n // side**2)])
+    cells = np.stack([k % side, (k // side) % side, k // side**2], axis=1)
+    return center + spacing * (cells - (counts - 1) / 2)
+
+
+def _random_ball(n, center, radius, rng) -> np.ndarray:
+    direction = rng.normal(size=(n, 3))
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    return center + radius * np.cbrt(rng.random(n))[:, None] * direction
+
+
 def _random_disc(chk, key, n, center, radius, min_distance, rng) -> np.ndarray:
-    # Hexagonal packing of discs of diameter d inside radius R + d/2 bounds what can ever fit.
-    if math.sqrt(n) * min_distance / 2 > math.sqrt(0.9069) * (radius + min_distance / 2):
-        chk.fail(key, f"{n} robots at least {min_distance:g} m apart cannot fit in a disc of radius {radius:g} m")
-    placed = np.empty((0, 2))
+    # Hexagonal packing of discs of diameter d inside radius R + d/2 bounds what can ever fit
+    # (in space: the densest sphere packing, 0.7405, in a ball of radius R + d/2).
+    space = len(center) == 3
+    if (space and n * (min_distance / 2) ** 3 > 0.7405 * (radius + min_distance / 2) ** 3) or (
+            not space and math.sqrt(n) * min_distance / 2 > math.sqrt(0.9069) * (radius + min_distance / 2)):
+        shape = "ball" if space else "disc"
+        chk.fail(key, f"{n} robots at least {min_distance:g} m apart cannot fit in a {shape} of radius {radius:g} m")
+    placed = np.empty((0, len(center)))
     for _ in range(200):  # rounds of candidate batches, not a loop over robots
         need = n - len(placed)
         if need == 0:
             break
         batch = 4 * need + 1024  # large even for the last few: near jamming most candidates fail
-        rho, phi = radius * np.sqrt(rng.random(batch)), 2 * np.pi * rng.random(batch)
-        cand = center + np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
+        if space:
+            cand = _random_ball(batch, center, radius, rng)
+        else:
+            rho, phi = radius * np.sqrt(rng.random(batch)), 2 * np.pi * rng.random(batch)
+            cand = center + np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
         if min_distance > 0:
             if len(placed):
                 cand = cand[~np.isfinite(cKDTree(placed).query(cand, distance_upper_bound=min_distance)[0])]
@@ -60,8 +86,8 @@ def _read_positions_csv(chk, key: str, file: Path, n: int, dim: int) -> np.ndarr
     where = f"{key} ({file})"
     rows = [row for row in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in row)]
     header = [cell.strip().lower() for cell in rows[0]] if rows else []
-    if header != ["x", "y"][:dim]:
-        chk.fail(where, f"expected the header columns x,y, got {','.join(header) or 'an empty file'}")
+    if header != ["x", "y", "z"][:dim]:
+        chk.fail(where, f"expected the header columns {','.join('xyz'[:dim])}, got {','.join(header) or 'an empty file'}")
     if len(rows) - 1 != n:
         chk.fail(where, f"has {len(rows) - 1} position rows, expected {n} (one per robot, robots.count)")
     widths = np.fromiter(map(len, rows[1:]), int, n)

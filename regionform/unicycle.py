@@ -41,7 +41,7 @@ from .dynamics import _NONNEGATIVE, _POSITIVE, DynamicsModel  # noqa: F401
 from .errors import RegionformError
 
 __all__ = ["UnicycleModel", "point_from_pose", "pose_from_point", "wheel_speeds", "saturation_factor",
-           "commands", "advance_unicycle", "refresh_point_velocity", "point_details", "potential_rate"]
+           "commands", "spacing_force", "advance_unicycle", "refresh_point_velocity", "point_details", "potential_rate"]
 
 
 class UnicycleModel(DynamicsModel):
@@ -124,8 +124,7 @@ def commands(engine, t, point, heading, theta):
         f, grad, _ = engine.region.evaluate(point, xo, frame.rotation, frame.scale)
         carrier = frame.velocity(point - xo, vo)
     dxi = np.einsum("nm,nmk->nk", gains.kl * np.maximum(f, 0.0), grad)  # eq. 8
-    # drho of eqs. 9, 13; its rate is not needed by a kinematic controller
-    drho, _ = engine_spacing(engine, point)
+    drho = spacing_force(point, engine.pairs.i, engine.pairs.j, gains.r, gains.kij)
     push = gains.alpha * dxi + gains.gamma * drho
     wanted = carrier - push  # x_r' of eq. 14, commanded to p
     raw = wheel_speeds(wanted, heading, theta[:, 0])
@@ -134,11 +133,24 @@ def commands(engine, t, point, heading, theta):
             "speeds": lam[:, None] * raw, "point_velocity": lam[:, None] * wanted}
 
 
-def engine_spacing(engine, point):
-    from .controller import spacing_terms
+def spacing_force(point, pair_i, pair_j, r, kij):
+    """drho_i = sum_j k_ij max(0, g_ij) (-2 (p_i - p_j)), g_ij = r^2 - |p_i - p_j|^2 (eqs. 9, 13).
 
-    zeros = np.zeros_like(point)
-    return spacing_terms(point, zeros, engine.pairs.i, engine.pairs.j, engine.gains.r, engine.gains.kij, len(point))
+    controller.spacing_terms without the rate (eqs. 33-34), which a kinematic controller
+    does not need; the same sums in the same order, so the same numbers.
+    """
+    n = len(point)
+    drho = np.zeros((n, 2))
+    dx = point[pair_i] - point[pair_j]
+    g = r * r - np.einsum("pk,pk->p", dx, dx)
+    close = g > 0.0
+    if not close.any():
+        return drho
+    ci, cj = pair_i[close], pair_j[close]
+    force = (-2.0 * kij * g[close])[:, None] * dx[close]
+    for k in range(2):  # the two coordinates, not robots
+        drho[:, k] = np.bincount(ci, force[:, k], n) - np.bincount(cj, force[:, k], n)
+    return drho
 
 
 def _pose_rates(engine, t, pose, theta):

@@ -1,0 +1,194 @@
+"""FMU variables of [[groups]] (regionform.groups, docs/groups.md) and their scenario mapping.
+
+An FMU holds up to :data:`MAX_GROUPS` groups: ``groups.count`` (0 = the plain, ungrouped
+swarm), ``robot[i].group`` (1-based), ``controller.inter_group_r|kij`` and, per group g,
+``group[g].region.*`` and ``group[g].path.*`` (the same keys and codes as ``region.*`` and
+``path.*``, without rotation and scale) and the group's full gains ``group[g].controller.*``.
+regionform.fmi_variables calls the three public functions here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import RegionformError
+
+MAX_GROUPS = 4
+_REGION_SCALARS = ("r1", "r2", "radius", "a", "b", "angle", "width", "height", "side")
+_GROUP_GAINS = ("kp", "kij", "alpha", "gamma", "r")
+
+
+def supports(model) -> bool:
+    """Groups exist in FMUs of planar, fully actuated robots (x, y keys only)."""
+    return model.dim == 2 and model.dof == 2 and not getattr(model, "kinematic", False)
+
+
+def group_parameters(par, n_robots: int, model) -> None:
+    """Declare the group parameters through fmi_variables' ``par(name, unit, desc, type, start)``."""
+    from . import fmi_variables as fv
+
+    if not supports(model):
+        return
+
+    par("groups.count", "", f"number of [[groups]] (0..{MAX_GROUPS}); 0 = one swarm in region.* along path.*",
+        "Integer", 0)
+    par("controller.inter_group_r", "m", "minimum distance between robots of different groups (groups.count > 0)")
+    par("controller.inter_group_kij", "1/m^3", "k_ij of pairs of robots of different groups")
+    for g in range(1, MAX_GROUPS + 1):
+        pre = f"group[{g}]"
+        par(f"{pre}.region.shape", "", f"group {g} region shape: " + fv._enum_doc(fv.SHAPE_CODES), "Integer", 1)
+        for key in _REGION_SCALARS:
+            par(f"{pre}.region.{key}", fv.UNITS[key], f"group {g} region parameter {key}")
+        for key in ("center", "offset"):
+            for axis in ("x", "y"):
+                par(f"{pre}.region.{key}_{axis}", "m", f"group {g} region {key}, {axis}")
+        par(f"{pre}.region.n_vertices", "", f"group {g}: vertices of a triangle/polygon", "Integer", 3)
+        for k in range(1, fv.MAX_VERTICES + 1):
+            for axis in ("x", "y"):
+                par(f"{pre}.region.vertex[{k}].{axis}", "m", f"group {g} polygon vertex {k}, {axis}")
+        par(f"{pre}.path.kind", "", f"group {g} path: " + fv._enum_doc(fv.PATH_CODES), "Integer", 2)
+        for key in ("start", "position", "velocity", "center"):
+            for axis in ("x", "y"):
+                par(f"{pre}.path.{key}_{axis}", "m/s" if key == "velocity" else "m", f"group {g} path {key}, {axis}")
+        par(f"{pre}.path.radius", "m", f"group {g} circle path radius")
+        par(f"{pre}.path.period", "s", f"group {g} circle path period", start=1.0)
+        par(f"{pre}.path.phase", "deg", f"group {g} circle path phase")
+        par(f"{pre}.path.clockwise", "", f"group {g} circle path direction", "Boolean", False)
+        for key in _GROUP_GAINS:
+            par(f"{pre}.controller.{key}", "", f"group {g} controller {key} (gamma kp equal in every group)", start=1.0)
+        for k in range(1, model.dof + 1):
+            par(f"{pre}.controller.Ks[{k}]", "N.s/m", f"group {g} K_s diagonal entry {k}", start=1.0)
+        for k in range(1, fv.MAX_OBJECTIVES + 1):
+            par(f"{pre}.controller.kl[{k}]", "1", f"group {g} k_l of objective {k}", start=1.0)
+        for k, pname in enumerate(model.param_names, start=1):
+            par(f"{pre}.controller.adaptation_gain[{k}]", "", f"group {g} L entry for {pname}", start=1.0)
+    for i in range(1, n_robots + 1):
+        par(f"robot[{i}].group", "", f"group (1..groups.count) of robot {i}; unused when groups.count = 0",
+            "Integer", 1)
+
+
+def group_values(scenario) -> dict:
+    """FMU start values of the scenario's groups ({"groups.count": 0} without groups)."""
+    from . import fmi_variables as fv
+
+    groups = getattr(scenario, "groups", None)
+    if groups is None:
+        return {"groups.count": 0} if supports(scenario.model) else {}
+    if not supports(scenario.model):
+        raise RegionformError(f"groups: FMUs carry groups for planar point masses only, not "
+                              f"{scenario.model.name!r}; use --backend engine")
+    if groups.count > MAX_GROUPS:
+        raise RegionformError(f"groups: the FMU holds at most {MAX_GROUPS} groups, this scenario has {groups.count}; "
+                              "use --backend engine")
+    values = {"groups.count": groups.count, "controller.inter_group_r": groups.inter_r,
+              "controller.inter_group_kij": groups.inter_kij}
+    for g, raw in enumerate(scenario.raw["groups"]):
+        pre = f"group[{g + 1}]"
+        region = dict(raw["region"])
+        shape = region.pop("shape")
+        if shape not in fv.SHAPE_CODES:
+            raise RegionformError(f"groups[{g + 1}].region.shape: '{shape}' has no FMU parameters; use --backend engine")
+        values[f"{pre}.region.shape"] = fv.SHAPE_CODES[shape]
+        for key, x in region.items():
+            if key == "vertices":
+                if len(x) > fv.MAX_VERTICES:
+                    raise RegionformError(f"groups[{g + 1}].region.vertices: the FMU holds at most {fv.MAX_VERTICES}")
+                values[f"{pre}.region.n_vertices"] = len(x)
+                for k, (vx, vy) in enumerate(x, start=1):
+                    values[f"{pre}.region.vertex[{k}].x"], values[f"{pre}.region.vertex[{k}].y"] = float(vx), float(vy)
+            elif key in fv.VECTOR_KEYS:
+                values[f"{pre}.region.{key}_x"], values[f"{pre}.region.{key}_y"] = float(x[0]), float(x[1])
+            else:
+                values[f"{pre}.region.{key}"] = float(x)
+        path = dict(raw["path"])
+        kind = path.pop("kind")
+        if kind not in fv.PATH_CODES:
+            raise RegionformError(f"groups[{g + 1}].path.kind: '{kind}' has no FMU parameters; use --backend engine")
+        values[f"{pre}.path.kind"] = fv.PATH_CODES[kind]
+        for key, x in path.items():
+            if key in fv.VECTOR_KEYS:
+                values[f"{pre}.path.{key}_x"], values[f"{pre}.path.{key}_y"] = float(x[0]), float(x[1])
+            elif key == "clockwise":
+                values[f"{pre}.path.clockwise"] = bool(x)
+            else:
+                values[f"{pre}.path.{key}"] = float(x)
+        for key in _GROUP_GAINS:
+            values[f"{pre}.controller.{key}"] = float(getattr(groups, key)[g])
+        for k, x in enumerate(groups.Ks[g], start=1):
+            values[f"{pre}.controller.Ks[{k}]"] = float(x)
+        for k, x in enumerate(groups.kl[g, : groups.regions[g].n_objectives], start=1):
+            values[f"{pre}.controller.kl[{k}]"] = float(x)
+        for k, x in enumerate(groups.adaptation_gain[g], start=1):
+            values[f"{pre}.controller.adaptation_gain[{k}]"] = float(x)
+    for i, g in enumerate(groups.group_of, start=1):
+        values[f"robot[{i}].group"] = int(g) + 1
+    return values
+
+
+def add_groups(doc: dict, values, n_robots: int, model) -> dict:
+    """``doc`` (a scenario document from FMU parameters) with the [[groups]] the values describe."""
+    from . import fmi_variables as fv
+
+    count = int(values.get("groups.count", 0))
+    if count == 0:
+        return doc
+    if not 1 <= count <= MAX_GROUPS:
+        raise RegionformError(f"groups.count: {count} is not in 0..{MAX_GROUPS}")
+    member = np.array([int(values[f"robot[{i}].group"]) for i in range(1, n_robots + 1)])
+    wrong = np.flatnonzero((member < 1) | (member > count))
+    if wrong.size:
+        raise RegionformError(f"robot[{wrong[0] + 1}].group: {member[wrong[0]]} is not in 1..groups.count = {count}")
+    tables = []
+    for g in range(1, count + 1):  # over groups
+        pre = f"group[{g}]"
+        sub = {k[len(pre) + 1:]: v for k, v in values.items() if k.startswith(pre + ".")}
+        plain = _region_and_path(sub, f"{pre}.")
+        kl_all = [float(sub[f"controller.kl[{k}]"]) for k in range(1, fv.MAX_OBJECTIVES + 1)]
+        controller = {key: float(sub[f"controller.{key}"]) for key in _GROUP_GAINS}
+        controller["Ks"] = [float(sub[f"controller.Ks[{k}]"]) for k in range(1, model.dof + 1)]
+        controller["kl"] = kl_all[: len(fv._kl_for(plain["region"], {f"controller.kl[{k}]": x
+                                                                    for k, x in enumerate(kl_all, start=1)}))]
+        controller["adaptation_gain"] = [float(sub[f"controller.adaptation_gain[{k}]"])
+                                         for k in range(1, len(model.param_names) + 1)]
+        tables.append({"name": f"group{g}", "robots": [int(i) + 1 for i in np.flatnonzero(member == g)],
+                       **plain, "controller": controller})
+    doc["groups"] = tables
+    doc["controller"]["inter_group_r"] = float(values["controller.inter_group_r"])
+    doc["controller"]["inter_group_kij"] = float(values["controller.inter_group_kij"])
+    return doc
+
+
+def _region_and_path(sub, pre: str) -> dict:
+    """{"region": .., "path": ..} from one group's values, keyed as region.* / path.* (names in
+    messages get the group's prefix back)."""
+    from . import fmi_variables as fv
+
+    shapes = {v: k for k, v in fv.SHAPE_CODES.items()}
+    code = int(sub["region.shape"])
+    if code not in shapes:
+        raise RegionformError(f"{pre}region.shape: {code} is not one of {fv._enum_doc(fv.SHAPE_CODES)}")
+    region: dict = {"shape": shapes[code]}
+    for key in fv.SHAPE_KEYS[region["shape"]]:
+        if key == "vertices":
+            nv = int(sub["region.n_vertices"])
+            if not 3 <= nv <= fv.MAX_VERTICES:
+                raise RegionformError(f"{pre}region.n_vertices: {nv} is not in 3..{fv.MAX_VERTICES}")
+            region["vertices"] = [[float(sub[f"region.vertex[{k}].x"]), float(sub[f"region.vertex[{k}].y"])]
+                                  for k in range(1, nv + 1)]
+        elif key in fv.VECTOR_KEYS:
+            region[key] = [float(sub[f"region.{key}_x"]), float(sub[f"region.{key}_y"])]
+        else:
+            region[key] = float(sub[f"region.{key}"])
+    kinds = {v: k for k, v in fv.PATH_CODES.items()}
+    code = int(sub["path.kind"])
+    if code not in kinds:
+        raise RegionformError(f"{pre}path.kind: {code} is not one of {fv._enum_doc(fv.PATH_CODES)}")
+    path: dict = {"kind": kinds[code]}
+    for key in fv.PATH_KEYS[path["kind"]]:
+        if key in fv.VECTOR_KEYS:
+            path[key] = [float(sub[f"path.{key}_x"]), float(sub[f"path.{key}_y"])]
+        elif key == "clockwise":
+            path[key] = bool(sub["path.clockwise"])
+        else:
+            path[key] = float(sub[f"path.{key}"])
+    return {"region": region, "path": path}
