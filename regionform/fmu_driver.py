@@ -156,8 +156,21 @@ class FMUDriver:
         """Unicycle headings (rad), outputs robot[i].heading (regionform.unicycle)."""
         return np.array(self.fmu.getReal(self._heading_vr))
 
+    def _get_outputs(self) -> np.ndarray:
+        """All real outputs in one fmi2GetReal into a reused buffer (fmpy's getReal builds two
+        ctypes arrays and a list per call: more than the step itself at output every 0.01 s)."""
+        from ctypes import c_double, c_uint
+
+        if getattr(self, "_out_vr_array", None) is None:
+            n = len(self._real_out)
+            self._out_vr_array = (c_uint * n)(*self._real_out)
+            self._out_buffer = np.empty(n)
+            self._out_c = (c_double * n).from_buffer(self._out_buffer)
+        self.fmu.fmi2GetReal(self.fmu.component, self._out_vr_array, len(self._real_out), self._out_c)
+        return self._out_buffer.copy()
+
     def read(self):
-        reals = np.array(self.fmu.getReal(self._real_out))
+        reals = self._get_outputs()
         ints = self.fmu.getInteger(self._int_out)
         k = self.n * self.dim
         spacing = float(reals[2 * k + 2])

@@ -51,7 +51,6 @@ import numbers
 from bisect import bisect_right
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .errors import ParameterError, did_you_mean
 
@@ -284,6 +283,8 @@ class _WaypointPath(Path):
 
     def __init__(self, params, points: np.ndarray, times: np.ndarray):
         super().__init__("waypoints", params)
+        from scipy.interpolate import CubicSpline  # here, not at import: it costs ~0.5 s to load
+
         spline = CubicSpline(times, points, axis=0, bc_type="clamped")
         object.__setattr__(self, "_spline", spline)
         object.__setattr__(self, "_knots", [float(x) for x in times])

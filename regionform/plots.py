@@ -28,6 +28,8 @@ def plot_snapshots(result, path, count: int = 6) -> Path:
     """Region outline and robots at ``count`` instants, on the path of the reference point."""
     if result.dim == 3:
         return plot_snapshots_3d(result, path, min(count, 3))  # more overlap beyond reading in projection
+    if getattr(result.scenario, "groups", None) is not None:
+        return plot_group_snapshots(result, path, count)
     plt = _pyplot()
     sc = result.scenario
     fig, ax = plt.subplots(figsize=(10, 5.5), constrained_layout=True)
@@ -195,3 +197,41 @@ def _save(fig, path) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def plot_group_snapshots(result, path, count: int = 6) -> Path:
+    """plot_snapshots for [[groups]] (regionform.groups): one panel per instant, every group's
+    region on its own path in its own colour, robots coloured by group."""
+    plt = _pyplot()
+    sc = result.scenario
+    groups = sc.groups
+    idx = snapshot_times(result, count)
+    cols = min(len(idx), 3)
+    rows = -(-len(idx) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows + 0.6), constrained_layout=True,
+                             squeeze=False)
+    t_all = np.linspace(result.time[0], result.time[-1], 200)
+    lo = result.positions[..., :2].reshape(-1, 2).min(axis=0) - 0.6
+    hi = result.positions[..., :2].reshape(-1, 2).max(axis=0) + 0.6
+    for ax, k in zip(axes.ravel(), idx):
+        for g, (name, region, reference) in enumerate(zip(groups.names, groups.regions, groups.paths)):
+            color = f"C{g % 10}"
+            track = reference.sample(t_all)[0]
+            ax.plot(track[:, 0], track[:, 1], "--", color=color, lw=0.8, alpha=0.5)
+            for line in region.outline(reference(result.time[k])[0]):
+                ax.plot(line[:, 0], line[:, 1], color=color, lw=1.2)
+            mine = (groups.group_of == g) & result.active[k]
+            pos = result.positions[k]
+            ax.plot(pos[mine, 0], pos[mine, 1], "o", ms=3, color=color, label=name)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.set_title(f"t = {result.time[k]:.1f} s", fontsize=9)
+    for ax in axes.ravel()[len(idx):]:
+        ax.set_visible(False)
+    axes[0, 0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"{sc.name}: {result.n_robots} robots in {groups.count} groups "
+                 f"(r = {', '.join(f'{x:g}' for x in groups.r)} m inside a group, {groups.inter_r:g} m across)",
+                 fontsize=10)
+    return _save(fig, path)

@@ -124,9 +124,13 @@ class _Discs:
                 self.crossings = np.array([base + side, base - side])
 
     def distance(self, p):
+        if self.c2 is None or np.array_equal(self.c1, self.c2):
+            # disc or annulus: the nearest boundary point is radial, so the distance is the
+            # radial gap (this runs at every output point: keep it to a few numpy calls)
+            rho = np.sqrt(np.einsum("ij,ij->i", p - self.c1, p - self.c1))
+            gap = np.maximum(rho - self.r1, 0.0)
+            return gap if self.c2 is None else np.maximum(gap, self.r2 - rho)
         outer = self.c1 + self.r1 * _unit(p - self.c1)
-        if self.c2 is None:
-            return np.linalg.norm(p - outer, axis=1)
         # the nearest point of each boundary arc is its radial projection if that lies on the
         # arc, else an arc end: an intersection point of the two circles
         inner = self.c2 + self.r2 * _unit(p - self.c2)

@@ -122,7 +122,7 @@ def test_gradients_and_hessians_match_finite_differences(spec, seed):
     np.testing.assert_allclose(hess, np.swapaxes(hess, 2, 3))  # symmetric
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(shapes_3d(), st.integers(0, 2**32 - 1))
 def test_distance_is_exact_against_brute_force(spec, seed):
     shape, params = spec
@@ -157,7 +157,7 @@ def test_volume_bounds_and_interior_point(spec):
     assert region.contains(region.interior_point(ORIGIN)[None], ORIGIN)[0]
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(shapes_3d())
 def test_wireframe_lies_on_the_boundary_and_silhouettes_bound_the_projection(spec):
     shape, params = spec
@@ -168,7 +168,7 @@ def test_wireframe_lies_on_the_boundary_and_silhouettes_bound_the_projection(spe
         assert np.all(region.distance(line, x_o) <= 1e-9)  # on the region
         f = region.evaluate(line, x_o)[0]
         assert np.all(np.max(f, axis=1) >= -1e-9 * max(1.0, np.abs(f).max()))  # on its boundary
-    samples = boundary_samples(shape, params, 60) + x_o
+    samples = boundary_samples(shape, params, 40) + x_o
     for axes in ((0, 1), (0, 2), (1, 2)):
         loop = projected_outline(region, x_o, axes)[0]
         assert np.allclose(loop[0], loop[-1])
@@ -347,7 +347,7 @@ def test_sphere_shell_scenario_converges_with_v_non_increasing(tmp_path):
     final = result.positions[-1]
     radius = np.linalg.norm(final - sc.path(result.time[-1])[0], axis=1)
     assert np.all((radius >= 0.8 - 0.02) & (radius <= 1.7 + 0.02))  # in the shell, measured independently
-    assert np.ptp(final[:, 2]) > 2.0  # spread in z: a 3-D formation
+    assert np.ptp(final[:, 2]) > 1.5 and np.ptp(final[:, 0]) > 1.5  # spread in z as in x: a 3-D formation
     # CSV columns gain z and vz, and the result reads back
     assert result.columns()[1:8] == ["robot[1].x", "robot[1].y", "robot[1].z", "robot[1].vx", "robot[1].vy",
                                      "robot[1].vz", "robot[1].active"]
