@@ -29,13 +29,18 @@ def _grid(n: int, spacing: float, center: np.ndarray) -> np.ndarray:
 
 
 def _grid_3d(n: int, spacing: float, center: np.ndarray) -> np.ndarray:
-    """A cubic lattice: ceil(cbrt(n)) per row and column, filled x first, then y, then layer by layer in z."""
+    """A staggered cubic lattice: ceil(cbrt(n)) per row and column, filled x first, then y,
+    then layer by layer in z. Layer k is shifted by spacing/2 (k mod 2, (k // 2) mod 2) so that
+    no robot starts right above another of the next three layers (a quadrotor's downwash; a
+    view from above then shows every robot); neighbours stay at least ``spacing`` apart."""
     side = 1
     while side**3 < n:
         side += 1
     k = np.arange(n)
     counts = np.array([side, min(side, -(-n // side)), -(-n // side**2)])
-    cells = np.stack([k % side, (k // side) % side, k // side**2], axis=1)
+    layer = k // side**2
+    cells = np.stack([k % side + 0.5 * (layer % 2), (k // side) % side + 0.5 * ((layer // 2) % 2), layer], axis=1)
+    cells[:, :2] -= cells[:, :2].mean(axis=0) - (counts[:2] - 1) / 2  # the shifts keep the lattice centred
     return center + spacing * (cells - (counts - 1) / 2)
 
 
