@@ -408,10 +408,10 @@ class PointMass3DModel(PointMassModel):
 _MODEL_CLASSES = {"point_mass": PointMassModel, "vessel": VesselModel}
 _MODEL_CLASSES["point_mass_3d"] = PointMass3DModel  # robots in space (issue 8, item 3)
 MODELS_3D: tuple[str, ...] = ("point_mass_3d",)
-# The kinematic unicycle (issue 8, item 4; regionform.unicycle) subclasses DynamicsModel:
-# imported on demand in make_model, so that neither module needs the other at import time.
-_KINEMATIC_MODELS = ("unicycle",)
-MODELS: tuple[str, ...] = tuple(_MODEL_CLASSES) + _KINEMATIC_MODELS
+MODELS: tuple[str, ...] = tuple(_MODEL_CLASSES)
+# The kinematic unicycle (issue 8, item 4; regionform.unicycle) has no eq. 1, so it is not
+# one of MODELS; make_model imports it on demand (neither module needs the other at import).
+KINEMATIC_MODELS: tuple[str, ...] = ("unicycle",)
 
 
 def make_model(name: str) -> DynamicsModel:
@@ -419,12 +419,13 @@ def make_model(name: str) -> DynamicsModel:
 
     Raises :class:`ParameterError` with key ``"name"`` for an unknown name.
     """
-    if name in _KINEMATIC_MODELS:
+    if name in KINEMATIC_MODELS:
         from .unicycle import UnicycleModel
 
         return UnicycleModel()
     if not isinstance(name, str) or name not in _MODEL_CLASSES:
         raise ParameterError(
-            "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS)})" + did_you_mean(name, MODELS)
+            "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS + KINEMATIC_MODELS)})"
+            + did_you_mean(name, MODELS + KINEMATIC_MODELS)
         )
     return _MODEL_CLASSES[name]()

@@ -87,7 +87,8 @@ def group_values(scenario) -> dict:
         region = dict(raw["region"])
         shape = region.pop("shape")
         if shape not in fv.SHAPE_CODES:
-            raise RegionformError(f"groups[{g + 1}].region.shape: '{shape}' has no FMU parameters; use --backend engine")
+            raise RegionformError(f"groups[{g + 1}].region.shape: '{shape}' has no FMU parameters; "
+                                  "use --backend engine")
         values[f"{pre}.region.shape"] = fv.SHAPE_CODES[shape]
         for key, x in region.items():
             if key == "vertices":

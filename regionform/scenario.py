@@ -66,7 +66,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .dynamics import MODELS, make_model
+from .dynamics import KINEMATIC_MODELS, MODELS, make_model
 from .errors import ScenarioError, did_you_mean
 from .paths import PATHS, PATHS_3D, make_path
 from .regions import SHAPES, SHAPES_3D, make_region
@@ -301,7 +301,7 @@ def _robots(chk, rob):
     if "count" not in rob:
         chk.fail("robots.count", "missing required key")
     n = chk.integer(rob["count"], "robots.count", 1, MAX_ROBOTS)
-    name = chk.choice(rob.get("model", "point_mass"), "robots.model", MODELS)
+    name = chk.choice(rob.get("model", "point_mass"), "robots.model", MODELS + KINEMATIC_MODELS)
     model = make_model(name)
     point_like = name in ("point_mass", "point_mass_3d")  # theta = (mass, damping) in the plane or in space
     foreign = ("vessel", "heading") if point_like else ("mass", "damping")

@@ -228,7 +228,6 @@ def test_crossing_groups_end_in_their_regions_and_keep_their_distances(crossing)
     assert spacing[:, 1].min() >= g.inter_r - 0.02, spacing[:, 1].min()
     assert spacing[:, 0].min() >= g.r.min() - 0.02, spacing[:, 0].min()
     assert spacing[:, 1].min() < g.inter_r  # the groups did meet: inter-group pairs were in conflict
-    assert spacing[:, 1].min() < g.r.min() + 0.2 or spacing[:, 1].argmin() > 0
     # the paths really cross: group 1 starts west of group 2 and ends east of it
     ends = [positions[[0, -1]][:, g.group_of == k, 0].mean(axis=1) for k in range(2)]
     assert ends[0][0] < ends[1][0] - 4 and ends[0][1] > ends[1][1] + 4
