@@ -406,9 +406,10 @@ class PointMass3DModel(PointMassModel):
 
 
 _MODEL_CLASSES = {"point_mass": PointMassModel, "vessel": VesselModel}
-_MODEL_CLASSES["point_mass_3d"] = PointMass3DModel  # robots in space (issue 8, item 3)
-MODELS_3D: tuple[str, ...] = ("point_mass_3d",)
 MODELS: tuple[str, ...] = tuple(_MODEL_CLASSES)
+# Point masses in space (issue 8, item 3) are not among the planar MODELS either.
+_MODEL_CLASSES["point_mass_3d"] = PointMass3DModel
+MODELS_3D: tuple[str, ...] = ("point_mass_3d",)
 # The kinematic unicycle (issue 8, item 4; regionform.unicycle) has no eq. 1, so it is not
 # one of MODELS; make_model imports it on demand (neither module needs the other at import).
 KINEMATIC_MODELS: tuple[str, ...] = ("unicycle",)
@@ -425,7 +426,7 @@ def make_model(name: str) -> DynamicsModel:
         return UnicycleModel()
     if not isinstance(name, str) or name not in _MODEL_CLASSES:
         raise ParameterError(
-            "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS + KINEMATIC_MODELS)})"
-            + did_you_mean(name, MODELS + KINEMATIC_MODELS)
+            "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS + MODELS_3D + KINEMATIC_MODELS)})"
+            + did_you_mean(name, MODELS + MODELS_3D + KINEMATIC_MODELS)
         )
     return _MODEL_CLASSES[name]()

@@ -25,8 +25,8 @@ Kinds (``make_path(kind, **params)``):
 ``helix`` (3-D, :data:`PATHS_3D`)
     x_o = center + (radius cos phi, radius sin phi, climb t), phi as for ``circle``. Keys:
     ``center`` ([x, y, z]), ``radius``, ``period`` (required), ``climb`` (m/s, default 0),
-    ``phase``, ``clockwise``. ``static`` and ``line`` given 3-vectors are 3-D paths
-    (``dim`` = 3); with 2-vectors they are the planar ones, unchanged.
+    ``phase``, ``clockwise``. ``make_path(kind, dim=3, ...)`` builds it and the 3-D
+    ``static`` and ``line`` (3-vectors); the default dim = 2 is the planar behaviour, unchanged.
 
 Why the waypoint spline is clamped and held (the design choice): the controller feeds
 x_o'' into xr'' (eq. 15) and from there into the control law (eq. 19), so a path whose
@@ -55,8 +55,9 @@ import numpy as np
 from .errors import ParameterError, did_you_mean
 
 PATHS: tuple[str, ...] = ("paper", "static", "line", "circle", "waypoints")
-# 3-D reference paths (issue 8, item 3); ``static`` and ``line`` are 3-D when given 3-vectors
+# 3-D reference paths (issue 8, item 3): make_path(..., dim=3) builds these and 3-D static / line
 PATHS_3D: tuple[str, ...] = ("helix",)
+_SPATIAL = ("static", "line", "helix")
 
 _DIM = 2
 
@@ -343,18 +344,12 @@ def _build_paper(params):
 
 def _build_static(params):
     _check_keys("static", params, ("position",), ())
-    if _is_triple(params.get("position")):
-        position = _vector3("position", params["position"])
-        return _Line3DPath("static", {"position": list(position)}, position, (0.0, 0.0, 0.0))
     position = _vector("position", params.get("position", (0.0, 0.0)))
     return _LinePath("static", {"position": list(position)}, position, (0.0, 0.0))
 
 
 def _build_line(params):
     _check_keys("line", params, ("start", "velocity"), ("start", "velocity"))
-    if _is_triple(params["start"]):
-        start, velocity = _vector3("start", params["start"]), _vector3("velocity", params["velocity"])
-        return _Line3DPath("line", {"start": list(start), "velocity": list(velocity)}, start, velocity)
     start = _vector("start", params["start"])
     velocity = _vector("velocity", params["velocity"])
     return _LinePath("line", {"start": list(start), "velocity": list(velocity)}, start, velocity)
@@ -415,30 +410,32 @@ _BUILDERS = {
     "line": _build_line,
     "circle": _build_circle,
     "waypoints": _build_waypoints,
-    "helix": lambda params: _build_helix(params),
 }
 
 
-def make_path(kind: str, **params) -> Path:
+def make_path(kind: str, *, dim: int = 2, **params) -> Path:
     """Build the reference path x_o(t) of the given ``kind`` (one of :data:`PATHS`).
+
+    ``dim = 3`` (robots in space) builds ``static`` and ``line`` from 3-vectors and allows
+    ``helix`` (:data:`PATHS_3D`); the planar kinds are refused there, and the helix in the plane.
 
     Raises :class:`ParameterError` naming the offending key: ``kind`` for an unknown
     kind, the key itself for an unknown, missing or invalid parameter.
     """
-    if not isinstance(kind, str) or kind not in _BUILDERS:
+    if not isinstance(kind, str) or kind not in PATHS + PATHS_3D:
         raise ParameterError(
             "kind", f"unknown path kind {kind!r} (choose one of {', '.join(PATHS + PATHS_3D)})"
             + did_you_mean(kind, PATHS + PATHS_3D)
         )
-    return _BUILDERS[kind](params)
+    if isinstance(dim, bool) or dim not in (2, 3):
+        raise ParameterError("dim", f"must be 2 or 3, got {dim!r}")
+    if (dim == 3) != (kind in PATHS_3D) and kind not in ("static", "line"):
+        where = "3-D only (dim = 3, robots in space)" if kind in PATHS_3D else "planar only"
+        raise ParameterError("kind", f"the {kind!r} path is {where} (3-D paths: {', '.join(_SPATIAL)})")
+    return (_BUILDERS_3D if dim == 3 else _BUILDERS)[kind](params)
 
 
 # ----------------------------------------------------------------------------- 3-D paths (issue 8, item 3)
-
-
-def _is_triple(value) -> bool:
-    """A 3-vector selects the 3-D form of ``static`` / ``line``; anything else keeps the planar checks."""
-    return isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3
 
 
 def _vector3(key: str, value) -> tuple[float, float, float]:
@@ -525,3 +522,18 @@ def _build_helix(params):
     if not isinstance(clockwise, (bool, np.bool_)):
         raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")
     return _HelixPath(center, radius, period, climb, phase, bool(clockwise))
+
+
+def _build_static_3d(params):
+    _check_keys("static", params, ("position",), ())
+    position = _vector3("position", params.get("position", (0.0, 0.0, 0.0)))
+    return _Line3DPath("static", {"position": list(position)}, position, (0.0, 0.0, 0.0))
+
+
+def _build_line_3d(params):
+    _check_keys("line", params, ("start", "velocity"), ("start", "velocity"))
+    start, velocity = _vector3("start", params["start"]), _vector3("velocity", params["velocity"])
+    return _Line3DPath("line", {"start": list(start), "velocity": list(velocity)}, start, velocity)
+
+
+_BUILDERS_3D = {"static": _build_static_3d, "line": _build_line_3d, "helix": _build_helix}

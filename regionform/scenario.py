@@ -56,6 +56,7 @@ exceeds 50 m/s: such runs diverge (see NOTES.md).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import os
 import re
@@ -66,7 +67,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .dynamics import KINEMATIC_MODELS, MODELS, make_model
+from .dynamics import KINEMATIC_MODELS, MODELS, MODELS_3D, make_model
 from .errors import ScenarioError, did_you_mean
 from .paths import PATHS, PATHS_3D, make_path
 from .regions import SHAPES, SHAPES_3D, make_region
@@ -301,7 +302,7 @@ def _robots(chk, rob):
     if "count" not in rob:
         chk.fail("robots.count", "missing required key")
     n = chk.integer(rob["count"], "robots.count", 1, MAX_ROBOTS)
-    name = chk.choice(rob.get("model", "point_mass"), "robots.model", MODELS + KINEMATIC_MODELS)
+    name = chk.choice(rob.get("model", "point_mass"), "robots.model", MODELS + MODELS_3D + KINEMATIC_MODELS)
     model = make_model(name)
     point_like = name in ("point_mass", "point_mass_3d")  # theta = (mass, damping) in the plane or in space
     foreign = ("vessel", "heading") if point_like else ("mass", "damping")
@@ -481,7 +482,8 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     rob = chk.table(doc.get("robots"), "robots", _SECTIONS["robots"], required=True)
     n, model, theta, raw["robots"] = _robots(chk, rob)
     dim, dof = int(model.dim), int(model.dof)
-    path, raw["path"] = _factory_section(chk, doc, "path", "kind", PATHS + PATHS_3D, "static", make_path)
+    path, raw["path"] = _factory_section(chk, doc, "path", "kind", PATHS + PATHS_3D, "static",
+                                         functools.partial(make_path, dim=dim))  # 3-vectors for 3-D robots
     region, motion, raw["region"] = _region_section(chk, doc)
     _check_dimensions(chk, dim, model.name, path, region, motion)
     x_start = chk.position(path, sim["start_time"], dim)

@@ -37,7 +37,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .dynamics import _NONNEGATIVE, _POSITIVE, DynamicsModel  # noqa: F401
+from .dynamics import _POSITIVE, DynamicsModel
 from .errors import RegionformError
 
 __all__ = ["UnicycleModel", "point_from_pose", "pose_from_point", "wheel_speeds", "saturation_factor",
