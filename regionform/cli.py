@@ -8,7 +8,6 @@ marked incomplete); 4 an FMU could not be built or run.
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 from pathlib import Path
@@ -53,16 +52,15 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / scenario.name
     result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet)
     summary = result.summary()
-    from .results import atomic_write_text
 
     with _signals_deferred():  # result.csv and summary.json land together or not at all
         result.write_csv(out / "result.csv")
-        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        result.write_summary(out / "summary.json", summary)
     if not args.no_figures:
         plot_snapshots(result, out / "snapshots.png")
         plot_metrics(result, out / "metrics.png", summary)
     if not args.quiet:
-        _print_summary(summary, out)
+        _print_summary(summary, out, figures=not args.no_figures)
     if result.status != "complete":
         print(f"regionform: run incomplete: {result.message}", file=sys.stderr)
         return EXIT_INCOMPLETE
@@ -82,7 +80,7 @@ class _signals_deferred:
         return False
 
 
-def _print_summary(s: dict, out: Path) -> None:
+def _print_summary(s: dict, out: Path, figures: bool) -> None:
     tc = s["convergence_time"]
     spacing = s["final_min_spacing"]
     print(f"{s['scenario_name']} ({s['backend']}, {s['n_robots']} robots): "
@@ -91,7 +89,7 @@ def _print_summary(s: dict, out: Path) -> None:
     print(f"  final max violation {s['final_max_violation']:.3g} m, min spacing "
           + (f"{spacing:.3f} m" if spacing is not None else "n/a")
           + f", V {s['V_initial']:.4g} -> {s['V_final']:.4g}, max relative rise of V {s['lyapunov_max_relative_increase']:.2g}")
-    print(f"  wrote {out}/result.csv, summary.json" + ("" if not (out / "snapshots.png").exists() else ", snapshots.png, metrics.png")
+    print(f"  wrote {out}/result.csv, summary.json" + (", snapshots.png, metrics.png" if figures else "")
           + f" in {s['wall_time']:.1f} s")
 
 

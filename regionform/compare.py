@@ -63,6 +63,10 @@ def compare_results(result, reference, *, dx: int = 20, dy: float = 0.1, signals
         y = np.asarray(result[name], dtype=float)
         y_ref = np.asarray(reference[name], dtype=float)
         # An infinite min_spacing (fewer than two robots) compares equal to itself only.
+        if np.isnan(y).any():  # NaN is never data: every NaN sample is an outlier
+            bad = np.isnan(y)
+            reports.append(SignalReport(name, int(bad.sum()), len(y), float(t_res[np.argmax(bad)])))
+            continue
         finite_ref = np.isfinite(y_ref)
         if not finite_ref.all() or not np.isfinite(y).all():
             same = np.array_equal(np.isinf(y_ref), np.isinf(np.interp(t_ref, t_res, y))) if len(y) else False

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .errors import RegionformError
 from .results import atomic_write_text
 
 # Signals kept in the reference: the swarm-level outputs and a few robots' positions. All
@@ -45,6 +46,8 @@ def write_cross_check(out, scenarios=("ring", "crescent"), backend: str = "fmu")
     for name in scenarios:
         sc = load_scenario(name)
         result = simulate(sc, backend)
+        if result.status != "complete":
+            raise RegionformError(f"{sc.name}: not a reference, the run is {result.status}: {result.message}")
         all_cols = result.columns()
         cols = reference_columns(result)
         table = result.table()[:, [all_cols.index(c) for c in cols]]

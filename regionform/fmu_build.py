@@ -124,9 +124,17 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         if native:
             _install_native_wrapper(final, ident)
         target.parent.mkdir(parents=True, exist_ok=True)
-        staged = target.with_name(f".{target.name}.tmp")
-        shutil.copyfile(final, staged)
-        os.replace(staged, target)
+        # A staging file of its own: two builds of the same FMU may run at once (two shells,
+        # campaign workers); each replace is atomic and both FMUs are identical.
+        fd, staged = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        os.close(fd)
+        try:
+            shutil.copyfile(final, staged)
+            os.chmod(staged, 0o644)
+            os.replace(staged, target)
+        finally:
+            if os.path.exists(staged):
+                os.unlink(staged)
     return target
 
 

@@ -59,7 +59,13 @@ class FMUDriver:
         self.n, self.dim = n, dim
         self._heading_vr = [self.vr[f"robot[{i}].heading"] for i in range(1, n + 1)] if "robot[1].heading" in self.vr else []
 
-        self.unzip_dir = extract(str(fmu_path))
+        self.fmu = None
+        self._instantiated = False
+        self._fatal = False
+        try:
+            self.unzip_dir = extract(str(fmu_path))
+        except Exception as exc:  # zipfile and OS errors: a broken file, not a bug of ours
+            raise FMUError(f"{fmu_path}: cannot unpack the FMU ({exc})") from None
         self._callbacks = fmi2CallbackFunctions()
         self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
         self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
@@ -70,14 +76,16 @@ class FMUDriver:
             addLoggerProxy(byref(self._callbacks))  # formats the FMU's printf-style messages
         except ImportError:
             pass
-        self.fmu = FMU2Slave(
-            guid=md.guid,
-            unzipDirectory=self.unzip_dir,
-            modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName="regionform",
-        )
-        self._instantiated = False
-        self._fatal = False
+        try:
+            self.fmu = self._call("load", lambda: FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=self.unzip_dir,
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName="regionform",
+            ))
+        except BaseException:
+            self.close()
+            raise
         try:
             # loggingOn: pythonfmu's binary forwards no message at all without it, and the
             # messages are what names a bad parameter or a divergence.

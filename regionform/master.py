@@ -153,7 +153,7 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     except DivergenceError as exc:
         status, message = "incomplete", str(exc)
     except KeyboardInterrupt:
-        status, message = "incomplete", f"interrupted after t = {points[max(recorded - 1, 0)]:.6g} s"
+        status, message = "incomplete", f"interrupted after t = {points[is_output][max(recorded - 1, 0)]:.6g} s"
     finally:
         driver.close()
         if bar is not None:

@@ -450,11 +450,18 @@ def _rows3(values):
     return out[0:3], out[3:6], out[6:9]
 
 
+def _rebuild_path_3d(kind: str, params: dict) -> "Path":
+    return make_path(kind, dim=3, **params)
+
+
 class _Line3DPath(Path):
     """x_o = start + velocity t in space; ``static`` with zero velocity."""
 
     __slots__ = ("_start", "_velocity")
     dim = 3
+
+    def __reduce__(self):
+        return (_rebuild_path_3d, (self._kind, self.params))
 
     def __init__(self, kind, params, start, velocity):
         super().__init__(kind, params)
@@ -481,6 +488,9 @@ class _HelixPath(Path):
 
     __slots__ = ("_center", "_radius", "_phase", "_rate", "_climb")
     dim = 3
+
+    def __reduce__(self):
+        return (_rebuild_path_3d, (self._kind, self.params))
 
     def __init__(self, center, radius, period, climb, phase_degrees, clockwise):
         params = {"center": list(center), "radius": radius, "period": period, "climb": climb,

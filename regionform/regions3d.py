@@ -42,7 +42,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from .errors import ParameterError
-from .regions import Objective, Region, _number, _vector
+from .regions import Objective, Region, _check_keys, _number, _vector
 
 DIM3 = 3
 SHAPE_KEYS_3D = {  # shape -> (required, optional)
@@ -192,20 +192,6 @@ class _Box:
     def surfaces(self, n_points):
         return [self._corners()]  # a box's silhouette is the hull of its corners
 
-    def boundary_samples(self, n_per_side):
-        """Points on all six faces (for brute-force checks), in region coordinates."""
-        g = np.linspace(-1.0, 1.0, n_per_side)
-        a, b = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
-        faces = []
-        for axis in range(3):
-            others = [k for k in range(3) if k != axis]
-            for side in (-1.0, 1.0):
-                face = np.empty((len(a), 3))
-                face[:, axis] = side
-                face[:, others[0]], face[:, others[1]] = a, b
-                faces.append(face)
-        return self.center + (np.vstack(faces) * self.half) @ self.rotation.T
-
     def area(self):
         return 8.0 * float(np.prod(self.half))
 
@@ -315,9 +301,7 @@ _BUILDERS = {"sphere": _build_sphere, "spherical_shell": _build_shell, "ellipsoi
 
 
 def make_region_3d(shape: str, **params) -> Region:
-    """The 3-D region ``shape`` (a key of :data:`SHAPE_KEYS_3D`); keys checked by the caller's rules."""
-    from .regions import _check_keys
-
+    """The 3-D region ``shape`` (a key of :data:`SHAPE_KEYS_3D`); keys checked as for the planar shapes."""
     required, optional = SHAPE_KEYS_3D[shape]
     _check_keys(params, required, optional)
     return _BUILDERS[shape](params)

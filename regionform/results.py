@@ -139,8 +139,9 @@ class Result:
     def write_csv(self, path) -> Path:
         return write_csv(path, self.columns(), self.table())
 
-    def write_summary(self, path) -> Path:
-        return atomic_write_text(path, json.dumps(self.summary(), indent=2, allow_nan=False) + "\n")
+    def write_summary(self, path, summary: dict | None = None) -> Path:
+        summary = self.summary() if summary is None else summary
+        return atomic_write_text(path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
 
 
 def _finite_or_none(x):

@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import math
 import os
 import re
 import tomllib

@@ -140,8 +140,10 @@ def _initial_positions(chk, spec, n, dim, default_center, seed, base_dir):
     elif kind == "file":
         if not isinstance(spec.get("path"), str) or not spec["path"]:
             chk.fail(f"{key}.path", f"expected a file name, got {_describe(spec.get('path'))}")
-        raw["path"] = spec["path"]
         xy = _read_positions_csv(chk, f"{key}.path", Path(base_dir or ".") / spec["path"], n, dim)
+        # Recorded by value: the scenario's raw document (summary.json, campaign run ids, FMU
+        # start values) must not depend on where a file is found later, or on later edits of it.
+        raw = {"kind": "list", "positions": xy.tolist()}
     else:
         xy = chk.points(spec.get("positions"), f"{key}.positions", n, dim)
         raw["positions"] = xy.tolist()

@@ -215,7 +215,7 @@ def test_scaling_matches_the_planar_shapes_and_bad_keys_are_named():
 @settings(max_examples=50, deadline=None)
 @given(st.floats(0.1, 3.0), st.floats(1.0, 40.0), st.floats(-1.0, 1.0), angles, st.booleans(), st.floats(0.0, 20.0))
 def test_helix_derivatives_match_finite_differences(radius, period, climb, phase, clockwise, t):
-    path = make_path("helix", center=[1.0, -2.0, 0.5], radius=radius, period=period, climb=climb, phase=phase,
+    path = make_path("helix", dim=3, center=[1.0, -2.0, 0.5], radius=radius, period=period, climb=climb, phase=phase,
                      clockwise=clockwise)
     h = 1e-5
     x, v, a = path(t)
@@ -229,17 +229,27 @@ def test_helix_derivatives_match_finite_differences(radius, period, climb, phase
 
 
 def test_static_and_line_paths_in_space_and_unchanged_in_the_plane():
-    line = make_path("line", start=[1.0, 2.0, 3.0], velocity=[0.1, 0.0, -0.2])
+    import pickle
+
+    line = make_path("line", dim=3, start=[1.0, 2.0, 3.0], velocity=[0.1, 0.0, -0.2])
     assert line.dim == 3 and line.sample(np.zeros((2, 4)))[0].shape == (2, 4, 3)
     np.testing.assert_allclose(line(2.0)[0], [1.2, 2.0, 2.6])
-    assert make_path("static", position=[0.0, 0.0, 1.0])(5.0)[0].tolist() == [0.0, 0.0, 1.0]
+    assert make_path("static", dim=3, position=[0.0, 0.0, 1.0])(5.0)[0].tolist() == [0.0, 0.0, 1.0]
+    assert make_path("static", dim=3)(1.0)[0].tolist() == [0.0, 0.0, 0.0]
+    helix = make_path("helix", dim=3, center=[0, 0, 1], radius=1.0, period=5.0)
+    for path in (line, helix):
+        assert pickle.loads(pickle.dumps(path)) == path  # rebuilt in 3-D (dask workers, campaigns)
     planar = make_path("line", start=[1.0, 2.0], velocity=[0.5, -1.0])
     assert planar.dim == 2 and planar(2.0)[0].tolist() == [2.0, 0.0]
-    with pytest.raises(ParameterError) as err:
-        make_path("line", start=[0.0, 0.0, 0.0], velocity=[1.0, 0.0])
-    assert err.value.key == "velocity"
+    for kind, params, dim, key in [("line", dict(start=[0.0, 0.0, 0.0], velocity=[1.0, 0.0]), 3, "velocity"),
+                                   ("static", dict(position=[0.0, 0.0, 1.0]), 2, "position"),  # planar as before
+                                   ("helix", dict(center=[0, 0, 0], radius=1.0, period=5.0), 2, "kind"),
+                                   ("paper", {}, 3, "kind"), ("static", {}, 4, "dim")]:
+        with pytest.raises(ParameterError) as err:
+            make_path(kind, dim=dim, **params)
+        assert err.value.key == key, (kind, err.value)
     with pytest.raises(ParameterError, match="did you mean 'climb'") as err:
-        make_path("helix", center=[0, 0, 0], radius=1.0, period=5.0, climbing=0.1)
+        make_path("helix", dim=3, center=[0, 0, 0], radius=1.0, period=5.0, climbing=0.1)
     assert err.value.key == "climbing"
 
 
@@ -260,9 +270,10 @@ def doc_3d(**changes):
 
 def test_dimension_mismatches_are_scenario_errors_naming_the_key():
     cases = [({"region.*": {"shape": "ring", "r1": 0.8, "r2": 1.7}}, "region.shape"),
-             ({"path.*": {"kind": "paper"}}, "path"),
+             ({"path.*": {"kind": "paper"}}, "path.kind"),
              ({"region.rotation": {"kind": "rate", "rate": 10.0}}, "region.rotation"),
-             ({"robots.model": "point_mass"}, "region.shape")]
+             ({"robots.model": "point_mass"}, "path.position"),
+             ({"robots.model": "point_mass", "path.*": {"kind": "static"}}, "region.shape")]
     for changes, key in cases:
         with pytest.raises(ScenarioError) as err:
             parse_scenario(doc_3d(**changes))
