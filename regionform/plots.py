@@ -24,6 +24,16 @@ def snapshot_times(result, count: int = 6) -> np.ndarray:
     return idx
 
 
+def region_outline(scenario, t: float, n_points: int = 200) -> list:
+    """Boundary polylines of the scenario's region at time t, rotated and scaled when it moves."""
+    xo = scenario.path(t)[0]
+    motion = getattr(scenario, "motion", None)
+    if motion is None:
+        return scenario.region.outline(xo, n_points)
+    frame = motion.frame(t)
+    return scenario.region.outline(xo, n_points, rotation=frame.rotation, scale=frame.scale)
+
+
 def plot_snapshots(result, path, count: int = 6) -> Path:
     """Region outline and robots at ``count`` instants, on the path of the reference point."""
     if result.dim == 3:
@@ -40,8 +50,7 @@ def plot_snapshots(result, path, count: int = 6) -> Path:
     idx = snapshot_times(result, count)
     for n, k in enumerate(idx):
         color = cmap(n / max(len(idx) - 1, 1))
-        xo = sc.path(result.time[k])[0]
-        for line in sc.region.outline(xo):
+        for line in region_outline(sc, result.time[k]):
             ax.plot(line[:, 0], line[:, 1], color=color, lw=1.2)
         act = result.active[k]
         pos = result.positions[k]
@@ -157,14 +166,13 @@ def animate(result, path, fps: int = 20, max_frames: int = 400) -> Path:
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
-    lines = [ax.plot([], [], color="C0", lw=1.2)[0] for _ in sc.region.outline(sc.path(result.time[0])[0])]
+    lines = [ax.plot([], [], color="C0", lw=1.2)[0] for _ in region_outline(sc, result.time[0])]
     dots = ax.plot([], [], "o", ms=3, color="C1")[0]
     gone = ax.plot([], [], "x", ms=3, color="0.7")[0]
     title = ax.set_title("")
 
     def draw(k):
-        xo = sc.path(result.time[k])[0]
-        for line, outline in zip(lines, sc.region.outline(xo)):
+        for line, outline in zip(lines, region_outline(sc, result.time[k])):
             line.set_data(outline[:, 0], outline[:, 1])
         act = result.active[k]
         dots.set_data(pos[k, act, 0], pos[k, act, 1])

@@ -87,3 +87,16 @@ def test_nan_in_a_result_is_an_outlier():
     res["V"][50] = np.nan
     (report,) = compare_results(res, ref)
     assert report.outliers == 1 and report.first_time == pytest.approx(0.5)
+
+
+def test_figures_draw_a_moving_region_where_it_is():
+    from regionform.plots import region_outline
+
+    sc = load_scenario("rotating_ellipse")
+    t = 4.0
+    frame = sc.motion.frame(t)
+    xo = sc.path(t)[0]
+    for line in region_outline(sc, t):
+        moved = sc.region.distance(line, xo, frame.rotation, frame.scale)
+        static = sc.region.distance(line, xo)
+        assert moved.max() < 1e-6 and static.max() > 0.1  # on the rotated boundary, not the static one

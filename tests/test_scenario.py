@@ -112,7 +112,7 @@ def test_every_shipped_scenario_loads_cleanly(file):
     n, dof = scenario.n_robots, scenario.model.dof
     assert scenario.initial_positions.shape == (n, dof) and scenario.theta.shape[0] == n
     assert scenario.kl.shape == (scenario.region.n_objectives,) and scenario.Ks.shape == (dof,)
-    active = scenario.initial_positions[scenario.initially_active, :2]
+    active = scenario.initial_positions[scenario.initially_active, : scenario.model.dim]
     assert pairwise_min(active) >= 0.15 - 1e-12  # nobody starts in a pile
     assert [e.time for e in scenario.events] == sorted(e.time for e in scenario.events)
 
