@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from ctypes import byref
 
@@ -76,6 +77,7 @@ class FMUDriver:
             addLoggerProxy(byref(self._callbacks))  # formats the FMU's printf-style messages
         except ImportError:
             pass
+        cwd = os.getcwd()
         try:
             self.fmu = self._call("load", lambda: FMU2Slave(
                 guid=md.guid,
@@ -84,6 +86,7 @@ class FMUDriver:
                 instanceName="regionform",
             ))
         except BaseException:
+            os.chdir(cwd)  # fmpy changes into the binaries folder to load and stays there when that fails
             self.close()
             raise
         try:
