@@ -160,9 +160,11 @@ def cmd_crosscheck(args) -> int:
 def cmd_scenarios(args) -> int:
     from .scenario import list_scenarios, load_scenario
 
-    for name in list_scenarios():
+    names = list_scenarios()
+    width = max(map(len, names), default=0)
+    for name in names:
         sc = load_scenario(name)
-        print(f"{name:14s} {sc.n_robots:5d} robots  {sc.region.shape:10s} {sc.description}")
+        print(f"{name:{width}s} {sc.n_robots:5d} robots  {sc.region.shape:15s} {sc.description}")
     return 0
 
 
