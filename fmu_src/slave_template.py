@@ -62,6 +62,10 @@ _ENTRY = _slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a i
 _REF = _slots([f"reference.{p}{a}" for p in ("", "v", "a") for a in _AXES])
 # unicycles (regionform.unicycle) also publish their headings, the stored coordinate after p
 _HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) if "robot[1].heading" in _VR else None
+# The metric outputs need a full Engine.measure(): computed on the first read after a step
+# (positions and velocities are copied at every step, which is cheap).
+_METRIC = np.zeros(len(_VARIABLES), dtype=bool)
+_METRIC[[_VR[n] for n in ("V", "max_violation", "min_spacing", "n_inside", "n_active")]] = True
 
 
 class __CLASS_NAME__(Fmi2Slave):
@@ -94,10 +98,18 @@ class __CLASS_NAME__(Fmi2Slave):
         self._phase = "instantiated"
         self._start_time = 0.0
         self._failed = None
+        self._stale = False  # the metric outputs lag the engine's state (see _measure)
 
     # ---- declarations: pythonfmu reads start values through these -----------------
     def _getter(self, vr):
         kind, slot = _KIND[vr], _SLOT[vr]
+        if _METRIC[vr]:
+            def get():
+                if self._stale:
+                    self._measure()
+                return self._values[kind][slot].item()
+
+            return get
         return lambda: self._values[kind][slot].item()
 
     def _setter(self, vr):
@@ -109,11 +121,16 @@ class __CLASS_NAME__(Fmi2Slave):
         # request per type, so a repeat costs one list comparison instead of the checks.
         cached = self._get_cache[kind]
         if cached is not None and isinstance(vrs, list) and cached[0] == vrs:
+            if cached[2] and self._stale:
+                self._measure()
             return self._values[kind][cached[1]].tolist()
         array = np.asarray(vrs, dtype=np.intp)
         self._check_refs(array, kind)
         slots = _SLOT[array]
-        self._get_cache[kind] = (list(vrs), slots)
+        metrics = bool(_METRIC[array].any())
+        self._get_cache[kind] = (list(vrs), slots, metrics)
+        if metrics and self._stale:
+            self._measure()
         return self._values[kind][slots].tolist()
 
     def _set(self, vrs, values, kind):
@@ -201,7 +218,7 @@ class __CLASS_NAME__(Fmi2Slave):
             self._publish()
             self.log(str(exc), Fmi2Status.error)
             return False
-        self._publish()
+        self._publish(metrics=False)
         return True
 
     def terminate(self):
@@ -210,20 +227,31 @@ class __CLASS_NAME__(Fmi2Slave):
     def _parameter_values(self):
         return {v.name: self._values[_KIND[vr]][_SLOT[vr]].item() for vr, v in enumerate(_VARIABLES) if _PARAMETER[vr]}
 
-    def _publish(self):
-        """Copy the engine's state and metrics into the output variables."""
+    def _publish(self, metrics=True):
+        """Copy the engine's state into the output variables, and its metrics (``metrics``) or
+        mark them stale, for the first read of one of them to compute (:meth:`_measure`)."""
         e = self._engine
-        reals, ints = self._values[0], self._values[1]
+        reals = self._values[0]
         reals[_ROBOT_OUT[:, 0:_DIM]] = e.q[:, 0:_DIM]
         reals[_ROBOT_OUT[:, _DIM:]] = e.v[:, 0:_DIM]
         if _HEADING_OUT is not None:
             reals[_HEADING_OUT] = e.q[:, 2]
-        m = e.measure()
+        if metrics:
+            self._measure()
+        else:
+            self._stale = True
+
+    def _measure(self):
+        """Copy the engine's metrics into V, max_violation, min_spacing, n_inside, n_active.
+        The engine only changes in do_step, so a late read sees the same numbers as at the step."""
+        reals, ints = self._values[0], self._values[1]
+        m = self._engine.measure()
         spacing = m["min_spacing"] if np.isfinite(m["min_spacing"]) else fv.NO_PAIR_SPACING
         for name, value in (("V", m["V"]), ("max_violation", m["max_violation"]), ("min_spacing", spacing)):
             reals[_SLOT[_VR[name]]] = value
         for name in ("n_inside", "n_active"):
             ints[_SLOT[_VR[name]]] = m[name]
+        self._stale = False
 
     # ---- FMU state: the engine's arrays and every variable value --------------------
     def _get_fmu_state(self):
@@ -232,6 +260,7 @@ class __CLASS_NAME__(Fmi2Slave):
             "phase": self._phase,
             "start_time": self._start_time,
             "failed": self._failed,
+            "stale": self._stale,
             "engine": None if self._engine is None else self._engine.get_state(),
         }
 
@@ -240,6 +269,7 @@ class __CLASS_NAME__(Fmi2Slave):
         self._phase = state["phase"]
         self._start_time = state["start_time"]
         self._failed = state["failed"]
+        self._stale = state["stale"]
         if state["engine"] is None:
             self._engine = None
         else:

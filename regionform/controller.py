@@ -56,6 +56,8 @@ def spacing_terms(pos, vel, pi, pj, r, kij, n):
     drho_dot_i = sum_j k_ij [g_ij_dot (-2 dx_ij) + max(0, g_ij) (-2 dv_ij)],
     g_ij_dot = -2 dx_ij . dv_ij where g_ij > 0 (eq. 34). Pairs (pi, pj) are unordered, i < j;
     by eq. 11 robot j receives the opposite of robot i's term. Indices are into ``pos`` (n rows).
+    ``r`` and ``kij`` are scalars or per-pair arrays (groups.pair_spacing_terms): the same
+    elementwise operations either way, so the results are bit-identical.
     """
     dim = pos.shape[1]
     dx = pos[pi] - pos[pj]
@@ -66,12 +68,16 @@ def spacing_terms(pos, vel, pi, pj, r, kij, n):
     if not close.any():
         return drho, drho_dot
     ci, cj = pi[close], pj[close]
+    per_pair = np.ndim(kij) > 0
+    if per_pair:
+        kij = kij[close]
     dx = dx[close]
     g = g[close]
     dvij = vel[ci] - vel[cj]
     gdot = -2.0 * np.einsum("pk,pk->p", dx, dvij)
     force = (-2.0 * kij * g)[:, None] * dx
-    force_dot = (-2.0 * kij) * (gdot[:, None] * dx + g[:, None] * dvij)
+    scale = -2.0 * kij
+    force_dot = (scale[:, None] if per_pair else scale) * (gdot[:, None] * dx + g[:, None] * dvij)
     for k in range(dim):
         drho[:, k] = np.bincount(ci, force[:, k], n) - np.bincount(cj, force[:, k], n)
         drho_dot[:, k] = np.bincount(ci, force_dot[:, k], n) - np.bincount(cj, force_dot[:, k], n)

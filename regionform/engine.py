@@ -11,13 +11,12 @@ it starts at rest at its entry position (by default where it left).
 
 from __future__ import annotations
 
-import difflib
 import math
 
 import numpy as np
 
 from .controller import Gains, control, lyapunov, reference_velocity, region_terms, scaling_rate, spacing_terms
-from .errors import DivergenceError, ParameterError, RegionformError
+from .errors import DivergenceError, ParameterError, RegionformError, did_you_mean
 from .neighbours import VerletPairs, nearest_spacing
 
 # Relative tolerance when counting internal steps in a communication step: fmpy passes
@@ -89,8 +88,7 @@ class Engine:
 
         wanted = kernels.requested_kernel()
         if wanted not in kernels.KERNEL_CHOICES:
-            close = difflib.get_close_matches(wanted, kernels.KERNEL_CHOICES, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
+            hint = did_you_mean(wanted, kernels.KERNEL_CHOICES)
             raise ParameterError(kernels.KERNEL_ENV, f"must be one of {', '.join(kernels.KERNEL_CHOICES)}, got {wanted!r}{hint}")
         if wanted == "numpy":
             return None

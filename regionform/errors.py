@@ -51,9 +51,15 @@ class FMUError(RegionformError):
     """Building, loading or stepping the FMU failed."""
 
 
-def did_you_mean(word, known) -> str:
-    """``"; did you mean 'x'?"`` for the closest of ``known`` to ``word``, or ``""``."""
+def closest_match(word, known):
+    """The closest of ``known`` to ``word`` (difflib's default cutoff), or ``None``."""
     import difflib
 
     close = difflib.get_close_matches(str(word), sorted(map(str, known)), n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
+    return close[0] if close else None
+
+
+def did_you_mean(word, known) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``known`` to ``word``, or ``""``."""
+    close = closest_match(word, known)
+    return f"; did you mean {close!r}?" if close is not None else ""

@@ -143,53 +143,18 @@ def add_groups(doc: dict, values, n_robots: int, model) -> dict:
     for g in range(1, count + 1):  # over groups
         pre = f"group[{g}]"
         sub = {k[len(pre) + 1:]: v for k, v in values.items() if k.startswith(pre + ".")}
-        plain = _region_and_path(sub, f"{pre}.")
+        region, path = fv.region_and_path(sub, 2, f"{pre}.")  # names in messages get the prefix back
         kl_all = [float(sub[f"controller.kl[{k}]"]) for k in range(1, fv.MAX_OBJECTIVES + 1)]
         controller = {key: float(sub[f"controller.{key}"]) for key in _GROUP_GAINS}
         controller["Ks"] = [float(sub[f"controller.Ks[{k}]"]) for k in range(1, model.dof + 1)]
-        controller["kl"] = kl_all[: len(fv._kl_for(plain["region"], {f"controller.kl[{k}]": x
+        controller["kl"] = kl_all[: len(fv._kl_for(region, {f"controller.kl[{k}]": x
                                                                     for k, x in enumerate(kl_all, start=1)}))]
         controller["adaptation_gain"] = [float(sub[f"controller.adaptation_gain[{k}]"])
                                          for k in range(1, len(model.param_names) + 1)]
         tables.append({"name": f"group{g}", "robots": [int(i) + 1 for i in np.flatnonzero(member == g)],
-                       **plain, "controller": controller})
+                       "region": region, "path": path, "controller": controller})
     doc["groups"] = tables
     doc["controller"]["inter_group_r"] = float(values["controller.inter_group_r"])
     doc["controller"]["inter_group_kij"] = float(values["controller.inter_group_kij"])
     return doc
 
-
-def _region_and_path(sub, pre: str) -> dict:
-    """{"region": .., "path": ..} from one group's values, keyed as region.* / path.* (names in
-    messages get the group's prefix back)."""
-    from . import fmi_variables as fv
-
-    shapes = {v: k for k, v in fv.SHAPE_CODES.items()}
-    code = int(sub["region.shape"])
-    if code not in shapes:
-        raise RegionformError(f"{pre}region.shape: {code} is not one of {fv._enum_doc(fv.SHAPE_CODES)}")
-    region: dict = {"shape": shapes[code]}
-    for key in fv.SHAPE_KEYS[region["shape"]]:
-        if key == "vertices":
-            nv = int(sub["region.n_vertices"])
-            if not 3 <= nv <= fv.MAX_VERTICES:
-                raise RegionformError(f"{pre}region.n_vertices: {nv} is not in 3..{fv.MAX_VERTICES}")
-            region["vertices"] = [[float(sub[f"region.vertex[{k}].x"]), float(sub[f"region.vertex[{k}].y"])]
-                                  for k in range(1, nv + 1)]
-        elif key in fv.VECTOR_KEYS:
-            region[key] = [float(sub[f"region.{key}_x"]), float(sub[f"region.{key}_y"])]
-        else:
-            region[key] = float(sub[f"region.{key}"])
-    kinds = {v: k for k, v in fv.PATH_CODES.items()}
-    code = int(sub["path.kind"])
-    if code not in kinds:
-        raise RegionformError(f"{pre}path.kind: {code} is not one of {fv._enum_doc(fv.PATH_CODES)}")
-    path: dict = {"kind": kinds[code]}
-    for key in fv.PATH_KEYS[path["kind"]]:
-        if key in fv.VECTOR_KEYS:
-            path[key] = [float(sub[f"path.{key}_x"]), float(sub[f"path.{key}_y"])]
-        elif key == "clockwise":
-            path[key] = bool(sub["path.clockwise"])
-        else:
-            path[key] = float(sub[f"path.{key}"])
-    return {"region": region, "path": path}

@@ -78,6 +78,16 @@ def _enum_doc(codes):
     return ", ".join(f"{v} = {k}" for k, v in codes.items())
 
 
+def decode(code, codes, name: str, *, also: str = "") -> str:
+    """The name whose code (``codes``: name -> code) is ``int(code)``; a RegionformError naming
+    the variable ``name`` and listing ``also`` then every code when there is none."""
+    code = int(code)
+    names = {v: k for k, v in codes.items()}
+    if code not in names:
+        raise RegionformError(f"{name}: {code} is not one of {also}{_enum_doc(codes)}")
+    return names[code]
+
+
 def fmu_variables(n_robots: int, model) -> list[Variable]:
     """Every variable of an FMU for ``n_robots`` robots of ``model``, in value-reference order.
 
@@ -227,12 +237,9 @@ def _motion_tables(values) -> dict:
     tables = {}
     for which, codes in (("rotation", ROTATION_CODES), ("scale", SCALE_CODES)):
         code = int(values[f"region.{which}.kind"])
-        kinds = {v: k for k, v in codes.items()}
         if code == 0:
             continue
-        if code not in kinds:
-            raise RegionformError(f"region.{which}.kind: {code} is not one of 0 = none, {_enum_doc(codes)}")
-        kind = kinds[code]
+        kind = decode(code, codes, f"region.{which}.kind", also="0 = none, ")
         tables[which] = {"kind": kind, **{key: float(values[f"region.{which}.{key}"]) for key in MOTION_KEYS[kind]}}
     return tables
 
@@ -329,40 +336,7 @@ def parameters_from_scenario(scenario) -> dict:
 def document_from_parameters(values, n_robots: int, model, *, start_time: float, stop_time: float) -> dict:
     """The scenario document that FMU parameter ``values`` (name -> value) describe."""
     dim = model.dim
-    shape_codes, path_codes = (SHAPE_CODES, PATH_CODES) if dim == 2 else (SHAPE_CODES_3D, PATH_CODES_3D)
-    shape_code = int(values["region.shape"])
-    shapes = {v: k for k, v in shape_codes.items()}
-    if shape_code not in shapes:
-        raise RegionformError(f"region.shape: {shape_code} is not one of {_enum_doc(shape_codes)}")
-    shape = shapes[shape_code]
-    region: dict = {"shape": shape}
-    for key in SHAPE_KEYS[shape]:
-        if key == "vertices":
-            nv = int(values["region.n_vertices"])
-            if not 3 <= nv <= MAX_VERTICES:
-                raise RegionformError(f"region.n_vertices: {nv} is not in 3..{MAX_VERTICES}")
-            region["vertices"] = [
-                [float(values[f"region.vertex[{k}].x"]), float(values[f"region.vertex[{k}].y"])] for k in range(1, nv + 1)
-            ]
-        elif key in VECTOR_KEYS:
-            region[key] = _xy("region", key, values, dim)
-        else:
-            region[key] = float(values[f"region.{key}"])
-    region.update(_motion_tables(values))
-
-    kind_code = int(values["path.kind"])
-    kinds = {v: k for k, v in path_codes.items()}
-    if kind_code not in kinds:
-        raise RegionformError(f"path.kind: {kind_code} is not one of {_enum_doc(path_codes)}")
-    kind = kinds[kind_code]
-    path: dict = {"kind": kind}
-    for key in PATH_KEYS[kind]:
-        if key in VECTOR_KEYS:
-            path[key] = _xy("path", key, values, dim)
-        elif key == "clockwise":
-            path[key] = bool(values["path.clockwise"])
-        else:
-            path[key] = float(values[f"path.{key}"])
+    region, path = region_and_path(values, dim, motion=True)
 
     params = model.param_names
     theta = {pn: [float(values[f"robot[{i}].{pn}"]) for i in range(1, n_robots + 1)] for pn in params}
@@ -404,6 +378,40 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
         "region": region,
         "path": path,
     }, values, n_robots, model)
+
+
+def region_and_path(values, dim: int = 2, prefix: str = "", *, motion: bool = False) -> tuple[dict, dict]:
+    """The region and path tables that ``values`` (keyed region.* / path.*) describe; ``prefix``
+    is put back in front of the names in messages; ``motion`` adds the region's rotation /
+    scale tables (after its shape keys, decoded before the path)."""
+    shape_codes, path_codes = (SHAPE_CODES, PATH_CODES) if dim == 2 else (SHAPE_CODES_3D, PATH_CODES_3D)
+    shape = decode(values["region.shape"], shape_codes, f"{prefix}region.shape")
+    region: dict = {"shape": shape}
+    for key in SHAPE_KEYS[shape]:
+        if key == "vertices":
+            nv = int(values["region.n_vertices"])
+            if not 3 <= nv <= MAX_VERTICES:
+                raise RegionformError(f"{prefix}region.n_vertices: {nv} is not in 3..{MAX_VERTICES}")
+            region["vertices"] = [
+                [float(values[f"region.vertex[{k}].x"]), float(values[f"region.vertex[{k}].y"])] for k in range(1, nv + 1)
+            ]
+        elif key in VECTOR_KEYS:
+            region[key] = _xy("region", key, values, dim)
+        else:
+            region[key] = float(values[f"region.{key}"])
+    if motion:
+        region.update(_motion_tables(values))
+
+    kind = decode(values["path.kind"], path_codes, f"{prefix}path.kind")
+    path: dict = {"kind": kind}
+    for key in PATH_KEYS[kind]:
+        if key in VECTOR_KEYS:
+            path[key] = _xy("path", key, values, dim)
+        elif key == "clockwise":
+            path[key] = bool(values["path.clockwise"])
+        else:
+            path[key] = float(values[f"path.{key}"])
+    return region, path
 
 
 def _kl_for(region: dict, values) -> list[float]:

@@ -22,7 +22,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .controller import Gains, control, reference_velocity, region_terms
+from .controller import Gains, control, reference_velocity, region_terms, spacing_terms
 from .errors import ScenarioError
 from .paths import PATHS, make_path
 from .regions import SHAPES, make_region
@@ -125,24 +125,7 @@ def pair_spacing_terms(pos, vel, pi, pj, r_pair, k_pair, n):
     g_ij = r_ij^2 - |x_i - x_j|^2; robot i gets k_ij max(0, g_ij) (-2 dx_ij), robot j the
     opposite (eq. 11): symmetric constants keep the forces of a pair opposite and equal.
     """
-    dim = pos.shape[1]
-    dx = pos[pi] - pos[pj]
-    g = r_pair * r_pair - np.einsum("pk,pk->p", dx, dx)
-    close = g > 0.0
-    drho = np.zeros((n, dim))
-    drho_dot = np.zeros((n, dim))
-    if not close.any():
-        return drho, drho_dot
-    ci, cj, kij = pi[close], pj[close], k_pair[close]
-    dx, g = dx[close], g[close]
-    dvij = vel[ci] - vel[cj]
-    gdot = -2.0 * np.einsum("pk,pk->p", dx, dvij)
-    force = (-2.0 * kij * g)[:, None] * dx
-    force_dot = (-2.0 * kij)[:, None] * (gdot[:, None] * dx + g[:, None] * dvij)
-    for k in range(dim):  # over coordinates
-        drho[:, k] = np.bincount(ci, force[:, k], n) - np.bincount(cj, force[:, k], n)
-        drho_dot[:, k] = np.bincount(ci, force_dot[:, k], n) - np.bincount(cj, force_dot[:, k], n)
-    return drho, drho_dot
+    return spacing_terms(pos, vel, pi, pj, r_pair, k_pair, n)
 
 
 class _Layout:

@@ -28,14 +28,13 @@ waypoint path), held at both ends with zero rate.
 
 from __future__ import annotations
 
-import difflib
 import math
 import numbers
 from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import ParameterError, did_you_mean
 from .paths import make_path
 
 ROTATION_KINDS = ("rate", "sinusoid", "waypoints")
@@ -206,15 +205,13 @@ def _table(which, table, kinds):
         raise ParameterError(which, f"must be a table with a 'kind', got {table!r}")
     kind = table.get("kind")
     if kind not in kinds:
-        close = difflib.get_close_matches(str(kind), kinds, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
+        hint = did_you_mean(kind, kinds)
         raise ParameterError(f"{which}.kind", f"unknown kind {kind!r} (choose one of {', '.join(kinds)}){hint}")
     required, optional = _KEYS[kind]
     allowed = ("kind",) + required + optional
     for key in table:
         if key not in allowed:
-            close = difflib.get_close_matches(str(key), allowed, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
+            hint = did_you_mean(key, allowed)
             raise ParameterError(f"{which}.{key}", f"unknown key for a {kind!r} {which} (allowed: {', '.join(allowed)}){hint}")
     for key in required:
         if key not in table:

@@ -182,23 +182,21 @@ def animate(result, path, fps: int = 20, max_frames: int = 400) -> Path:
 
     anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
     writer = animation.PillowWriter(fps=fps) if suffix == ".gif" else animation.FFMpegWriter(fps=fps)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    try:
-        anim.save(tmp, writer=writer)
-        tmp.replace(path)
-    finally:
-        plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return _write_replacing(fig, path, lambda tmp: anim.save(tmp, writer=writer))
 
 
 def _save(fig, path) -> Path:
+    return _write_replacing(fig, path, lambda tmp: fig.savefig(tmp, dpi=130))
+
+
+def _write_replacing(fig, path, write) -> Path:
+    """``write(tmp)`` to a hidden file beside ``path`` (same suffix, so the format is kept),
+    then move it over ``path``: a failed write never leaves half a file. Closes ``fig``."""
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     plt = _pyplot()
     try:
-        fig.savefig(tmp, dpi=130)
+        write(tmp)
         tmp.replace(path)
     finally:
         plt.close(fig)

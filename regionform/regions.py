@@ -31,13 +31,12 @@ counts a 512 x 512 midpoint grid (relative error ~1e-3); its bounding box is tha
 from __future__ import annotations
 
 import copy
-import difflib
 import math
 import numbers
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import ParameterError, closest_match
 from .motion import checked_frame as _frame, is_plain_frame as _is_plain_frame
 from .region_geometry import (
     DIM,
@@ -311,8 +310,8 @@ def _check_keys(given, required, optional, prefix: str = "") -> None:
     allowed = tuple(required) + tuple(optional)
     for name in given:
         if name not in allowed:
-            close = difflib.get_close_matches(str(name), allowed, n=1)
-            hint = f"did you mean {close[0]!r}? " if close else ""
+            close = closest_match(name, allowed)
+            hint = f"did you mean {close!r}? " if close is not None else ""
             raise ParameterError(f"{prefix}{name}", f"unknown parameter; {hint}(expected: {', '.join(allowed)})")
     for name in required:
         if name not in given:
@@ -430,8 +429,8 @@ def _primitive(index: int, table, scale: float):
         raise ParameterError(f"objectives[{index}]", f"must be a table with a 'kind', got {table!r}")
     kind = table.get("kind")
     if kind not in PRIMITIVE_KINDS:
-        close = difflib.get_close_matches(str(kind), PRIMITIVE_KINDS, n=1)
-        hint = f"did you mean {close[0]!r}? " if close else ""
+        close = closest_match(kind, PRIMITIVE_KINDS)
+        hint = f"did you mean {close!r}? " if close is not None else ""
         raise ParameterError(prefix + "kind", f"unknown kind {kind!r}; {hint}(known: {', '.join(PRIMITIVE_KINDS)})")
     required, optional = _PRIMITIVE_KEYS[kind]
     _check_keys({k: v for k, v in table.items() if k != "kind"}, required, optional, prefix)
@@ -505,8 +504,8 @@ def make_region(shape: str, **params) -> Region:
 
         return make_region_3d(shape, **params)
     if not isinstance(shape, str) or shape not in _SPECS:
-        close = difflib.get_close_matches(str(shape), SHAPES + SHAPES_3D, n=1)
-        hint = f"did you mean {close[0]!r}? " if close else ""
+        close = closest_match(shape, SHAPES + SHAPES_3D)
+        hint = f"did you mean {close!r}? " if close is not None else ""
         raise ParameterError("shape", f"unknown shape {shape!r}; {hint}(known: {', '.join(SHAPES + SHAPES_3D)})")
     required, optional, build = _SPECS[shape]
     _check_keys(params, required, optional)

@@ -18,7 +18,6 @@ with the three environment variables above.
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import importlib.util
 import json
@@ -38,9 +37,9 @@ from typing import Sequence
 from xml.etree import ElementTree
 
 try:
-    from ...errors import FMUError, ParameterError
+    from ...errors import FMUError, ParameterError, closest_match
 except ImportError:  # loaded by file path (tests, build scripts) rather than as regionform._fmu_src
-    from regionform.errors import FMUError, ParameterError
+    from regionform.errors import FMUError, ParameterError, closest_match
 
 HERE = Path(__file__).resolve().parent
 WRAPPER_SOURCES = (HERE / "fmi2_wrapper.c", HERE / "fmi2_calls.c", HERE / "python_runtime.c")
@@ -57,8 +56,8 @@ MODEL_IDENTIFIER_PATTERN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 def _reject_unknown(function: str, unknown: dict, known: Sequence[str]) -> None:
     for key in unknown:
-        close = difflib.get_close_matches(key, known, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        close = closest_match(key, known)
+        hint = f" (did you mean {close!r}?)" if close is not None else ""
         raise ParameterError(key, f"unknown keyword argument of {function}{hint}")
 
 
