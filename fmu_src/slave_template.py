@@ -26,6 +26,7 @@ importlib.import_module("__PACKAGE__.kernels").use_stable_copy("__PACKAGE__")
 from __PACKAGE__ import fmi_variables as fv  # noqa: E402
 from __PACKAGE__.engine import Engine  # noqa: E402
 from __PACKAGE__.errors import RegionformError  # noqa: E402
+from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS  # noqa: E402
 from __PACKAGE__.scenario import parse_scenario  # noqa: E402
 from __PACKAGE__.dynamics import make_model  # noqa: E402
 
@@ -60,6 +61,9 @@ _ROBOT_OUT = _slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1)
 _ACTIVE = _slots([f"robot[{i}].active" for i in range(1, N_ROBOTS + 1)])
 _ENTRY = _slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in _AXES]).reshape(N_ROBOTS, _DIM)
 _REF = _slots([f"reference.{p}{a}" for p in ("", "v", "a") for a in _AXES])
+# planar FMUs: the host may turn and scale the region (reference.use_external_motion, angle, ...)
+_MOTION_KEYS = EXTERNAL_MOTION_INPUTS
+_MOTION_IN = _slots([f"reference.{k}" for k in _MOTION_KEYS]) if "reference.angle" in _VR else None
 # unicycles (regionform.unicycle) also publish their headings, the stored coordinate after p
 _HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) if "robot[1].heading" in _VR else None
 # The metric outputs need a full Engine.measure(): computed on the first read after a step
@@ -211,6 +215,14 @@ class __CLASS_NAME__(Fmi2Slave):
         ref = reals[_REF]
         engine.set_external_reference(bool(bools[_SLOT[_VR["reference.use_external"]]]),
                                       ref[0:_DIM], ref[_DIM:2 * _DIM], ref[2 * _DIM:3 * _DIM])
+        if _MOTION_IN is not None:
+            try:
+                engine.set_external_motion(bool(bools[_SLOT[_VR["reference.use_external_motion"]]]),
+                                           **dict(zip(_MOTION_KEYS, reals[_MOTION_IN].tolist())))
+            except rf.errors.ParameterError as exc:  # an input out of range: name it as the host sees it
+                message = f"reference.{exc.key}: {exc.message}"
+                self.log(message, Fmi2Status.error)
+                raise RegionformError(message) from None
         try:
             engine.advance(current_time, step_size)
         except rf.errors.DivergenceError as exc:
@@ -218,6 +230,9 @@ class __CLASS_NAME__(Fmi2Slave):
             self._publish()
             self.log(str(exc), Fmi2Status.error)
             return False
+        except RegionformError as exc:  # e.g. the host's reference.scale would reach 0 within this step
+            self.log(str(exc), Fmi2Status.error)
+            raise
         self._publish(metrics=False)
         return True
 

@@ -12,11 +12,13 @@ it starts at rest at its entry position (by default where it left).
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
 from .controller import Gains, control, lyapunov, reference_velocity, region_terms, scaling_rate, spacing_terms
 from .errors import DivergenceError, ParameterError, RegionformError, did_you_mean
+from .motion import EXTERNAL_MOTION_INPUTS, ExtrapolatedMotion
 from .neighbours import VerletPairs, nearest_spacing
 
 # Relative tolerance when counting internal steps in a communication step: fmpy passes
@@ -65,7 +67,10 @@ class Engine:
         self.active = np.array(scenario.initially_active, dtype=bool)
         self._external = None  # (time, position, velocity, acceleration) when a host steers x_o
         # a rotating / scaling region (regionform.motion): numpy path only, see _rhs_moving
-        self.motion = getattr(scenario, "motion", None)
+        self._builtin_motion = getattr(scenario, "motion", None)
+        # the motion in use: the built-in one, or the host's while set_external_motion is on
+        self.motion = self._builtin_motion
+        self._external_motion = None  # ExtrapolatedMotion while a host turns / scales the region
         # several groups (regionform.groups): numpy path only, see groups.group_rhs
         self.groups = getattr(scenario, "groups", None)
         # A kinematic model (regionform.unicycle) has its own branch in advance(); its
@@ -107,8 +112,8 @@ class Engine:
 
     @property
     def kernel_name(self) -> str:
-        """Which path advances the swarm: "numba" or "numpy"."""
-        return "numpy" if self._kernel is None else "numba"
+        """Which path advances the swarm: "numba" or "numpy" (also while a host moves the region)."""
+        return "numpy" if self._kernel is None or self._external_motion is not None else "numba"
 
     # ------------------------------------------------------------------ inputs
     def _refresh_members(self) -> None:
@@ -153,6 +158,53 @@ class Engine:
         if not all(np.all(np.isfinite(x)) for x in values):
             raise RegionformError("external region reference is not finite")
         self._external = (self.time, *values)
+
+    def set_external_motion(self, enabled: bool, *, angle=0.0, omega=0.0, omega_dot=0.0, scale=1.0,
+                            scale_rate=0.0, scale_accel=0.0, **unknown) -> None:
+        """Let a host turn and scale the region from now on (t_c = the current time, dt = t - t_c):
+
+            theta(t) = angle + omega dt + omega_dot dt^2/2          [rad, rad/s, rad/s^2]
+            s(t)     = scale + scale_rate dt + scale_accel dt^2/2   [1, 1/s, 1/s^2], s > 0
+
+        in place of the scenario's region.rotation / region.scale (or its static frame: the
+        swarm then runs on the numpy path while this is on, as for a built-in motion).
+        ``enabled`` false returns to the scenario's own frame. The extrapolation has consistent
+        derivatives, so eqs. 14-15 (with w, docs/dynamic_regions.md) see a C2 frame; advance()
+        refuses a step over which s would reach 0.
+        """
+        if unknown:
+            key = next(iter(unknown))
+            raise ParameterError(key, "not an external motion input (known: " + ", ".join(EXTERNAL_MOTION_INPUTS)
+                                 + ")" + did_you_mean(key, EXTERNAL_MOTION_INPUTS))
+        if not enabled:
+            self._external_motion = None
+            self.motion = self._builtin_motion
+            return
+        if self.groups is not None:
+            raise RegionformError("an external region motion cannot turn [[groups]]: each group has its own region")
+        if self.dim != 2:
+            raise RegionformError("an external region motion is planar only (rotating and scaling regions are 2-D)")
+        values = dict(zip(EXTERNAL_MOTION_INPUTS, (angle, omega, omega_dot, scale, scale_rate, scale_accel)))
+        for key, value in values.items():
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                raise ParameterError(key, f"must be a finite number, got {value!r}")
+        if not values["scale"] > 0.0:
+            raise ParameterError("scale", f"must be > 0 (the region's size factor), got {values['scale']!r}")
+        self._use_external_motion((self.time, *(float(x) for x in values.values())))
+
+    def _use_external_motion(self, inputs) -> None:
+        self._external_motion = None if inputs is None else ExtrapolatedMotion(*inputs)
+        self.motion = self._builtin_motion if inputs is None else self._external_motion
+
+    def _check_external_scale(self, t: float, interval: float) -> None:
+        """The host's s(t) must stay > 0 over [t, t + interval]: a region of size 0 has no inside."""
+        lowest, where = self._external_motion.lowest_scale(t, t + interval)
+        if not lowest > 0.0:
+            _, _, _, _, scale, rate, accel = self._external_motion.inputs
+            raise RegionformError(
+                f"external region scale s = scale + scale_rate dt + scale_accel dt^2/2 (scale = {scale:g}, "
+                f"scale_rate = {rate:g}, scale_accel = {accel:g}) reaches {lowest:.6g} <= 0 at t = {where:.6g} s, "
+                f"within the step [{t:.6g}, {t + interval:.6g}] s; it must stay > 0")
 
     def reference(self, t: float):
         """Region reference x_o(t), its velocity and acceleration."""
@@ -252,6 +304,8 @@ class Engine:
             raise RegionformError(f"communication step must be a positive number, got {interval!r}")
         if abs(t - self.time) > 1e-9 * max(1.0, abs(t)):
             raise RegionformError(f"communication point t = {t!r} does not continue from t = {self.time!r}")
+        if self._external_motion is not None:
+            self._check_external_scale(t, interval)
         n = substep_count(interval, self.step)
         h = interval / n
         if self.kinematic:
@@ -260,7 +314,7 @@ class Engine:
             advance_unicycle(self, t, h, n)
             self.time = t + interval
             return
-        if self._kernel is not None:
+        if self._kernel is not None and self._external_motion is None:  # the kernel knows no motion
             self._advance_compiled(t, h, n)
             self.time = t + interval
             return
@@ -346,7 +400,7 @@ class Engine:
             return {"V": 0.0, "max_violation": 0.0, "min_spacing": float("inf"), "n_inside": 0, "n_active": 0}
         pos = q[:, : self.dim]
         self.pairs.update(pos, np.arange(n_active))
-        if self._kernel is not None:
+        if self._kernel is not None and self._external_motion is None:
             return self._measure_compiled(q, v, th, theta)
         if self.groups is not None:
             from .groups import group_measure
@@ -414,6 +468,7 @@ class Engine:
             "active": self.active.copy(),
             "external": None if self._external is None else tuple(np.copy(x) for x in self._external),
             "pairs": self.pairs.get_state(),
+            "external_motion": None if self._external_motion is None else self._external_motion.inputs,
         }
 
     def set_state(self, state: dict) -> None:
@@ -427,3 +482,4 @@ class Engine:
         self._members = np.flatnonzero(self.active)
         self._all_active = len(self._members) == self.n_robots
         self.pairs.set_state(state["pairs"])
+        self._use_external_motion(state.get("external_motion"))  # states saved before it existed: none

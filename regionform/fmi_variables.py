@@ -152,6 +152,8 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
     for prefix, unit in (("", "m"), ("v", "m/s"), ("a", "m/s2")):
         for axis in axes:
             inp(f"reference.{prefix}{axis}", unit, f"external region reference {prefix}{axis}, extrapolated over the step")
+    if dim == 2:  # rotating / scaling regions are planar (regionform.motion, Engine.set_external_motion)
+        _motion_inputs(inp)
     for i in range(1, n_robots + 1):
         inp(f"robot[{i}].active", "", f"robot {i} takes part (false: left / not joined yet)", "Boolean", True)
         for axis in axes:
@@ -212,6 +214,21 @@ def _motion_parameters(par) -> None:
     par("region.scale.period", "s", "scale sinusoid period (kind sinusoid)", start=1.0)
     par("region.scale.phase", "deg", "scale sinusoid phase (kind sinusoid)")
     par("region.scale.mean", "1", "scale sinusoid mean, > |amplitude| (kind sinusoid)", start=1.0)
+
+
+def _motion_inputs(inp) -> None:
+    """reference.use_external_motion and the angle / scale a host sets at each communication point."""
+    inp("reference.use_external_motion", "", "true: the region turns and scales by the reference.angle ... "
+        "reference.scale_accel inputs instead of region.rotation.* / region.scale.* (also for a static region)",
+        "Boolean", False)
+    over = "at the communication point; theta = angle + omega dt + omega_dot dt^2/2 over the step"
+    inp("reference.angle", "rad", f"external region angle theta about x_o {over}")
+    inp("reference.omega", "rad/s", f"external region turn rate theta' {over}")
+    inp("reference.omega_dot", "rad/s2", f"external region angular acceleration theta'' {over}")
+    over = "at the communication point; s = scale + scale_rate dt + scale_accel dt^2/2 over the step, which must stay > 0"
+    inp("reference.scale", "1", f"external region scale s > 0 about x_o {over}", start=1.0)
+    inp("reference.scale_rate", "1/s", f"external region scale rate s' {over}")
+    inp("reference.scale_accel", "1/s2", f"external region scale acceleration s'' {over}")
 
 
 def _motion_values(region: dict) -> dict:

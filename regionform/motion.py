@@ -24,6 +24,9 @@ scale (dimensionless, > 0 at every time)
 Both are closed form with their first two time derivatives: the controller never
 differentiates numerically. The waypoint spline is paths.py's own (a one-coordinate
 waypoint path), held at both ends with zero rate.
+
+:class:`ExtrapolatedMotion` is the frame a host sets at each communication point (the FMU's
+``reference.angle`` ... ``reference.scale_accel`` inputs, ``Engine.set_external_motion``).
 """
 
 from __future__ import annotations
@@ -280,3 +283,56 @@ def make_motion(rotation=None, scale=None) -> RegionMotion:
     rotation_law, rotation_params = (None, None) if rotation is None else _rotation_law(rotation)
     scale_law, scale_params = (None, None) if scale is None else _scale_law(scale)
     return RegionMotion(rotation_law, scale_law, {"rotation": rotation_params, "scale": scale_params})
+
+
+# ----------------------------------------------------------------------------- motion set by a host
+
+EXTERNAL_MOTION_INPUTS = ("angle", "omega", "omega_dot", "scale", "scale_rate", "scale_accel")
+
+
+class ExtrapolatedMotion(RegionMotion):
+    """theta(t) and s(t) that a host sets at a communication point t_c (Engine.set_external_motion):
+
+        theta = angle + omega dt + omega_dot dt^2 / 2,   s = scale + scale_rate dt + scale_accel dt^2 / 2,
+
+    dt = t - t_c, with their consistent derivatives, so the moving objectives (eq. 3, moved) and
+    x_r', x_r'' (eqs. 14-15 with w) see a frame that is C2 over the step. Exact for a constant
+    rate of turn (omega_dot = 0) and for any quadratic s.
+    """
+
+    __slots__ = ()
+
+    def __init__(self, time, angle, omega, omega_dot, scale, scale_rate, scale_accel):
+        def rotation(t):
+            dt = t - time
+            return angle + omega * dt + 0.5 * omega_dot * dt * dt, omega + omega_dot * dt, omega_dot
+
+        def scaling(t):
+            dt = t - time
+            return scale + scale_rate * dt + 0.5 * scale_accel * dt * dt, scale_rate + scale_accel * dt, scale_accel
+
+        inputs = dict(zip(("time",) + EXTERNAL_MOTION_INPUTS, (time, angle, omega, omega_dot, scale, scale_rate, scale_accel)))
+        super().__init__(rotation, scaling, {"external": inputs})
+
+    def __reduce__(self):
+        return (ExtrapolatedMotion, tuple(self._params["external"].values()))
+
+    def __repr__(self):
+        return f"ExtrapolatedMotion(**{self._params['external']!r})"
+
+    @property
+    def inputs(self) -> tuple[float, ...]:
+        """(t_c, angle, omega, omega_dot, scale, scale_rate, scale_accel)."""
+        return tuple(self._params["external"].values())
+
+    def lowest_scale(self, t0: float, t1: float) -> tuple[float, float]:
+        """(min s, where) over [t0, t1]: at an end, or at the vertex of the parabola when it opens upwards."""
+        tc, _, _, _, s0, rate, accel = self.inputs
+        candidates = [t0, t1]
+        if accel > 0.0:  # s' = 0 at dt = -rate / accel, a minimum
+            vertex = tc - rate / accel
+            if t0 < vertex < t1:
+                candidates.append(vertex)
+        values = [self.scale(t)[0] for t in candidates]
+        k = int(np.argmin(values))
+        return values[k], candidates[k]

@@ -176,3 +176,37 @@ def ring_engine_1s():
     from regionform.master import simulate
 
     return simulate(ring_scenario(100, **{"simulation.stop_time": 1.0}), "engine")
+
+
+def assert_fmu_equals_engine_and_replays(handle, scenario, steps: int = 30, save_at: int = 10) -> None:
+    """Step ``scenario`` on the FMU behind ``handle`` (a :class:`SlaveHandle`) and on an engine
+    over t = k * 0.01: equal within 1e-9; a replay from the state saved at step ``save_at``
+    is bit-identical."""
+    import itertools
+
+    from regionform import fmi_variables as fv
+    from regionform.engine import Engine
+
+    points = np.arange(0, steps + 1) * 0.01
+    engine = Engine(scenario)
+    expected = []
+    for t0, t1 in itertools.pairwise(points):
+        engine.advance(float(t0), float(t1 - t0))
+        expected.append(engine_outputs(engine))
+    handle.initialize(fv.parameters_from_scenario(scenario))
+
+    def run(k0, k1):
+        outs = []
+        for t0, t1 in itertools.pairwise(points[k0:k1 + 1]):
+            handle.fmu.doStep(currentCommunicationPoint=float(t0), communicationStepSize=float(t1 - t0))
+            outs.append(handle.outputs())
+        return np.array(outs)
+
+    first = run(0, save_at)
+    state = handle.fmu.getFMUstate()
+    rest = run(save_at, steps)
+    np.testing.assert_allclose(np.vstack([first, rest]), np.array(expected), rtol=0, atol=1e-9)
+    handle.fmu.setFMUstate(state)
+    np.testing.assert_array_equal(run(save_at, steps), rest)
+    handle.fmu.freeFMUstate(state)
+    assert np.ptp(np.array(expected)[:, 0]) > 1e-3  # the swarm moved

@@ -12,7 +12,7 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import engine_outputs
+from conftest import assert_fmu_equals_engine_and_replays
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -281,27 +281,4 @@ def test_fmu_parameters_round_trip():
 
 def test_fmu_equals_the_engine_and_replays_bit_identically(fmu9, open_slave):
     sc = _nine()
-    points = np.arange(0, 31) * 0.01
-    engine = Engine(sc)
-    expected = []
-    for t0, t1 in itertools.pairwise(points):
-        engine.advance(float(t0), float(t1 - t0))
-        expected.append(engine_outputs(engine))
-    handle = open_slave(fmu9)
-    handle.initialize(fv.parameters_from_scenario(sc))
-
-    def run(k0, k1):
-        outs = []
-        for t0, t1 in itertools.pairwise(points[k0:k1 + 1]):
-            handle.fmu.doStep(currentCommunicationPoint=float(t0), communicationStepSize=float(t1 - t0))
-            outs.append(handle.outputs())
-        return np.array(outs)
-
-    first = run(0, 10)
-    state = handle.fmu.getFMUstate()
-    rest = run(10, 30)
-    np.testing.assert_allclose(np.vstack([first, rest]), np.array(expected), rtol=0, atol=1e-9)
-    handle.fmu.setFMUstate(state)
-    np.testing.assert_array_equal(run(10, 30), rest)
-    handle.fmu.freeFMUstate(state)
-    assert np.ptp(np.array(expected)[:, 0]) > 1e-3  # the swarm moved
+    assert_fmu_equals_engine_and_replays(open_slave(fmu9), sc)
