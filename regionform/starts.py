@@ -136,7 +136,9 @@ def _initial_positions(chk, spec, n, dim, default_center, seed, base_dir):
     elif kind == "random":
         raw["radius"] = radius = chk.number(spec, "radius", key, positive=True, high=MAX_COORDINATE)
         raw["min_distance"] = gap = chk.number(spec, "min_distance", key, 0.1, nonnegative=True, high=MAX_COORDINATE)
-        xy = _random_disc(chk, key, n, center, radius, gap, np.random.default_rng(seed))
+        # Even with min_distance = 0 no two robots may start on top of each other (checked below):
+        # the sampler keeps them MIN_SEPARATION apart instead of failing at random.
+        xy = _random_disc(chk, key, n, center, radius, max(gap, MIN_SEPARATION), np.random.default_rng(seed))
     elif kind == "file":
         if not isinstance(spec.get("path"), str) or not spec["path"]:
             chk.fail(f"{key}.path", f"expected a file name, got {_describe(spec.get('path'))}")
