@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -210,3 +211,12 @@ def assert_fmu_equals_engine_and_replays(handle, scenario, steps: int = 30, save
     np.testing.assert_array_equal(run(save_at, steps), rest)
     handle.fmu.freeFMUstate(state)
     assert np.ptp(np.array(expected)[:, 0]) > 1e-3  # the swarm moved
+
+
+# CI runs the same hypothesis examples every time (derandomize): a landing must not depend on
+# the draw. Locally the examples stay random, which is what finds new cases.
+from hypothesis import settings as _hypothesis_settings  # noqa: E402
+
+_hypothesis_settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    _hypothesis_settings.load_profile("ci")
