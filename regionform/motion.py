@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import ParameterError, did_you_mean
-from .paths import make_path
+from .paths import _real, make_path  # one scalar check for paths and motions
 
 ROTATION_KINDS = ("rate", "sinusoid", "waypoints")
 SCALE_KINDS = ("exponential", "sinusoid", "waypoints")
@@ -185,17 +185,6 @@ def _spline(path):
 
 
 # ----------------------------------------------------------------------------- validation
-
-def _real(key, value, *, positive=False):
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ParameterError(key, f"must be a real number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ParameterError(key, f"must be finite, got {value!r}")
-    if positive and value <= 0.0:
-        raise ParameterError(key, f"must be > 0, got {value!r}")
-    return value
-
 
 def _reals(key, value):
     if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple, np.ndarray)):
