@@ -119,8 +119,8 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     tol = TIME_TOLERANCE * scenario.output_interval
     active = np.array(scenario.initially_active, dtype=bool)
     status, message, recorded = "complete", None, 0
-    bar = _progress_bar(scenario, progress)
     driver = make_driver(scenario, backend, fmu_path)
+    bar = _progress_bar(scenario, progress)  # after the driver: a failed FMU build leaves no bar open
     try:
         for k, t in enumerate(points):
             # Outputs first, then the events' inputs (the usual co-simulation order): the FMU
