@@ -29,7 +29,8 @@ computed again (resume), and a task retried after its worker died finds the fold
 stops. ``DIR/summary.csv`` (one row per finished run: the varied values, the summary
 metrics, ``status`` complete / incomplete / failed and ``error``) is rewritten as runs
 finish and once more at the end, also after Ctrl-C. ``DIR/runs.log`` is a journal of every
-attempt (JSON lines: start, finish, skip, fail). Failed runs leave no folder and are tried
+attempt (JSON lines: start, finish, skip, duplicate, fail; duplicate: a second attempt
+finished after another one had stored the run, and was discarded). Failed runs leave no folder and are tried
 again by the next campaign in the same folder.
 """
 
@@ -342,7 +343,11 @@ def execute_run(task: dict) -> dict:
             shutil.rmtree(staging, ignore_errors=True)
             if not (final / "summary.json").is_file():
                 raise
-        _journal(out, "finish", run_id)
+            # dask runs a task at least once: a worker the scheduler wrongly took for dead may
+            # finish after the retry. Only the attempt whose folder was kept counts as "finish".
+            _journal(out, "duplicate", run_id)
+        else:
+            _journal(out, "finish", run_id)
         return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
     except Exception as exc:  # one failed run must not stop the campaign: report it in its row
         error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, RegionformError) else str(exc)

@@ -363,3 +363,30 @@ def test_killing_a_worker_still_gives_every_run_exactly_once(tmp_path, cluster):
         assert any(e["event"] == "finish" and e["run_id"] == rid and e["pid"] != victim for e in events)
     assert {p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")} == set(frame["run_id"])
     cluster.wait_for_workers(2, timeout=BOUNDED)
+
+
+def test_an_attempt_that_loses_the_race_is_journalled_as_a_duplicate(tmp_path, monkeypatch):
+    """dask runs a task at least once: a second attempt may overlap the first (a worker taken for
+    dead while it still runs). The run is stored once, and only the stored attempt says "finish"."""
+    import regionform.master
+
+    sweep = campaign.load_sweep(write(tmp_path, TINY))
+    spec = sweep.runs[0]
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    task = {"run_id": "r0", "raw": spec.raw, "source": sweep.base, "base_dir": sweep.base_dir, "out": str(out),
+            "backend": "engine", "fmu_dir": str(tmp_path / "fmus"), "overrides": spec.overrides}
+    real = regionform.master.simulate
+    overlapped = []
+
+    def overlapping(scenario, *args, **kwargs):  # the other attempt starts and stores the run meanwhile
+        if not overlapped:
+            overlapped.append(None)
+            overlapped[0] = campaign.execute_run(dict(task))
+        return real(scenario, *args, **kwargs)
+
+    monkeypatch.setattr(regionform.master, "simulate", overlapping)
+    first = campaign.execute_run(dict(task))
+    assert first["status"] == overlapped[0]["status"] == "complete", (first, overlapped)
+    assert [e["event"] for e in journal(out)] == ["start", "start", "finish", "duplicate"]
+    assert [p.name for p in (out / "runs").iterdir()] == ["r0"]  # no staging folder left behind
