@@ -2,7 +2,8 @@
 
 Exit status: 0 success; 1 a comparison found differences; 2 bad input (the message names
 the file and key); 3 the run diverged or was interrupted (what was computed is kept and
-marked incomplete); 4 an FMU could not be built or run.
+marked incomplete); 4 an FMU could not be built or run; 141 the output pipe was closed
+(``| head``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from .errors import DivergenceError, FMUError, RegionformError, ScenarioError
 
 EXIT_MISMATCH, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_FMU = 1, 2, 3, 4
+EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # what a shell reports for a program killed by SIGPIPE
 
 
 class _ArgumentParser(argparse.ArgumentParser):
@@ -133,8 +135,10 @@ def cmd_info(args) -> int:
 def cmd_compare(args) -> int:
     from .compare import compare_files, format_report
 
-    reports = compare_files(args.result, args.reference, dx=args.dx, dy=args.dy, signals=args.signals)
-    print(format_report(reports))
+    tolerance = args.atol is not None or args.rtol is not None
+    reports = compare_files(args.result, args.reference, dx=args.dx, dy=args.dy, atol=args.atol, rtol=args.rtol,
+                            signals=args.signals)
+    print(format_report(reports, mode="tolerance" if tolerance else "band"))
     return 0 if all(r.passed for r in reports) else EXIT_MISMATCH
 
 
@@ -196,12 +200,22 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--all", action="store_true", help="list every robot's variables")
     i.set_defaults(func=cmd_info)
 
-    c = sub.add_parser("compare", help="compare a result CSV with a reference (FMI cross-check bands)")
-    c.add_argument("result")
-    c.add_argument("reference")
-    c.add_argument("--dx", type=int, default=20, help="band half-width in samples of the resampled reference")
-    c.add_argument("--dy", type=float, default=0.1, help="band height as a fraction of the signal's range")
-    c.add_argument("--signals", nargs="+", help="only these signals")
+    c = sub.add_parser("compare", help="compare a result CSV with a reference (FMI cross-check bands or per-sample "
+                                       "tolerances); exit 1 on a difference",
+                       description="Band mode (default): the FMI cross-check band, built at the reference's own "
+                                   "samples. Tolerance mode (--atol and/or --rtol): every reference sample against "
+                                   "the result's sample at the same time, |y - y_ref| <= atol + rtol |y_ref|.")
+    c.add_argument("result", help="the result CSV to check")
+    c.add_argument("reference", help="the reference CSV (its signals and time points are checked)")
+    c.add_argument("--dx", type=int, default=20,
+                   help="band mode: window width in samples of a 1,000-point grid over the run (20 = 2%% of its duration)")
+    c.add_argument("--dy", type=float, default=0.1, help="band mode: band height as a fraction of the signal's range")
+    c.add_argument("--atol", type=float, default=None,
+                   help="tolerance mode: absolute tolerance per sample (default: band mode; 0 when only --rtol is given)")
+    c.add_argument("--rtol", type=float, default=None,
+                   help="tolerance mode: tolerance relative to |y_ref| per sample (default: band mode; 0 when only "
+                        "--atol is given)")
+    c.add_argument("--signals", nargs="+", help="only these signals (default: every signal of the reference)")
     c.set_defaults(func=cmd_compare)
 
     a = sub.add_parser("animate", help="write a GIF or MP4 of a result folder")
@@ -225,6 +239,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush does not fail a second time."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a real file (captured): nothing to flush later
+        pass
+    finally:
+        os.close(devnull)
+
+
 def _terminate(signum, frame):
     raise KeyboardInterrupt  # the master turns it into an incomplete, but consistent, result
 
@@ -233,7 +260,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        return args.func(args)
+        status = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit flush
+        return status
     except (ScenarioError, FileNotFoundError) as exc:
         print(f"regionform: {exc}", file=sys.stderr)
         return EXIT_INPUT
@@ -249,6 +278,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("regionform: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `regionform compare ... | head`: the reader has gone, nothing left to say
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     finally:
         signal.signal(signal.SIGTERM, previous)
 
