@@ -18,6 +18,7 @@ from pythonfmu.enums import Fmi2Status
 
 N_ROBOTS = __N_ROBOTS__
 MODEL_NAME = "__MODEL_NAME__"
+GROUPS = __GROUPS__  # built with the [[groups]] parameters
 rf = importlib.import_module("__PACKAGE__")
 # numba keys its compilation cache by source path, and this package copy sits in a fresh
 # temporary folder per extraction: the engine's kernels load from a stable copy instead
@@ -39,7 +40,7 @@ _VARIABILITY = {
     "continuous": Fmi2Variability.continuous,
 }
 _MODEL = make_model(MODEL_NAME)
-_VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL)
+_VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL, groups=GROUPS)
 _KIND = np.array([_TYPES[v.type][1] for v in _VARIABLES], dtype=np.int8)
 _SLOT = np.zeros(len(_VARIABLES), dtype=np.intp)
 for _k in range(3):

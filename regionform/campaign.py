@@ -292,21 +292,22 @@ def _journal(out: Path, event: str, run_id: str, **extra) -> None:
         os.close(fd)
 
 
-def _worker_fmu(n_robots: int, model: str, folder: Path) -> Path:
-    """Build or reuse the FMU of this size; a lock file serialises builds across processes."""
-    key = (n_robots, model, str(folder))
+def _worker_fmu(n_robots: int, model: str, folder: Path, groups: bool = False) -> Path:
+    """Build or reuse the FMU of this size (with group parameters when ``groups``); a lock file
+    serialises builds across processes."""
+    key = (n_robots, model, str(folder), groups)
     if key not in _WORKER_FMUS:
         from .fmu_build import ensure_fmu
 
         folder.mkdir(parents=True, exist_ok=True)
-        with open(folder / f".build-{model}-{n_robots}.lock", "w") as lock:
+        with open(folder / f".build-{model}-{n_robots}{'-groups' if groups else ''}.lock", "w") as lock:
             try:
                 import fcntl
 
                 fcntl.flock(lock, fcntl.LOCK_EX)  # released if the process dies: no stale locks
             except ImportError:  # no flock (Windows): build_fmu still replaces the file atomically
                 pass
-            _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder)
+            _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder, groups=groups)
     return _WORKER_FMUS[key]
 
 
@@ -329,7 +330,8 @@ def execute_run(task: dict) -> dict:
         scenario = parse_scenario(task["raw"], source=task["source"], base_dir=Path(task["base_dir"]))
         fmu_path = None
         if task["backend"] == "fmu":
-            fmu_path = _worker_fmu(scenario.n_robots, scenario.model.name, Path(task["fmu_dir"]))
+            fmu_path = _worker_fmu(scenario.n_robots, scenario.model.name, Path(task["fmu_dir"]),
+                                   getattr(scenario, "groups", None) is not None)
         result = simulate(scenario, task["backend"], fmu_path=fmu_path)
         if result.status != "complete" and str(result.message).startswith("interrupted"):
             raise RegionformError(result.message)  # not a result: the next campaign runs it again

@@ -103,7 +103,7 @@ def cmd_build(args) -> int:
         if model != "point_mass":
             raise RegionformError(f"--dim 3 builds 3-D point masses; --model {model} is planar")
         model = "point_mass_3d"
-    path = build_fmu(args.robots, args.output, model=model)
+    path = build_fmu(args.robots, args.output, model=model, groups=args.groups)
     print(path)
     return 0
 
@@ -193,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--model", default="point_mass", choices=("point_mass", "unicycle"))  # unicycle: docs/unicycle.md
     b.add_argument("--dim", type=int, default=2, choices=(2, 3),
                    help="3: robots in space (model point_mass_3d, robot[i].z / vz outputs; docs/three_d.md)")
+    b.add_argument("--groups", action="store_true",
+                   help="add the [[groups]] parameters (groups.count, group[g].*, robot[i].group; docs/groups.md)")
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="list an FMU's parameters, inputs and outputs")

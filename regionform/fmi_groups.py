@@ -18,17 +18,25 @@ _REGION_SCALARS = ("r1", "r2", "radius", "a", "b", "angle", "width", "height", "
 _GROUP_GAINS = ("kp", "kij", "alpha", "gamma", "r")
 
 
+def _path_codes() -> dict:
+    """Group paths: every planar kind but waypoints (which have no group[g] parameters)."""
+    from . import fmi_variables as fv
+
+    return {k: v for k, v in fv.PATH_CODES.items() if k != "waypoints"}
+
+
 def supports(model) -> bool:
     """Groups exist in FMUs of planar, fully actuated robots (x, y keys only)."""
     return model.dim == 2 and model.dof == 2 and not getattr(model, "kinematic", False)
 
 
 def group_parameters(par, n_robots: int, model) -> None:
-    """Declare the group parameters through fmi_variables' ``par(name, unit, desc, type, start)``."""
+    """Declare the group parameters through fmi_variables' ``par(name, unit, desc, type, start)``
+    (only in FMUs built with groups: ``build_fmu(groups=True)``, ``regionform build --groups``)."""
     from . import fmi_variables as fv
 
     if not supports(model):
-        return
+        raise RegionformError(f"--groups: FMUs carry groups for planar point masses only, not {model.name!r}")
 
     par("groups.count", "", f"number of [[groups]] (0..{MAX_GROUPS}); 0 = one swarm in region.* along path.*",
         "Integer", 0)
@@ -46,7 +54,7 @@ def group_parameters(par, n_robots: int, model) -> None:
         for k in range(1, fv.MAX_VERTICES + 1):
             for axis in ("x", "y"):
                 par(f"{pre}.region.vertex[{k}].{axis}", "m", f"group {g} polygon vertex {k}, {axis}")
-        par(f"{pre}.path.kind", "", f"group {g} path: " + fv._enum_doc(fv.PATH_CODES), "Integer", 2)
+        par(f"{pre}.path.kind", "", f"group {g} path: " + fv._enum_doc(_path_codes()), "Integer", 2)
         for key in ("start", "position", "velocity", "center"):
             for axis in ("x", "y"):
                 par(f"{pre}.path.{key}_{axis}", "m/s" if key == "velocity" else "m", f"group {g} path {key}, {axis}")
@@ -73,7 +81,7 @@ def group_values(scenario) -> dict:
 
     groups = getattr(scenario, "groups", None)
     if groups is None:
-        return {"groups.count": 0} if supports(scenario.model) else {}
+        return {}
     if not supports(scenario.model):
         raise RegionformError(f"groups: FMUs carry groups for planar point masses only, not "
                               f"{scenario.model.name!r}; use --backend engine")
@@ -103,7 +111,7 @@ def group_values(scenario) -> dict:
                 values[f"{pre}.region.{key}"] = float(x)
         path = dict(raw["path"])
         kind = path.pop("kind")
-        if kind not in fv.PATH_CODES:
+        if kind not in _path_codes():
             raise RegionformError(f"groups[{g + 1}].path.kind: '{kind}' has no FMU parameters; use --backend engine")
         values[f"{pre}.path.kind"] = fv.PATH_CODES[kind]
         for key, x in path.items():
@@ -143,7 +151,7 @@ def add_groups(doc: dict, values, n_robots: int, model) -> dict:
     for g in range(1, count + 1):  # over groups
         pre = f"group[{g}]"
         sub = {k[len(pre) + 1:]: v for k, v in values.items() if k.startswith(pre + ".")}
-        region, path = fv.region_and_path(sub, 2, f"{pre}.")  # names in messages get the prefix back
+        region, path = fv.region_and_path(sub, 2, f"{pre}.", path_codes=_path_codes())  # names in messages get the prefix back
         kl_all = [float(sub[f"controller.kl[{k}]"]) for k in range(1, fv.MAX_OBJECTIVES + 1)]
         controller = {key: float(sub[f"controller.{key}"]) for key in _GROUP_GAINS}
         controller["Ks"] = [float(sub[f"controller.Ks[{k}]"]) for k in range(1, model.dof + 1)]

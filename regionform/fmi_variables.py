@@ -29,7 +29,9 @@ SHAPE_KEYS = {
     "triangle": ("vertices",),
     "polygon": ("vertices",),
 }
-PATH_CODES = {"paper": 1, "static": 2, "line": 3, "circle": 4}
+PATH_CODES = {"paper": 1, "static": 2, "line": 3, "circle": 4, "waypoints": 6}
+# path.waypoint[k].t/.x/.y, k = 1..MAX_WAYPOINTS: a waypoint path's knots (times, not speed)
+MAX_WAYPOINTS = 16
 # FMUs built for 3-D robots (--dim 3, issue 8 item 3) use these codes and keys instead
 SHAPE_CODES_3D = {"sphere": 11, "spherical_shell": 12, "ellipsoid": 13, "box": 14, "cylinder": 15}
 SHAPE_KEYS.update({
@@ -47,6 +49,7 @@ PATH_KEYS = {
     "static": ("position",),
     "line": ("start", "velocity"),
     "circle": ("center", "radius", "period", "phase", "clockwise"),
+    "waypoints": ("points", "times"),
     "helix": ("center", "radius", "period", "climb", "phase", "clockwise"),
 }
 # A rotating / scaling region (regionform.motion): kind codes, 0 = no such motion. Waypoint
@@ -88,8 +91,9 @@ def decode(code, codes, name: str, *, also: str = "") -> str:
     return names[code]
 
 
-def fmu_variables(n_robots: int, model) -> list[Variable]:
-    """Every variable of an FMU for ``n_robots`` robots of ``model``, in value-reference order.
+def fmu_variables(n_robots: int, model, *, groups: bool = False) -> list[Variable]:
+    """Every variable of an FMU for ``n_robots`` robots of ``model``, in value-reference order;
+    ``groups`` adds the [[groups]] parameters (regionform.fmi_groups).
 
     Start values are placeholders here (zeros); the build fills them from the paper's ring.
     """
@@ -133,6 +137,8 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
     par("path.clockwise", "", "circle path direction" if dim == 2 else "helix path direction", "Boolean", False)
     if dim == 3:
         par("path.climb", "m/s", "helix path climb rate along z")
+    else:
+        _waypoint_parameters(par)
     for i in range(1, n_robots + 1):
         for axis in axes:
             par(f"robot[{i}].{axis}0", "m", f"initial {axis} of robot {i}")
@@ -143,7 +149,8 @@ def fmu_variables(n_robots: int, model) -> list[Variable]:
         for pname in model.param_names:
             par(f"robot[{i}].{pname}_hat0", "", f"initial estimate of {pname} for robot {i} (eq. 20)")
 
-    group_parameters(par, n_robots, model)  # [[groups]] (regionform.fmi_groups)
+    if groups:
+        group_parameters(par, n_robots, model)  # [[groups]] (regionform.fmi_groups)
 
     def inp(name, unit, desc, type_="Real", start=0.0):
         V.append(Variable(name, type_, "input", "discrete" if type_ == "Boolean" else "continuous", start, unit, desc))
@@ -189,6 +196,42 @@ def _region_parameters_2d(par) -> None:
     for k in range(1, MAX_VERTICES + 1):
         for axis in ("x", "y"):
             par(f"region.vertex[{k}].{axis}", "m", f"polygon vertex {k}, {axis}, relative to the reference point")
+
+
+def _waypoint_parameters(par) -> None:
+    """path.n_waypoints and path.waypoint[k].t/.x/.y (path.kind = 6): the knots of the
+    clamped cubic spline of regionform.paths, held at both ends; a scenario's ``speed``
+    becomes knot times when its parameters are written."""
+    par("path.n_waypoints", "", f"number of waypoints of a waypoint path (2..{MAX_WAYPOINTS})", "Integer", 2)
+    for k in range(1, MAX_WAYPOINTS + 1):
+        par(f"path.waypoint[{k}].t", "s", f"time at which a waypoint path passes waypoint {k} (strictly increasing)",
+            start=float(k - 1))
+        for axis in ("x", "y"):
+            par(f"path.waypoint[{k}].{axis}", "m", f"waypoint {k}, {axis} (absolute position of x_o)")
+
+
+def _waypoint_values(path: dict, knot_times) -> dict:
+    """FMU values of a waypoint path table (``path`` without its kind; ``knot_times`` from the
+    built path, so that ``speed`` is already turned into times)."""
+    points = path["points"]
+    if len(points) > MAX_WAYPOINTS:
+        raise RegionformError(f"path.points: the FMU holds at most {MAX_WAYPOINTS} waypoints, this path has "
+                              f"{len(points)}; use --backend engine")
+    values: dict = {"path.n_waypoints": len(points)}
+    for k, ((x, y), t) in enumerate(zip(points, knot_times), start=1):
+        values[f"path.waypoint[{k}].t"] = float(t)
+        values[f"path.waypoint[{k}].x"], values[f"path.waypoint[{k}].y"] = float(x), float(y)
+    return values
+
+
+def _waypoint_table(values, prefix: str) -> dict:
+    """The waypoint path table that ``values`` describe (keys ``path.n_waypoints`` ...)."""
+    n = int(values["path.n_waypoints"])
+    if not 2 <= n <= MAX_WAYPOINTS:
+        raise RegionformError(f"{prefix}path.n_waypoints: {n} is not in 2..{MAX_WAYPOINTS}")
+    rows = range(1, n + 1)
+    return {"points": [[float(values[f"path.waypoint[{k}].x"]), float(values[f"path.waypoint[{k}].y"])] for k in rows],
+            "times": [float(values[f"path.waypoint[{k}].t"]) for k in rows]}
 
 
 def _region_parameters_3d(par) -> None:
@@ -325,6 +368,9 @@ def parameters_from_scenario(scenario) -> dict:
     if kind not in path_codes:
         raise RegionformError(f"path.kind: '{kind}' cannot be expressed as FMU parameters; use --backend engine")
     values["path.kind"] = path_codes[kind]
+    if kind == "waypoints":
+        values.update(_waypoint_values(path, scenario.path.knot_times))
+        path = {}
     for key, x in path.items():
         if key in VECTOR_KEYS:
             values.update({f"path.{key}_{axis}": float(c) for axis, c in zip(axes, x)})
@@ -397,11 +443,14 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
     }, values, n_robots, model)
 
 
-def region_and_path(values, dim: int = 2, prefix: str = "", *, motion: bool = False) -> tuple[dict, dict]:
+def region_and_path(values, dim: int = 2, prefix: str = "", *, motion: bool = False,
+                    path_codes: dict | None = None) -> tuple[dict, dict]:
     """The region and path tables that ``values`` (keyed region.* / path.*) describe; ``prefix``
     is put back in front of the names in messages; ``motion`` adds the region's rotation /
-    scale tables (after its shape keys, decoded before the path)."""
-    shape_codes, path_codes = (SHAPE_CODES, PATH_CODES) if dim == 2 else (SHAPE_CODES_3D, PATH_CODES_3D)
+    scale tables (after its shape keys, decoded before the path); ``path_codes`` replaces
+    the path kinds these values may hold."""
+    shape_codes, own_path_codes = (SHAPE_CODES, PATH_CODES) if dim == 2 else (SHAPE_CODES_3D, PATH_CODES_3D)
+    path_codes = own_path_codes if path_codes is None else path_codes
     shape = decode(values["region.shape"], shape_codes, f"{prefix}region.shape")
     region: dict = {"shape": shape}
     for key in SHAPE_KEYS[shape]:
@@ -421,6 +470,9 @@ def region_and_path(values, dim: int = 2, prefix: str = "", *, motion: bool = Fa
 
     kind = decode(values["path.kind"], path_codes, f"{prefix}path.kind")
     path: dict = {"kind": kind}
+    if kind == "waypoints":
+        path.update(_waypoint_table(values, prefix))
+        return region, path
     for key in PATH_KEYS[kind]:
         if key in VECTOR_KEYS:
             path[key] = _xy("path", key, values, dim)

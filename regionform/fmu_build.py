@@ -47,34 +47,41 @@ def _native_default() -> bool:
     return os.environ.get("REGIONFORM_FMU_NATIVE", "1") != "0"
 
 
-def model_identifier(n_robots: int, model: str = "point_mass", native: bool | None = None) -> str:
+def model_identifier(n_robots: int, model: str = "point_mass", native: bool | None = None, *,
+                     groups: bool = False) -> str:
     native = _native_default() if native is None else native
-    digest = hashlib.sha256(f"{BUILD_VERSION}|{n_robots}|{model}|{native}".encode())
+    digest = hashlib.sha256(f"{BUILD_VERSION}|{n_robots}|{model}|{native}|{bool(groups)}".encode())
     for path in _source_files():
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
     return f"regionform_n{n_robots}_{digest.hexdigest()[:10]}"
 
 
-def default_fmu_path(n_robots: int, model: str = "point_mass", dist: Path | None = None) -> Path:
-    return Path(dist or Path.cwd() / "dist") / f"{model_identifier(n_robots, model)}.fmu"
+def default_fmu_path(n_robots: int, model: str = "point_mass", dist: Path | None = None, *,
+                     groups: bool = False) -> Path:
+    return Path(dist or Path.cwd() / "dist") / f"{model_identifier(n_robots, model, groups=groups)}.fmu"
 
 
-def ensure_fmu(n_robots: int, model: str = "point_mass", dist: Path | None = None, *, quiet: bool = True) -> Path:
-    """The FMU for ``n_robots`` in ``dist`` (default ``./dist``), built if missing or stale."""
-    path = default_fmu_path(n_robots, model, dist)
+def ensure_fmu(n_robots: int, model: str = "point_mass", dist: Path | None = None, *, quiet: bool = True,
+               groups: bool = False) -> Path:
+    """The FMU for ``n_robots`` in ``dist`` (default ``./dist``), built if missing or stale;
+    ``groups``: one with the [[groups]] parameters."""
+    path = default_fmu_path(n_robots, model, dist, groups=groups)
     if not path.exists():
         if not quiet:
             print(f"building {path.name} ({n_robots} robots) ...", file=sys.stderr)
-        build_fmu(n_robots, path, model=model)
+        build_fmu(n_robots, path, model=model, groups=groups)
     return path
 
 
-def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", native: bool | None = None) -> Path:
+def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", native: bool | None = None,
+              groups: bool = False) -> Path:
     """Build the FMU for ``n_robots`` robots; ``output`` is a .fmu path or a folder (default dist/).
 
     ``native`` (default: true unless the environment sets REGIONFORM_FMU_NATIVE=0) replaces
     pythonfmu's binary by our own FMI wrapper, which also runs in non-Python hosts.
+    ``groups`` adds the [[groups]] parameters (groups.count, group[g].*, robot[i].group),
+    which an FMU for one swarm does without.
     """
     if native is None:
         native = _native_default()
@@ -84,7 +91,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
 
     if not isinstance(n_robots, int) or n_robots < 1:
         raise RegionformError(f"--robots must be a positive integer, got {n_robots!r}")
-    ident = model_identifier(n_robots, model, native)
+    ident = model_identifier(n_robots, model, native, groups=groups)
     output = Path(output) if output is not None else Path.cwd() / "dist"
     target = output if output.suffix == ".fmu" else output / f"{ident}.fmu"
     dyn = make_model(model)
@@ -97,7 +104,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
     except RegionformError as exc:
         raise FMUError(f"cannot derive the FMU's start values from the paper's ring: {exc}") from None
     defaults = parameters_from_scenario(defaults_scenario)
-    variables = fmu_variables(n_robots, dyn)
+    variables = fmu_variables(n_robots, dyn, groups=groups)
     package_name = f"regionform_{ident.rsplit('_', 1)[1]}"
     class_name = ident  # pythonfmu uses the class name as the model identifier
 
@@ -109,6 +116,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         script.write_text(
             template.replace("__N_ROBOTS__", str(n_robots))
             .replace("__MODEL_NAME__", model)
+            .replace("__GROUPS__", str(bool(groups)))
             .replace("__PACKAGE__", package_name)
             .replace("__CLASS_NAME__", class_name)
         )

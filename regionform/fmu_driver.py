@@ -20,6 +20,17 @@ def robot_capacity(model_description) -> int:
     return sum(1 for v in model_description.modelVariables if v.causality == "output" and v.name.endswith("].x"))
 
 
+def scenario_fits_fmu(scenario) -> dict:
+    """The FMU start values of ``scenario``; a :class:`ScenarioError` naming the key when the
+    FMU cannot express it (a path kind, a model, too many waypoints or vertices, ...)."""
+    try:
+        return parameters_from_scenario(scenario)
+    except ScenarioError:
+        raise
+    except RegionformError as exc:
+        raise ScenarioError(str(exc), source=getattr(scenario, "source", None)) from None
+
+
 class FMUDriver:
     """Instantiates the FMU, sets the scenario as start values, steps it."""
 
@@ -29,10 +40,13 @@ class FMUDriver:
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
+        # Whether the scenario fits an FMU at all is known before anything is built or loaded.
+        values = scenario_fits_fmu(scenario)
         if fmu_path is None:
             from .fmu_build import ensure_fmu
 
-            fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False)
+            fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False,
+                                  groups=getattr(scenario, "groups", None) is not None)
         self.messages: list[tuple[str, str]] = []
         try:
             md = read_model_description(str(fmu_path))
@@ -48,7 +62,15 @@ class FMUDriver:
             )
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.types = {v.name: v.type for v in md.modelVariables}
-        values = parameters_from_scenario(scenario)
+        missing = next((name for name in values if name not in self.vr), None)
+        if missing == "groups.count":
+            raise ScenarioError(f"{fmu_path} has no group parameters; build one with `regionform build --groups "
+                                f"--robots {scenario.n_robots}` or omit --fmu", source=getattr(scenario, "source", None),
+                                key="groups")
+        if missing is not None:
+            raise ScenarioError(f"{fmu_path} has no variable '{missing}' for this scenario (built by another "
+                                "regionform version, or for another model?); omit --fmu to build the right one",
+                                source=getattr(scenario, "source", None))
         n, dim = scenario.n_robots, scenario.model.dim
         axes = ("x", "y", "z")[:dim]
         self._pos_vr = [self.vr[f"robot[{i}].{a}"] for i in range(1, n + 1) for a in axes]

@@ -263,7 +263,7 @@ def _nine():
 def test_fmu_parameters_round_trip():
     sc = _nine()
     values = fv.parameters_from_scenario(sc)
-    variables = fv.fmu_variables(sc.n_robots, sc.model)
+    variables = fv.fmu_variables(sc.n_robots, sc.model, groups=True)
     assert set(values) <= {v.name for v in variables}
     defaults = {v.name: v.start for v in variables if v.start is not None}
     doc = fv.document_from_parameters({**defaults, **values}, 9, make_model("point_mass"), start_time=0.0,
@@ -273,12 +273,29 @@ def test_fmu_parameters_round_trip():
         assert np.array_equal(getattr(again, key), getattr(sc.groups, key)), key
     assert (again.inter_r, again.inter_kij) == (sc.groups.inter_r, sc.groups.inter_kij)
     assert [p.params for p in again.paths] == [p.params for p in sc.groups.paths]
-    assert fv.parameters_from_scenario(load_scenario("ring"))["groups.count"] == 0
+    assert not any("group" in name for name in fv.parameters_from_scenario(load_scenario("ring")))
     with pytest.raises(RegionformError, match=r"robot\[2\].group"):
         fv.document_from_parameters({**defaults, **values, "robot[2].group": 3}, 9, make_model("point_mass"),
                                     start_time=0.0, stop_time=1.0)
 
 
-def test_fmu_equals_the_engine_and_replays_bit_identically(fmu9, open_slave):
+@pytest.fixture(scope="module")
+def fmu9_groups(fmu_folder):
+    from regionform.fmu_build import build_fmu
+
+    return build_fmu(9, fmu_folder / "groups", groups=True)
+
+
+def test_fmu_equals_the_engine_and_replays_bit_identically(fmu9_groups, open_slave):
     sc = _nine()
-    assert_fmu_equals_engine_and_replays(open_slave(fmu9), sc)
+    assert_fmu_equals_engine_and_replays(open_slave(fmu9_groups), sc)
+
+
+def test_group_parameters_exist_only_in_fmus_built_with_groups(fmu9, fmu9_groups):
+    from fmpy import read_model_description
+
+    plain = {v.name for v in read_model_description(str(fmu9)).modelVariables}
+    grouped = {v.name for v in read_model_description(str(fmu9_groups)).modelVariables}
+    extra = grouped - plain
+    assert "groups.count" in extra and "robot[9].group" in extra and "group[4].controller.kp" in extra
+    assert not any("group" in name for name in plain) and plain < grouped
