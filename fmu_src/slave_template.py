@@ -10,7 +10,6 @@ from a scenario document that the ordinary scenario validation checks.
 import importlib
 import json
 import os
-import pickle
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -19,6 +18,9 @@ from pythonfmu.enums import Fmi2Status
 N_ROBOTS = __N_ROBOTS__
 MODEL_NAME = "__MODEL_NAME__"
 GROUPS = __GROUPS__  # built with the [[groups]] parameters
+# This build's GUID (derived from the model identifier, which hashes everything in the build):
+# pythonfmu writes it into modelDescription.xml, serialized states carry it.
+GUID = "__GUID__"
 rf = importlib.import_module("__PACKAGE__")
 # numba keys its compilation cache by source path, and this package copy sits in a fresh
 # temporary folder per extraction: the engine's kernels load from a stable copy instead
@@ -30,6 +32,7 @@ from __PACKAGE__.errors import RegionformError  # noqa: E402
 from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS  # noqa: E402
 from __PACKAGE__.scenario import parse_scenario  # noqa: E402
 from __PACKAGE__.dynamics import make_model  # noqa: E402
+from __PACKAGE__ import fmu_state  # noqa: E402
 
 _TYPES = {"Real": (Real, 0), "Integer": (Integer, 1), "Boolean": (Boolean, 2)}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input, "output": Fmi2Causality.output}
@@ -71,6 +74,10 @@ _HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) i
 # (positions and velocities are copied at every step, which is cheap).
 _METRIC = np.zeros(len(_VARIABLES), dtype=bool)
 _METRIC[[_VR[n] for n in ("V", "max_violation", "min_spacing", "n_inside", "n_active")]] = True
+_STATE_LAYOUT = fmu_state.StateLayout(
+    guid=GUID, model_identifier="__CLASS_NAME__", n_robots=N_ROBOTS, dim=_DIM, dof=_MODEL.dof,
+    n_params=len(_MODEL.param_names), value_counts=tuple(int(np.count_nonzero(_KIND == k)) for k in range(3)),
+)
 
 
 class __CLASS_NAME__(Fmi2Slave):
@@ -80,6 +87,7 @@ class __CLASS_NAME__(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self.guid = GUID
         self._values = [np.zeros(int(np.count_nonzero(_KIND == k)), dtype=t) for k, t in enumerate((float, np.int32, bool))]
         self._get_cache = [None, None, None]  # (value references, slots) of the last get per type
         defaults = _read_defaults(kwargs.get("resources"))
@@ -281,29 +289,34 @@ class __CLASS_NAME__(Fmi2Slave):
         }
 
     def _set_fmu_state(self, state):
+        # All or nothing: an engine the state needs is built before anything is replaced.
+        parameters = {v.name: state["values"][_KIND[vr]][_SLOT[vr]].item() for vr, v in enumerate(_VARIABLES) if _PARAMETER[vr]}
+        engine = None
+        if state["engine"] is not None:
+            engine = self._engine
+            if engine is None or parameters != self._parameter_values():
+                # A state saved after initialisation, set into a fresh instance or one that was
+                # initialised with other parameters: the engine of the state's parameters.
+                doc = fv.document_from_parameters(
+                    parameters, N_ROBOTS, _MODEL, start_time=state["start_time"], stop_time=state["start_time"] + 1e9
+                )
+                engine = Engine(parse_scenario(doc, source="FMU parameters"))
+            engine.set_state(state["engine"])
         self._values = [a.copy() for a in state["values"]]
         self._phase = state["phase"]
         self._start_time = state["start_time"]
         self._failed = state["failed"]
         self._stale = state["stale"]
-        if state["engine"] is None:
-            self._engine = None
-        else:
-            if self._engine is None:
-                # A state saved after initialisation, set into a fresh instance.
-                doc = fv.document_from_parameters(
-                    self._parameter_values(), N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
-                )
-                self._engine = Engine(parse_scenario(doc, source="FMU parameters"))
-            self._engine.set_state(state["engine"])
+        self._engine = engine
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        return fmu_state.state_to_bytes(state, _STATE_LAYOUT)
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        return pickle.loads(data)
+        # Data only: a versioned binary layout checked field by field (regionform.fmu_state).
+        return fmu_state.state_from_bytes(data, _STATE_LAYOUT)
 
 
 def _read_defaults(resources):

@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 import tempfile
+import uuid
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -25,6 +26,14 @@ from .errors import FMUError, RegionformError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 BUILD_VERSION = "1"  # bump to force rebuilds when the build itself changes
+# GUIDs are uuid5(GUID_NAMESPACE, model identifier): one GUID per distinct build, the same GUID
+# when the same sources are built again.
+GUID_NAMESPACE = uuid.UUID("5d3b6a0e-2f43-4c55-9a57-6a1f0c7e9b21")
+
+
+def fmu_guid(ident: str) -> str:
+    """The GUID of the FMU whose model identifier is ``ident``."""
+    return str(uuid.uuid5(GUID_NAMESPACE, ident))
 
 
 def _fmu_src_dir() -> Path:
@@ -119,6 +128,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
             .replace("__GROUPS__", str(bool(groups)))
             .replace("__PACKAGE__", package_name)
             .replace("__CLASS_NAME__", class_name)
+            .replace("__GUID__", fmu_guid(ident))
         )
         (tmp / "defaults.json").write_text(json.dumps(defaults))
         (tmp / "requirements.txt").write_text(_requirements())
