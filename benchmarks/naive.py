@@ -5,7 +5,7 @@ Cheah, Hou and Slotine, region following formation control, for the paper's robo
 ring (f1 = r1^2 - |dx|^2, f2 = |dx|^2 - r2^2) moving along x_o(t) = (t/2, 2 sin(t/2)).
 
 Deliberately plain: fixed-step RK4 and a full N x N pair matrix on every right-hand-side
-evaluation (O(N^2), no neighbour search). It is the yardstick of issue 6 (target 1) and the
+evaluation (O(N^2), no neighbour search). It is the yardstick of benchmark target 1 and the
 independent second implementation that the engine is compared with, so it imports nothing
 from ``regionform`` - only numpy.
 
@@ -250,7 +250,7 @@ def main(argv=None):
     parser.add_argument("--stop", type=float, default=1.0, help="simulated seconds")
     parser.add_argument("--step", type=float, default=1e-3)
     # The paper's 0.35 m grid is ~11 m wide at 1,000 robots: its corners are so far from the
-    # ring that the start diverges at step 1e-3 (see NOTES.md); a tighter grid keeps it finite.
+    # ring that the start diverges at step 1e-3 (measured); a tighter grid keeps it finite.
     parser.add_argument("--spacing", type=float, default=0.35, help="start grid spacing in m")
     args = parser.parse_args(argv)
     try:

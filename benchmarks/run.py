@@ -1,4 +1,4 @@
-"""Benchmarks of issue 6: targets 1-3 as ratios measured in one run, plus the machine.
+"""Benchmarks: targets 1-3 as ratios measured in one run, plus the machine.
 
     python benchmarks/run.py                 # quick (short stop times), a few minutes
     python benchmarks/run.py --full          # the issue's exact settings
@@ -167,7 +167,7 @@ def best(fn, repeat: int):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description="regionform benchmarks (issue 6, targets 1-3)")
+    parser = argparse.ArgumentParser(description="regionform benchmarks (targets 1-3)")
     parser.add_argument("--full", action="store_true", help="the issue's exact settings (slow)")
     parser.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     parser.add_argument("--repeat", type=int, default=2, help="take the best of this many runs (default 2)")

@@ -193,13 +193,12 @@ def _lookup(document, dotted: str):
 def load_sweep(source) -> Sweep:
     """Read and validate a sweep file: every key and every run's scenario, before anything runs."""
     from .scenario import apply_overrides, parse_scenario
+    from .scenario_checks import check_top_level
 
     path = Path(source)
     where = str(path)
     doc = read_toml_file(path, "sweep")
-    unknown = [k for k in doc if k not in SWEEP_KEYS]
-    if unknown:
-        raise ScenarioError(f"unknown key{did_you_mean(unknown[0], SWEEP_KEYS)}", source=where, key=unknown[0])
+    check_top_level(doc, SWEEP_KEYS, ("fixed", "grid", "random", "cases"), ("cases",), where)
     if "base" not in doc:
         raise ScenarioError("missing required key (the base scenario: a name or a file)", source=where, key="base")
     for key in ("name", "description"):
@@ -382,7 +381,7 @@ def _start_client(client, scheduler, workers):
             raise RegionformError(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
         return client, [client]
     n = workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    # Processes with one thread each: the runs are numpy-bound and threads share one GIL (NOTES).
+    # Processes with one thread each: the runs are numpy-bound and threads share one GIL.
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR)
     client = Client(cluster)
     return client, [client, cluster]

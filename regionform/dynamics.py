@@ -393,7 +393,7 @@ class VesselModel(DynamicsModel):
 
 
 class PointMass3DModel(PointMassModel):
-    """The paper's point mass in space (issue 8, item 3): M = m I3, C = 0, D = d I3, theta = (m, d).
+    """The paper's point mass in space: M = m I3, C = 0, D = d I3, theta = (m, d).
 
     Fully actuated vehicles in a position loop (an underwater vehicle, a quadrotor): g = 0
     because the vehicle's own loop holds its weight (buoyancy, hover thrust). dof = dim = 3;
@@ -407,10 +407,10 @@ class PointMass3DModel(PointMassModel):
 
 _MODEL_CLASSES = {"point_mass": PointMassModel, "vessel": VesselModel}
 MODELS: tuple[str, ...] = tuple(_MODEL_CLASSES)
-# Point masses in space (issue 8, item 3) are not among the planar MODELS either.
+# Point masses in space are not among the planar MODELS either.
 _MODEL_CLASSES["point_mass_3d"] = PointMass3DModel
 MODELS_3D: tuple[str, ...] = ("point_mass_3d",)
-# The kinematic unicycle (issue 8, item 4; regionform.unicycle) has no eq. 1, so it is not
+# The kinematic unicycle (regionform.unicycle) has no eq. 1, so it is not
 # one of MODELS; make_model imports it on demand (neither module needs the other at import).
 KINEMATIC_MODELS: tuple[str, ...] = ("unicycle",)
 

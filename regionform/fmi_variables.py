@@ -32,7 +32,7 @@ SHAPE_KEYS = {
 PATH_CODES = {"paper": 1, "static": 2, "line": 3, "circle": 4, "waypoints": 6}
 # path.waypoint[k].t/.x/.y, k = 1..MAX_WAYPOINTS: a waypoint path's knots (times, not speed)
 MAX_WAYPOINTS = 16
-# FMUs built for 3-D robots (--dim 3, issue 8 item 3) use these codes and keys instead
+# FMUs built for 3-D robots (--dim 3) use these codes and keys instead
 SHAPE_CODES_3D = {"sphere": 11, "spherical_shell": 12, "ellipsoid": 13, "box": 14, "cylinder": 15}
 SHAPE_KEYS.update({
     "sphere": ("radius", "center"),

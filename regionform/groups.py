@@ -1,4 +1,4 @@
-"""Several groups in one swarm (issue 8, item 2; docs/groups.md).
+"""Several groups in one swarm (docs/groups.md).
 
 A scenario's ``[[groups]]`` split the robots into groups, each following its own region along
 its own path with its own gains. Pairs inside group a use r_a and k_a; pairs of different

@@ -1,6 +1,6 @@
 """Dynamic regions: the region rotates by theta(t) and scales by s(t) > 0 about x_o(t).
 
-Beyond the paper (issue 8, item 1; Hou, Cheah and Slotine, ICRA 2009). Every objective of
+Beyond the paper (after Hou, Cheah and Slotine, ICRA 2009). Every objective of
 eq. (3) is evaluated in the region's own frame,
 
     f_l(x, t) = f0_l(d'),   d' = R(theta)^T (x - x_o(t)) / s(t) - c_l,

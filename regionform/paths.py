@@ -55,7 +55,7 @@ import numpy as np
 from .errors import ParameterError, did_you_mean
 
 PATHS: tuple[str, ...] = ("paper", "static", "line", "circle", "waypoints")
-# 3-D reference paths (issue 8, item 3): make_path(..., dim=3) builds these and 3-D static / line
+# 3-D reference paths: make_path(..., dim=3) builds these and 3-D static / line
 PATHS_3D: tuple[str, ...] = ("helix",)
 _SPATIAL = ("static", "line", "helix")
 
@@ -435,7 +435,7 @@ def make_path(kind: str, *, dim: int = 2, **params) -> Path:
     return (_BUILDERS_3D if dim == 3 else _BUILDERS)[kind](params)
 
 
-# ----------------------------------------------------------------------------- 3-D paths (issue 8, item 3)
+# ----------------------------------------------------------------------------- 3-D paths
 
 
 def _vector3(key: str, value) -> tuple[float, float, float]:

@@ -54,7 +54,7 @@ from .region_geometry import (
 )
 
 SHAPES = ("ring", "crescent", "circle", "ellipse", "rectangle", "square", "triangle", "polygon", "primitives")
-# 3-D shapes (issue 8, item 3): built by regionform.regions3d, for robots with dim = 3
+# 3-D shapes: built by regionform.regions3d, for robots with dim = 3
 SHAPES_3D = ("sphere", "spherical_shell", "ellipsoid", "box", "cylinder")
 PRIMITIVE_KINDS = ("circle_inside", "circle_outside", "ellipse", "half_plane")
 _EMPTY_GRID = 201

@@ -1,4 +1,4 @@
-"""3-D desired regions (issue 8, item 3): sphere, spherical shell, ellipsoid, box, cylinder.
+"""3-D desired regions: sphere, spherical shell, ellipsoid, box, cylinder.
 
 Each region is, as in the plane, an intersection of objectives f_l(x - x_o) <= 0 (eq. 3),
 every one quadratic or linear in d = x - x_o - c_l: f = d^T A d + b.d + c, so grad f =

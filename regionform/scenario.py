@@ -50,7 +50,8 @@ Keys (default in brackets; "required" has none)::
 ``Scenario.raw`` is the validated document with every default filled in (region and path
 keys as the region and path report them), in plain JSON types; parsing it again gives the
 same scenario. ``Scenario.warnings`` flags starts whose region demand alpha |dxi| (eq. 8)
-exceeds 50 m/s: such runs diverge (see NOTES.md).
+exceeds 50 m/s: such runs diverge (measured: the paper's ring with one robot
+5 m from the region already blows up at the 1e-3 s step).
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ from .paths import PATHS, PATHS_3D, make_path
 from .regions import SHAPES, SHAPES_3D, make_region
 from .motion import make_motion
 from .groups import default_initial, default_sections, parse_groups
-from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list
+from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list, check_top_level
 from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
 
 __all__ = ["Event", "Scenario", "load_scenario", "parse_scenario", "scenario_path", "list_scenarios",
@@ -80,7 +81,7 @@ __all__ = ["Event", "Scenario", "load_scenario", "parse_scenario", "scenario_pat
 
 REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 MAX_ROBOTS = 10_000_000  # no policy (the master checks FMU capacity): beyond it the arrays exhaust memory
-DEMAND_WARNING = 50.0    # m/s; NOTES: starts this far from the region blow up
+DEMAND_WARNING = 50.0    # m/s; measured: starts this far from the region blow up
 
 _SECTIONS = {
     "simulation": ("start_time", "stop_time", "output_interval", "step", "max_speed"),
@@ -273,7 +274,7 @@ def _demand_warnings(region, kl, alpha, x, x_o, robots, when: str, frame=None) -
     worst = fast[np.argmax(demand[fast])]
     return [f"{when}: robot {robots[worst] + 1} (worst of {fast.size}) starts with a region demand alpha |dxi| = "
             f"{demand[worst]:.4g} m/s > {DEMAND_WARNING:g} m/s; runs started this far from the region diverge "
-            f"(NOTES): start the robots nearer to it"]
+            f": start the robots nearer to it"]
 
 
 # ----------------------------------------------------------------------------- sections
@@ -292,7 +293,7 @@ def _simulation(chk, doc, warnings):
     if abs(interval / step - round(interval / step)) > 1e-6 * interval / step:
         warnings.append(f"simulation.output_interval ({interval:g} s) is not a whole number of steps ({step:g} s)")
     if step > 8e-3:
-        warnings.append(f"simulation.step = {step:g} s: the paper's ring diverged at 1e-2 s (NOTES); use <= 5e-3 s")
+        warnings.append(f"simulation.step = {step:g} s: the paper's ring diverged at 1e-2 s; use <= 5e-3 s")
     return dict(start_time=start, stop_time=stop, output_interval=interval, step=step, max_speed=max_speed)
 
 
@@ -453,7 +454,7 @@ def _region_section(chk, doc):
 
 
 def _check_dimensions(chk, dim, model_name, path, region, motion) -> None:
-    """Robots, path and region must live in the same space (issue 8, item 3: 3-D swarms)."""
+    """Robots, path and region must live in the same space (3-D swarms)."""
     if region.dim != dim:
         chk.fail("region.shape", f"'{region.shape}' is a {region.dim}-D region but the {model_name} robots move in "
                                  f"{dim}-D" + ("" if dim == 3 else f" (3-D shapes: {', '.join(SHAPES_3D)})"))
@@ -469,6 +470,9 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     chk = _Checker(source)
     if not isinstance(document, Mapping):
         chk.fail("document", f"expected a table of sections, got {_describe(document)}")
+    if isinstance(document, Mapping):
+        check_top_level(document, _TOP_KEYS, [k for k in _TOP_KEYS if k in _SECTIONS or k == "groups"],
+                        ("events", "groups"), source)
     doc, warnings = chk.table(document, "document", _TOP_KEYS), []
     doc = default_sections(doc)  # [[groups]] without top-level [region] / [path]
     raw: dict[str, Any] = {}

@@ -8,7 +8,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .errors import ParameterError, ScenarioError, did_you_mean
+from .errors import ParameterError, ScenarioError, closest_match, did_you_mean
 
 _REQUIRED = object()
 
@@ -186,3 +186,23 @@ class _Checker:
         if not np.all(np.isfinite(x_o)):
             self.fail("path", f"its position at t = {t:g} is not finite: {x_o.tolist()}")
         return x_o
+
+
+def _section_name(name: str, array: bool) -> str:
+    return f"[[{name}]]" if array else f"[{name}]"
+
+
+def check_top_level(document: Mapping, keys, sections, array_sections, source: str) -> None:
+    """Unknown top-level names: a table is a misspelled section, named in the file's own brackets
+    ("unknown section [simualtion]; did you mean [simulation]?"), anything else a key."""
+    for name, value in document.items():
+        if name in keys:
+            continue
+        array = isinstance(value, list) and bool(value) and all(isinstance(v, Mapping) for v in value)
+        if isinstance(value, Mapping) or array:
+            close = closest_match(name, sections)
+            hint = f"; did you mean {_section_name(close, close in array_sections)}?" if close else ""
+            listed = ", ".join(_section_name(k, k in array_sections) for k in sections)
+            raise ScenarioError(f"unknown section {_section_name(name, array)}{hint} (sections: {listed})",
+                                source=source)
+        raise ScenarioError(f"unknown key{did_you_mean(name, keys)}", source=source, key=name)

@@ -1,4 +1,4 @@
-"""Unicycle (differential-drive) robots under the region following controller (issue 8, item 4).
+"""Unicycle (differential-drive) robots under the region following controller.
 
 A unicycle has the pose (x, y, th) (axle midpoint and heading) and the inputs v (forward
 speed) and w (turning rate), limited to |v| <= v_max, |w| <= w_max:

@@ -345,7 +345,7 @@ def test_a_flat_3d_swarm_reproduces_the_planar_run(planar, spatial, monkeypatch)
 
 
 def test_sphere_shell_scenario_converges_with_v_non_increasing(tmp_path):
-    # the shipped scenario at a coarser step (V stayed non-increasing up to 8e-3 in the plane, NOTES)
+    # the shipped scenario at a coarser step (V stayed non-increasing up to 8e-3 in the plane)
     sc = load_scenario("sphere_shell_3d", overrides={"simulation.step": 5e-3, "simulation.stop_time": 5.0})
     assert sc.n_robots == 100 and sc.model.dim == 3 and sc.path.kind == "helix" and not sc.warnings
     result = simulate(sc, "engine")

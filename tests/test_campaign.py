@@ -112,7 +112,7 @@ def test_random_is_crossed_with_the_grid(tmp_path):
 
 
 @pytest.mark.parametrize("text, key, hint", [
-    (TINY.replace("[grid]", "[gird]"), "gird", "grid"),
+    ('nmae = "x"\n' + TINY, "nmae", "name"),  # a misspelled section: tests/test_usability.py
     (TINY.replace('"controller.kp" =', '"controller.kpp" ='), "grid.controller.kpp", "kp"),
     (TINY.replace('"simulation.step"', '"simulation.stpe"'), "fixed.simulation.stpe", "step"),
     (TINY + '[random]\nn = 2\n[random.ranges]\n"controller.kj" = [1.0, 2.0]\n', "random.ranges.controller.kj", "kij"),

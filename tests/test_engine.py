@@ -182,7 +182,7 @@ def _run(scenario, duration, skin=None):
 
 def test_results_do_not_depend_on_the_neighbourhood_radius(kernel):
     # max(0, g_ij) = 0 whenever |x_i - x_j| >= r, and r_N > r: a neighbour between r and r_N
-    # adds no force and no V, so r_N only bounds whom a robot must ask (NOTES). The close pairs
+    # adds no force and no V, so r_N only bounds whom a robot must ask. The close pairs
     # are summed in the same sorted (i, j) order whatever else the list holds, so the positions
     # come out identical, not just close.
     base = load_scenario("ring")
@@ -323,7 +323,7 @@ def test_join_leave_scenario_keeps_numbering_and_v_falls_between_events():
 # ----------------------------------------------------------------------------- divergence guard
 
 def _far_start():
-    """The paper ring with one robot 20 m from the region (NOTES: 5 m already blows up with
+    """The paper ring with one robot 20 m from the region (measured: 5 m already blows up with
     adaptation on); the scenario warns about the demand but loads."""
     grid = _scenario(count=9).initial_positions.copy()
     grid[4] = [20.0, 0.0]

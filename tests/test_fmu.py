@@ -298,7 +298,7 @@ def test_fixed_parameter_cannot_be_set_after_initialisation(fmu9, open_slave):
 
 def test_divergence_returns_an_error_with_a_message_not_nans(fmu9, open_slave):
     handle = open_slave(fmu9)
-    handle.initialize({"robot[1].x0": 20.0, "robot[1].y0": 20.0})  # NOTES: far robots blow up
+    handle.initialize({"robot[1].x0": 20.0, "robot[1].y0": 20.0})  # far robots blow up (measured)
     with pytest.raises(FMICallException) as failure:
         run_steps(handle, grid(0, 10))
     assert FMI_STATUS[failure.value.status] in ("DISCARD", "ERROR")

@@ -222,7 +222,7 @@ def test_reset_then_rerun_equals_a_fresh_instance(slave, before_reset):
         handle.initialize({"controller.kp": 15.0})
         run(handle, 0, 7)
     elif before_reset == "diverged":
-        handle.initialize({"robot[1].x0": 20.0, "robot[1].y0": 20.0})  # NOTES: far robots blow up
+        handle.initialize({"robot[1].x0": 20.0, "robot[1].y0": 20.0})  # far robots blow up (measured)
         with pytest.raises(FMICallException) as failure:
             run(handle)
         assert FMI_STATUS[failure.value.status] in ("DISCARD", "ERROR")

@@ -150,7 +150,7 @@ def test_external_reference_agrees(monkeypatch):
 
 @needs_numba
 def test_divergence_is_reported_alike(monkeypatch):
-    """A start 5 m from the ring blows up (NOTES): same time, robot and last good state."""
+    """A start 5 m from the ring blows up: same time, robot and last good state."""
     scenario = load_scenario("ring", overrides={"robots.count": 16, "simulation.max_speed": 50.0,
                                                 "robots.initial": {"kind": "grid", "spacing": 0.35, "center": [6.0, 0.0]}})
     slow, fast = _engines(scenario, monkeypatch)

@@ -5,7 +5,7 @@ checks the paper's claims: the swarm converges (every robot within 2 cm of the r
 every pair at least r - 2 cm = 0.28 m apart, from some time to the end of the run), and V
 (eq. 22) never rises by more than 1e-3 relative between output points.
 
-Two convergence times are reported (NOTES.md): the *first* time the test holds and the
+Two convergence times are reported: the *first* time the test holds and the
 *settled* time after which it holds to the end; the project's convergence time is the
 settled one. The paper gives 7 s (ring) and 10 s (crescent) without saying which.
 """

@@ -367,7 +367,7 @@ def test_messages_explain():
     cases = [({"controller.kp": "abc"}, "expected a positive number, got 'abc'"),
              ({"controller.rN": 0.2}, "r_N > r"),
              ({"simulation.stpo_time": 1.0}, "did you mean 'stop_time'"),
-             ({"controler": {}}, "did you mean 'controller'"),
+             ({"controler": {}}, "unknown section [controler]; did you mean [controller]?"),
              ({"robots.count": True}, "got true"),
              ({"region.shape": DELETE}, "region.shape: missing required key"),
              ({"robots.initial": {"kind": "list", "positions": [[0, 0]] * 100}}, "robots 1 and 2 are on top")]
