@@ -65,17 +65,18 @@ typedef struct {
 int rf_region_build(rf_region *out, const rf_region_params *p, char *err, size_t err_len);
 
 /* Euclidean distance from point d (= x - x_o) to the region's set, 0 inside: equals
- * Region.distance(d, 0) of regionform for the same region (exact, same definition);
- * a point outside gets at least DBL_MIN, as there. */
+ * Region.distance(d, 0) of regionform for the same region (same definition; "inside" is
+ * decided on f_l rounded as Region.evaluate rounds it); a point outside gets at least
+ * DBL_MIN, as there. */
 double rf_region_distance(const rf_region *r, const double d[2]);
 
-/* The same with the point and the reference given apart: equals Region.distance(x, x_o)
- * to round-off of the last bit, since "inside" is decided on d_l = x - (x_o + offset_l)
- * exactly as Region.contains rounds it. */
+/* The same with the point and the reference given apart: equals Region.distance(x, x_o),
+ * whose objectives see d_l = x - (x_o + offset_l) (rounded differently from (x - x_o) - offset_l). */
 double rf_region_distance_at(const rf_region *r, const double x[2], const double x_o[2]);
 
-/* f_l(d - offset_l) for every objective into f[0..n-1], with the order of operations of
- * regionform.kernels (g = 2 A d + b, f = (g + b).d / 2 + c); d = x - x_o. */
+/* f_l(d - offset_l) for every objective into f[0..n-1], d = x - x_o, in the order of
+ * operations of the compiled kernel regionform.kernels (g = 2 A d + b, f = (g + b).d / 2 + c,
+ * no fused multiply-add). */
 void rf_region_values(const rf_region *r, const double d[2], double f[RF_MAX_OBJECTIVES]);
 
 #endif

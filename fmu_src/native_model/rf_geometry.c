@@ -1,0 +1,530 @@
+/* Planar desired regions (Cheah, Hou, Slotine, eq. 3 and the regions of sec. III / IV).
+ *
+ * Every function mirrors one of regionform's Python library, in the same order of
+ * operations, so the objectives agree bit for bit and the distances to round-off:
+ *   rf_region_build      regionform.regions.make_region (_build_* and the objectives
+ *                        _circle, _ellipse, _half_plane, _polygon_region, _convex_polygon)
+ *   rf_region_distance   regionform.regions.Region.distance with the geometries of
+ *                        regionform.region_geometry (_Discs, _Ellipse, _Polygon)
+ *   rf_region_values     the objective values of regionform.kernels / Region.evaluate
+ */
+#include "rf_geometry.h"
+#include "rf_format.h"
+#include "rf_numpy.h"
+
+#include <float.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define RF_PI 3.14159265358979323846
+#define NEWTON_STEPS 60  /* region_geometry._NEWTON_STEPS */
+
+/* regions._number: finite, and > 0 when positive */
+static int check_number(const char *key, double value, int positive, char *err, size_t err_len)
+{
+    char text[40];
+    if (!isfinite(value)) {
+        rf_repr_double(value, text, sizeof text);
+        return rf_fail(err, err_len, "region.%s: must be a finite number, got %s", key, text);
+    }
+    if (positive && value <= 0)
+        return rf_fail(err, err_len, "region.%s: must be > 0, got %g", key, value);
+    return 0;
+}
+
+/* regions._vector: both elements finite; "vertex " in front for a polygon's vertices */
+static int check_vector(const char *key, const char *lead, const double v[2], char *err, size_t err_len)
+{
+    int i;
+    char text[40];
+    for (i = 0; i < 2; ++i) {
+        if (!isfinite(v[i])) {
+            rf_repr_double(v[i], text, sizeof text);
+            return rf_fail(err, err_len, "region.%s: %selement %d: must be a finite number, got %s", key, lead, i, text);
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ objectives (eq. 3) */
+
+/* regions._circle: inside |d|^2 - R^2, outside R^2 - |d|^2 (the ring's f1, sec. III). */
+static void add_circle(rf_region *r, int inside, double radius, const double center[2])
+{
+    int l = r->n++;
+    double sign = inside ? 1.0 : -1.0;
+    r->offset[l][0] = center[0];
+    r->offset[l][1] = center[1];
+    r->matrix[l][0][0] = sign;
+    r->matrix[l][0][1] = 0.0;
+    r->matrix[l][1][0] = 0.0;
+    r->matrix[l][1][1] = sign;
+    r->linear[l][0] = 0.0;
+    r->linear[l][1] = 0.0;
+    r->constant[l] = -sign * (radius * radius);
+}
+
+/* regions._rotate for one point: p @ [[c, s], [-s, c]] (a BLAS matmul) */
+static void rotate(const double p[2], double c, double s, double out[2])
+{
+    out[0] = rf_blas_dot2(p[0], p[1], c, -s);
+    out[1] = rf_blas_dot2(p[0], p[1], s, c);
+}
+
+/* regions._ellipse: a b ((u/a)^2 + (v/b)^2 - 1), (u, v) the coordinates along the rotated
+ * semi-axes: A = a b Q diag(1/a^2, 1/b^2) Q^T with Q's columns the axis directions. */
+static void add_ellipse(rf_region *r, double a, double b, double angle_deg, const double center[2])
+{
+    int l = r->n++, i, j;
+    double phi = angle_deg * (RF_PI / 180.0);
+    double c = cos(phi), s = sin(phi);
+    double ab = a * b;
+    /* axes = _rotate(I, phi).T = [[c, -s], [s, c]]; scaled = (a b axes) @ diag */
+    double axes[2][2], scaled[2][2], diag[2];
+    axes[0][0] = c; axes[0][1] = -s;
+    axes[1][0] = s; axes[1][1] = c;
+    diag[0] = 1.0 / (a * a);
+    diag[1] = 1.0 / (b * b);
+    for (i = 0; i < 2; ++i)
+        for (j = 0; j < 2; ++j)
+            scaled[i][j] = (ab * axes[i][j]) * diag[j];
+    for (i = 0; i < 2; ++i)
+        for (j = 0; j < 2; ++j)
+            r->matrix[l][i][j] = rf_blas_dot2(scaled[i][0], scaled[i][1], axes[j][0], axes[j][1]);
+    r->offset[l][0] = center[0];
+    r->offset[l][1] = center[1];
+    r->linear[l][0] = 0.0;
+    r->linear[l][1] = 0.0;
+    r->constant[l] = -a * b;
+    r->ellipse_center[0] = center[0];
+    r->ellipse_center[1] = center[1];
+    r->ellipse_a = a;
+    r->ellipse_b = b;
+    r->ellipse_phi = phi;
+}
+
+/* regions._half_plane: f = 2 L (n.d - level), |n| = 1, offset 0 */
+static void add_half_plane(rf_region *r, const double normal_in[2], double level, double scale)
+{
+    int l = r->n++;
+    double length = rf_blas_norm2(normal_in[0], normal_in[1]);
+    double n0 = normal_in[0] / length, n1 = normal_in[1] / length;
+    r->offset[l][0] = 0.0;
+    r->offset[l][1] = 0.0;
+    r->matrix[l][0][0] = r->matrix[l][0][1] = r->matrix[l][1][0] = r->matrix[l][1][1] = 0.0;
+    r->linear[l][0] = 2.0 * scale * n0;
+    r->linear[l][1] = 2.0 * scale * n1;
+    r->constant[l] = -2.0 * scale * level;
+}
+
+/* region_geometry._polygon_area: signed shoelace area, > 0 counter-clockwise */
+static double polygon_area(int n, double v[][2])
+{
+    double x[RF_MAX_VERTICES], y[RF_MAX_VERTICES], x_next[RF_MAX_VERTICES], y_next[RF_MAX_VERTICES];
+    int k;
+    for (k = 0; k < n; ++k) {
+        x[k] = v[k][0];
+        y[k] = v[k][1];
+        x_next[k] = v[(k + 1) % n][0];
+        y_next[k] = v[(k + 1) % n][1];
+    }
+    return 0.5 * (rf_blas_dot(n, x, y_next) - rf_blas_dot(n, x_next, y));
+}
+
+/* region_geometry._polygon_centroid */
+static void polygon_centroid(int n, double v[][2], double out[2])
+{
+    double cross[RF_MAX_VERTICES], x_sum[RF_MAX_VERTICES], y_sum[RF_MAX_VERTICES], three_sum;
+    int k;
+    for (k = 0; k < n; ++k) {
+        int next = (k + 1) % n;
+        cross[k] = v[k][0] * v[next][1] - v[next][0] * v[k][1];
+        x_sum[k] = v[k][0] + v[next][0];
+        y_sum[k] = v[k][1] + v[next][1];
+    }
+    three_sum = 3.0 * rf_numpy_sum(n, cross);
+    out[0] = rf_blas_dot(n, x_sum, cross) / three_sum;
+    out[1] = rf_blas_dot(n, y_sum, cross) / three_sum;
+}
+
+/* regions._polygon_region: one half-plane per counter-clockwise edge, scaled by the
+ * circumradius L about the centroid (the scaling of the regions module docstring). */
+static void build_polygon_objectives(rf_region *r, int n, double v[][2])
+{
+    double centroid[2], scale = 0.0;
+    int k;
+    polygon_centroid(n, v, centroid);
+    for (k = 0; k < n; ++k) {
+        double gap = rf_norm2(v[k][0] - centroid[0], v[k][1] - centroid[1]);
+        if (gap > scale) scale = gap;
+    }
+    r->n_vertices = n;
+    for (k = 0; k < n; ++k) {
+        int next = (k + 1) % n;
+        double e0 = v[next][0] - v[k][0], e1 = v[next][1] - v[k][1];
+        double length = rf_norm2(e0, e1);
+        double normal[2];
+        normal[0] = e1 / length;
+        normal[1] = -e0 / length;
+        add_half_plane(r, normal, rf_blas_dot2(normal[0], normal[1], v[k][0], v[k][1]), scale);
+        r->vertex[k][0] = v[k][0];
+        r->vertex[k][1] = v[k][1];
+        r->edge[k][0] = e0;
+        r->edge[k][1] = e1;
+    }
+}
+
+/* regions._convex_polygon: validated convex vertices, made counter-clockwise in place */
+static int check_convex_polygon(int n, double v[][2], char *err, size_t err_len)
+{
+    double lo[2], hi[2], span, min_gap = INFINITY, turning = 0.0;
+    double cross[RF_MAX_VERTICES];
+    int i, j, positive = 1, negative = 1;
+    for (i = 0; i < n; ++i)
+        if (check_vector("vertices", "vertex ", v[i], err, err_len) != 0) return -1;
+    lo[0] = hi[0] = v[0][0];
+    lo[1] = hi[1] = v[0][1];
+    for (i = 1; i < n; ++i)
+        for (j = 0; j < 2; ++j) {
+            if (v[i][j] < lo[j]) lo[j] = v[i][j];
+            if (v[i][j] > hi[j]) hi[j] = v[i][j];
+        }
+    span = fmax(hi[0] - lo[0], hi[1] - lo[1]);
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j)
+            if (i != j) min_gap = fmin(min_gap, rf_norm2(v[i][0] - v[j][0], v[i][1] - v[j][1]));
+    if (span == 0 || min_gap <= 1e-9 * span)
+        return rf_fail(err, err_len, "region.vertices: has repeated vertices");
+    for (i = 0; i < n; ++i) {
+        int prev = (i + n - 1) % n, next = (i + 1) % n;
+        double in0 = v[i][0] - v[prev][0], in1 = v[i][1] - v[prev][1];
+        double out0 = v[next][0] - v[i][0], out1 = v[next][1] - v[i][1];
+        cross[i] = in0 * out1 - in1 * out0;
+        if (fabs(cross[i]) <= 1e-9 * rf_norm2(in0, in1) * rf_norm2(out0, out1))
+            return rf_fail(err, err_len, "region.vertices: is degenerate: three consecutive vertices are collinear");
+        turning += atan2(cross[i], in0 * out0 + in1 * out1);
+        positive = positive && cross[i] > 0;
+        negative = negative && cross[i] < 0;
+    }
+    if (!(positive || negative) || fabs(fabs(turning) - 2 * RF_PI) > 1e-6)
+        return rf_fail(err, err_len, "region.vertices: must be a convex polygon (vertices in order, no self-crossing)");
+    if (!(polygon_area(n, v) > 0)) {
+        for (i = 0; i < n / 2; ++i) {
+            double x = v[i][0], y = v[i][1];
+            v[i][0] = v[n - 1 - i][0];
+            v[i][1] = v[n - 1 - i][1];
+            v[n - 1 - i][0] = x;
+            v[n - 1 - i][1] = y;
+        }
+    }
+    return 0;
+}
+
+/* region_geometry._Discs: disc (c1, r1) minus the open disc (c2, r2) when has_hole */
+static void set_discs(rf_region *r, const double c1[2], double r1, const double *c2, double r2)
+{
+    r->c1[0] = c1[0];
+    r->c1[1] = c1[1];
+    r->disc_r1 = r1;
+    r->has_hole = c2 != NULL;
+    r->n_crossings = 0;
+    if (c2 == NULL) return;
+    r->c2[0] = c2[0];
+    r->c2[1] = c2[1];
+    r->disc_r2 = r2;
+    r->concentric = c1[0] == c2[0] && c1[1] == c2[1];
+    {
+        double gap = rf_blas_norm2(c2[0] - c1[0], c2[1] - c1[1]);
+        if (fabs(r1 - r2) < gap && gap < r1 + r2) {
+            double along = (gap * gap + r1 * r1 - r2 * r2) / (2 * gap);
+            double axis0 = (c2[0] - c1[0]) / gap, axis1 = (c2[1] - c1[1]) / gap;
+            double base0 = c1[0] + along * axis0, base1 = c1[1] + along * axis1;
+            double half = sqrt(fmax(r1 * r1 - along * along, 0.0));
+            double side0 = half * -axis1, side1 = half * axis0;
+            r->crossing[0][0] = base0 + side0;
+            r->crossing[0][1] = base1 + side1;
+            r->crossing[1][0] = base0 - side0;
+            r->crossing[1][1] = base1 - side1;
+            r->n_crossings = 2;
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ shapes */
+
+static int build_ring(rf_region *r, const rf_region_params *p, char *err, size_t err_len)
+{
+    if (check_number("r1", p->r1, 1, err, err_len) || check_number("r2", p->r2, 1, err, err_len)
+        || check_vector("center", "", p->center, err, err_len))
+        return -1;
+    if (p->r1 >= p->r2)
+        return rf_fail(err, err_len, "region.r2: must be greater than r1 = %g (got %g)", p->r1, p->r2);
+    /* sec. III / IV-A: f1 = r1^2 - |d|^2 <= 0, f2 = |d|^2 - r2^2 <= 0 about the common center */
+    add_circle(r, 0, p->r1, p->center);
+    add_circle(r, 1, p->r2, p->center);
+    set_discs(r, p->center, p->r2, p->center, p->r1);
+    return 0;
+}
+
+static int build_crescent(rf_region *r, const rf_region_params *p, char *err, size_t err_len)
+{
+    static const double origin[2] = {0.0, 0.0};
+    if (check_number("r1", p->r1, 1, err, err_len) || check_number("r2", p->r2, 1, err, err_len)
+        || check_vector("offset", "", p->offset, err, err_len))
+        return -1;
+    if (rf_blas_norm2(p->offset[0], p->offset[1]) + p->r1 <= p->r2) {
+        char text[90] = "";
+        rf_repr_list(p->offset, 2, text, sizeof text);
+        return rf_fail(err, err_len, "region.r2: the removed circle (radius %g at offset %s) covers the whole outer "
+                    "disc of radius %g: a crescent that removes everything", p->r2, text, p->r1);
+    }
+    /* sec. IV-B: f1 = |d|^2 - r1^2 <= 0, f2 = r2^2 - |d - offset|^2 <= 0 */
+    add_circle(r, 1, p->r1, origin);
+    add_circle(r, 0, p->r2, p->offset);
+    set_discs(r, origin, p->r1, p->offset, p->r2);
+    return 0;
+}
+
+static int build_circle(rf_region *r, const rf_region_params *p, char *err, size_t err_len)
+{
+    if (check_number("radius", p->radius, 1, err, err_len) || check_vector("center", "", p->center, err, err_len))
+        return -1;
+    add_circle(r, 1, p->radius, p->center);
+    set_discs(r, p->center, p->radius, NULL, 0.0);
+    return 0;
+}
+
+static int build_ellipse(rf_region *r, const rf_region_params *p, char *err, size_t err_len)
+{
+    if (check_number("a", p->a, 1, err, err_len) || check_number("b", p->b, 1, err, err_len)
+        || check_number("angle", p->angle_deg, 0, err, err_len) || check_vector("center", "", p->center, err, err_len))
+        return -1;
+    add_ellipse(r, p->a, p->b, p->angle_deg, p->center);
+    return 0;
+}
+
+/* regions._build_rectangle: the corners rotated by angle (degrees) about the center */
+static int build_rectangle(rf_region *r, const rf_region_params *p, char *err, size_t err_len)
+{
+    static const double sign[4][2] = {{-1, -1}, {1, -1}, {1, 1}, {-1, 1}};
+    double width, height, center[2] = {0.0, 0.0}, corners[4][2], phi, c, s;
+    int k;
+    if (p->shape == RF_SHAPE_SQUARE) {
+        if (check_number("side", p->side, 1, err, err_len)) return -1;
+        width = height = p->side;
+    } else {
+        if (check_number("width", p->width, 1, err, err_len) || check_number("height", p->height, 1, err, err_len)
+            || check_vector("center", "", p->center, err, err_len))
+            return -1;
+        width = p->width;
+        height = p->height;
+        center[0] = p->center[0];
+        center[1] = p->center[1];
+    }
+    if (check_number("angle", p->angle_deg, 0, err, err_len)) return -1;
+    phi = p->angle_deg * (RF_PI / 180.0);
+    c = cos(phi);
+    s = sin(phi);
+    for (k = 0; k < 4; ++k) {
+        double corner[2];
+        corner[0] = 0.5 * (sign[k][0] * width);
+        corner[1] = 0.5 * (sign[k][1] * height);
+        rotate(corner, c, s, corners[k]);
+        corners[k][0] += center[0];
+        corners[k][1] += center[1];
+    }
+    build_polygon_objectives(r, 4, corners);
+    return 0;
+}
+
+static int build_polygon(rf_region *r, const rf_region_params *p, char *err, size_t err_len)
+{
+    double v[RF_MAX_VERTICES][2];
+    int n = p->n_vertices, k;
+    /* the FMU's parameter range first (regionform.fmi_variables.region_and_path) */
+    if (n < 3 || n > RF_MAX_VERTICES)
+        return rf_fail(err, err_len, "region.n_vertices: %d is not in 3..%d", n, RF_MAX_VERTICES);
+    if (p->shape == RF_SHAPE_TRIANGLE && n != 3)
+        return rf_fail(err, err_len, "region.vertices: needs exactly 3 vertices, got %d", n);
+    for (k = 0; k < n; ++k) {
+        v[k][0] = p->vertex[k][0];
+        v[k][1] = p->vertex[k][1];
+    }
+    if (check_convex_polygon(n, v, err, err_len) != 0) return -1;
+    build_polygon_objectives(r, n, v);
+    return 0;
+}
+
+int rf_region_build(rf_region *out, const rf_region_params *p, char *err, size_t err_len)
+{
+    int status;
+    rf_region r;
+    memset(&r, 0, sizeof r);
+    if (err != NULL && err_len > 0) err[0] = '\0';
+    r.shape = p->shape;
+    switch (p->shape) {
+    case RF_SHAPE_RING: status = build_ring(&r, p, err, err_len); break;
+    case RF_SHAPE_CRESCENT: status = build_crescent(&r, p, err, err_len); break;
+    case RF_SHAPE_CIRCLE: status = build_circle(&r, p, err, err_len); break;
+    case RF_SHAPE_ELLIPSE: status = build_ellipse(&r, p, err, err_len); break;
+    case RF_SHAPE_RECTANGLE:
+    case RF_SHAPE_SQUARE: status = build_rectangle(&r, p, err, err_len); break;
+    case RF_SHAPE_TRIANGLE:
+    case RF_SHAPE_POLYGON: status = build_polygon(&r, p, err, err_len); break;
+    default:
+        /* regionform.fmi_variables.decode's wording for an unknown code */
+        return rf_fail(err, err_len, "region.shape: %d is not one of 1 = ring, 2 = crescent, 3 = circle, 4 = ellipse, "
+                    "5 = rectangle, 6 = square, 7 = triangle, 8 = polygon", p->shape);
+    }
+    if (status != 0) return status;
+    *out = r;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ values and distance */
+
+/* eq. 3 for objective l at d_l = x - x_o - offset_l: g = 2 A d + b (the Hessian is 2 A),
+ * f = d^T A d + b.d + c = (g + b).d / 2 + c. "fused": 2 A d as Region.evaluate's BLAS matmul
+ * rounds it (what Region.contains decides on); else as the compiled kernel (regionform.kernels). */
+static double objective_value(const rf_region *r, int l, double d0, double d1, int fused)
+{
+    double b0 = r->linear[l][0], b1 = r->linear[l][1];
+    double h00 = 2.0 * r->matrix[l][0][0], h01 = 2.0 * r->matrix[l][0][1];
+    double h10 = 2.0 * r->matrix[l][1][0], h11 = 2.0 * r->matrix[l][1][1];
+    double g0 = (fused ? rf_blas_dot2(d0, d1, h00, h10) : d0 * h00 + d1 * h10) + b0;
+    double g1 = (fused ? rf_blas_dot2(d0, d1, h01, h11) : d0 * h01 + d1 * h11) + b1;
+    return 0.5 * ((g0 + b0) * d0 + (g1 + b1) * d1) + r->constant[l];
+}
+
+void rf_region_values(const rf_region *r, const double d[2], double f[RF_MAX_OBJECTIVES])
+{
+    int l;
+    for (l = 0; l < r->n; ++l)
+        f[l] = objective_value(r, l, d[0] - r->offset[l][0], d[1] - r->offset[l][1], 0);
+}
+
+/* region_geometry._ellipse_distance: distance from (u, v) to the axis-aligned ellipse's disc.
+ * The nearest boundary point is (a^2 u/(t + a^2), b^2 v/(t + b^2)) with t >= 0 the root of
+ * F(t) = (a u/(t + a^2))^2 + (b v/(t + b^2))^2 - 1; Newton from below the root climbs to it
+ * monotonically (F is convex and decreasing there). */
+static double ellipse_distance(double u, double v, double a, double b)
+{
+    double a2 = a * a, b2 = b * b;
+    double au2 = (a * u) * (a * u), bv2 = (b * v) * (b * v);
+    double t = fmax(0.0, sqrt(au2 + bv2) - fmax(a2, b2));
+    int k;
+    for (k = 0; k < NEWTON_STEPS; ++k) {
+        double pa = t + a2, pb = t + b2;
+        double F = au2 / (pa * pa) + bv2 / (pb * pb) - 1.0;
+        double dF = -2.0 * (au2 / pow(pa, 3.0) + bv2 / pow(pb, 3.0));
+        double step = dF < 0 ? F / dF : 0.0;
+        t = fmax(0.0, t - step);
+        if (fabs(step) <= 1e-15 * (t + a2 + b2)) break;
+    }
+    return hypot(u - a2 * u / (t + a2), v - b2 * v / (t + b2));
+}
+
+/* region_geometry._unit for one vector: length 1, a zero vector becomes (1, 0) */
+static void unit(double x, double y, double out[2])
+{
+    double n = rf_norm2(x, y);
+    if (n > 0) {
+        out[0] = x / n;
+        out[1] = y / n;
+    } else {
+        out[0] = 1.0;
+        out[1] = 0.0;
+    }
+}
+
+/* region_geometry._Discs.distance: circle, ring, crescent */
+static double discs_distance(const rf_region *r, const double p[2])
+{
+    double u[2], outer[2], inner[2], best = INFINITY;
+    int k;
+    if (!r->has_hole || r->concentric) {
+        /* disc or annulus: the nearest boundary point is radial */
+        double x = p[0] - r->c1[0], y = p[1] - r->c1[1];
+        double rho = sqrt(x * x + y * y);
+        double gap = fmax(rho - r->disc_r1, 0.0);
+        return r->has_hole ? fmax(gap, r->disc_r2 - rho) : gap;
+    }
+    /* the nearest point of each boundary arc is its radial projection if that lies on the
+     * arc, else an arc end: a crossing of the two circles (the crescent's horn tips) */
+    unit(p[0] - r->c1[0], p[1] - r->c1[1], u);
+    outer[0] = r->c1[0] + r->disc_r1 * u[0];
+    outer[1] = r->c1[1] + r->disc_r1 * u[1];
+    unit(p[0] - r->c2[0], p[1] - r->c2[1], u);
+    inner[0] = r->c2[0] + r->disc_r2 * u[0];
+    inner[1] = r->c2[1] + r->disc_r2 * u[1];
+    if (rf_norm2(outer[0] - r->c2[0], outer[1] - r->c2[1]) >= r->disc_r2 * (1 - 1e-12))
+        best = fmin(best, rf_norm2(p[0] - outer[0], p[1] - outer[1]));
+    if (rf_norm2(inner[0] - r->c1[0], inner[1] - r->c1[1]) <= r->disc_r1 * (1 + 1e-12))
+        best = fmin(best, rf_norm2(p[0] - inner[0], p[1] - inner[1]));
+    for (k = 0; k < r->n_crossings; ++k)
+        best = fmin(best, rf_norm2(p[0] - r->crossing[k][0], p[1] - r->crossing[k][1]));
+    return best;
+}
+
+/* region_geometry._Ellipse.distance via Objective.set_distance */
+static double ellipse_region_distance(const rf_region *r, const double p[2])
+{
+    double d[2], uv[2];
+    double phi = -r->ellipse_phi;
+    d[0] = p[0] - r->ellipse_center[0];
+    d[1] = p[1] - r->ellipse_center[1];
+    rotate(d, cos(phi), sin(phi), uv);
+    return ellipse_distance(uv[0], uv[1], r->ellipse_a, r->ellipse_b);
+}
+
+/* region_geometry._Polygon.distance: the nearest edge segment */
+static double polygon_distance(const rf_region *r, const double p[2])
+{
+    double best = INFINITY;
+    int k;
+    for (k = 0; k < r->n_vertices; ++k) {
+        double rel0 = p[0] - r->vertex[k][0], rel1 = p[1] - r->vertex[k][1];
+        double e0 = r->edge[k][0], e1 = r->edge[k][1];
+        double along = (rel0 * e0 + rel1 * e1) / (e0 * e0 + e1 * e1);
+        along = along < 0 ? 0 : (along > 1 ? 1 : along);
+        best = fmin(best, rf_norm2(rel0 - along * e0, rel1 - along * e1));
+    }
+    return best;
+}
+
+static double outside_distance(const rf_region *r, const double p[2])
+{
+    switch (r->shape) {
+    case RF_SHAPE_RING:
+    case RF_SHAPE_CRESCENT:
+    case RF_SHAPE_CIRCLE: return discs_distance(r, p);
+    case RF_SHAPE_ELLIPSE: return ellipse_region_distance(r, p);
+    default: return polygon_distance(r, p);
+    }
+}
+
+/* Region.distance: 0 where Region.contains (every f_l <= 0 as Region.evaluate rounds it), else
+ * the geometry's distance, at least DBL_MIN (np.finfo(float).tiny) */
+double rf_region_distance(const rf_region *r, const double d[2])
+{
+    int l;
+    for (l = 0; l < r->n; ++l)
+        if (!(objective_value(r, l, d[0] - r->offset[l][0], d[1] - r->offset[l][1], 1) <= 0.0))
+            return fmax(outside_distance(r, d), DBL_MIN);
+    return 0.0;
+}
+
+double rf_region_distance_at(const rf_region *r, const double x[2], const double x_o[2])
+{
+    double p[2];
+    int l;
+    p[0] = x[0] - x_o[0];
+    p[1] = x[1] - x_o[1];
+    for (l = 0; l < r->n; ++l)  /* Region.evaluate: d_l = x - (x_o + offset_l) */
+        if (!(objective_value(r, l, x[0] - (x_o[0] + r->offset[l][0]), x[1] - (x_o[1] + r->offset[l][1]), 1) <= 0.0))
+            return fmax(outside_distance(r, p), DBL_MIN);
+    return 0.0;
+}
