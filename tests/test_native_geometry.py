@@ -259,6 +259,9 @@ def _assert_same_distance(native, buffer, region, probes, x_o=(0.0, 0.0)):
     for k, points in enumerate(probes):
         expected = region.distance(points + x_o, x_o)
         got = native.distance_at(buffer, points + x_o, x_o)
+        # atol: numpy runs the ellipse's Newton iteration until every point of the batch has
+        # converged to |step| <= 1e-15 (t + a^2 + b^2), the C code per point; both are exact to
+        # ~1e-15 of the region's size, which is a larger relative error for tiny distances
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-13 * (1.0 + float(np.max(np.abs(points)))))
         if k == 0 or NUMPY_FUSES:  # on the outline, inside is settled by round-off
             assert np.array_equal(got == 0.0, expected == 0.0)
@@ -301,6 +304,9 @@ def test_crescent_horn_tips_are_the_nearest_points(native):
     np.testing.assert_allclose(got, region.distance(points, np.zeros(2)), rtol=1e-12)
     np.testing.assert_allclose(got[0], np.linalg.norm(points[0] - tip), rtol=1e-12)
     assert got[0] > 0
+    # at either circle's center every direction is radial: both sides fall back to (1, 0)
+    centers = np.array([[0.0, 0.0], params["offset"]])
+    np.testing.assert_array_equal(native.distance(buffer, centers), region.distance(centers, np.zeros(2)))
 
 
 def _planar_scenarios():
