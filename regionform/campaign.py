@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import package_data
 from .campaign_plots import METRICS, plot_campaign, failed_row, finished_on_disk, summary_frame, summary_row, write_summary
 from .errors import ParameterError, RegionformError, ScenarioError, did_you_mean
 from .scenario import read_toml_file
@@ -106,7 +107,7 @@ def _resolve_base(value, sweep_path: Path) -> Path:
 
     if not isinstance(value, str) or not value:
         raise ScenarioError("expected a scenario name or file", source=str(sweep_path), key="base")
-    if not Path(value).suffix and not re.search(r"[\\/]", value):
+    if package_data.is_name(value):
         try:
             return scenario_path(value)
         except ScenarioError as exc:
@@ -191,11 +192,15 @@ def _lookup(document, dotted: str):
 
 
 def load_sweep(source) -> Sweep:
-    """Read and validate a sweep file: every key and every run's scenario, before anything runs."""
+    """Read and validate a sweep file: every key and every run's scenario, before anything runs.
+
+    ``source``: a file, or a name (``"ring_gains"``: ``sweeps/ring_gains.toml`` of the current
+    directory, else the sweep shipped with the package).
+    """
     from .scenario import apply_overrides, parse_scenario
     from .scenario_checks import check_top_level
 
-    path = Path(source)
+    path = package_data.named_file(package_data.SWEEPS, source) if package_data.is_name(source) else Path(source)
     where = str(path)
     doc = read_toml_file(path, "sweep")
     check_top_level(doc, SWEEP_KEYS, ("fixed", "grid", "random", "cases"), ("cases",), where)
@@ -528,7 +533,8 @@ def _positive_int(text: str) -> int:
 def add_parser(sub) -> None:
     """Register the ``campaign`` subcommand."""
     c = sub.add_parser("campaign", help="run a parameter sweep on dask (local processes or a cluster)")
-    c.add_argument("sweep", help="sweep file (TOML: base, [fixed], [grid], [random], [[cases]])")
+    c.add_argument("sweep", help="sweep file (TOML: base, [fixed], [grid], [random], [[cases]]) or the name of a "
+                                 "shipped one (ring_gains)")
     c.add_argument("--out", help="campaign folder (default results/<sweep name>); rerunning resumes")
     c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="submit to this dask scheduler")
     c.add_argument("--workers", type=_positive_int, metavar="K", help="local worker processes (default: one per core)")

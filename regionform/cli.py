@@ -173,7 +173,10 @@ def cmd_scenarios(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = _ArgumentParser(prog="regionform", description="Region following formation control: FMU, master, results.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
 
     r = sub.add_parser("run", help="run a scenario and write result.csv, summary.json and figures")

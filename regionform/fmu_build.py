@@ -22,6 +22,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from . import package_data
 from .errors import FMUError, RegionformError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -36,20 +37,25 @@ def fmu_guid(ident: str) -> str:
     return str(uuid.uuid5(GUID_NAMESPACE, ident))
 
 
+# Folders of the installed package that are not part of the FMU's copy of it: the FMU's own
+# sources and the shipped scenario and sweep files (the FMU's start values are built in).
+_NOT_IN_FMU = ("__pycache__", "_fmu_src", "_scenarios", "_sweeps")
+
+
 def _fmu_src_dir() -> Path:
-    try:
-        from . import _fmu_src  # installed (non-editable) layout
-
-        return Path(_fmu_src.__file__).resolve().parent
-    except ImportError:
-        return PACKAGE_DIR.parent / "fmu_src"
+    return package_data.shipped_folder(package_data.FMU_SOURCES)
 
 
-def _source_files():
-    files = sorted(p for p in PACKAGE_DIR.rglob("*.py") if "__pycache__" not in p.parts and "_fmu_src" not in p.parts)
+def _defaults_scenario_name(model: str) -> str:
+    """The shipped scenario whose values are the FMU's start values."""
+    return {"unicycle": "unicycle_ring", "point_mass_3d": "sphere_shell_3d"}.get(model, "ring")
+
+
+def _source_files(model: str):
+    files = sorted(p for p in PACKAGE_DIR.rglob("*.py") if not set(_NOT_IN_FMU).intersection(p.parts))
     src = _fmu_src_dir()
     files += sorted(p for p in src.rglob("*") if p.is_file() and p.suffix in (".py", ".c", ".h") and "__pycache__" not in p.parts)
-    return files
+    return files + [package_data.shipped_file(package_data.SCENARIOS, _defaults_scenario_name(model))]
 
 
 def _native_default() -> bool:
@@ -60,7 +66,7 @@ def model_identifier(n_robots: int, model: str = "point_mass", native: bool | No
                      groups: bool = False) -> str:
     native = _native_default() if native is None else native
     digest = hashlib.sha256(f"{BUILD_VERSION}|{n_robots}|{model}|{native}|{bool(groups)}".encode())
-    for path in _source_files():
+    for path in _source_files(model):
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
     return f"regionform_n{n_robots}_{digest.hexdigest()[:10]}"
@@ -104,14 +110,14 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
     output = Path(output) if output is not None else Path.cwd() / "dist"
     target = output if output.suffix == ".fmu" else output / f"{ident}.fmu"
     dyn = make_model(model)
+    # Start values: the paper's ring (unicycle_ring for --model unicycle, sphere_shell_3d for
+    # --dim 3; docs/three_d.md), always the shipped file, whatever the working directory holds.
+    defaults_name = _defaults_scenario_name(model)
     try:
-        # unicycle FMUs (--model unicycle) start from scenarios/unicycle_ring.toml
-        defaults_scenario = load_scenario("unicycle_ring" if model == "unicycle" else "ring",
+        defaults_scenario = load_scenario(package_data.shipped_file(package_data.SCENARIOS, defaults_name),
                                           overrides={"robots.count": n_robots})
-        if dyn.dim == 3:  # 3-D FMUs (--dim 3) start from scenarios/sphere_shell_3d.toml (docs/three_d.md)
-            defaults_scenario = load_scenario("sphere_shell_3d", overrides={"robots.count": n_robots})
     except RegionformError as exc:
-        raise FMUError(f"cannot derive the FMU's start values from the paper's ring: {exc}") from None
+        raise FMUError(f"cannot derive the FMU's start values from the shipped {defaults_name} scenario: {exc}") from None
     defaults = parameters_from_scenario(defaults_scenario)
     variables = fmu_variables(n_robots, dyn, groups=groups)
     package_name = f"regionform_{ident.rsplit('_', 1)[1]}"
@@ -119,7 +125,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
 
     with tempfile.TemporaryDirectory(prefix="regionform_build_") as tmp:
         tmp = Path(tmp)
-        shutil.copytree(PACKAGE_DIR, tmp / package_name, ignore=shutil.ignore_patterns("__pycache__", "_fmu_src"))
+        shutil.copytree(PACKAGE_DIR, tmp / package_name, ignore=shutil.ignore_patterns(*_NOT_IN_FMU))
         template = (_fmu_src_dir() / "slave_template.py").read_text()
         script = tmp / f"{ident}.py"
         script.write_text(
@@ -235,16 +241,8 @@ def _postprocess(raw: Path, final: Path, variables, defaults, ident) -> None:
 
 
 def _install_native_wrapper(fmu: Path, ident: str) -> None:
-    try:
-        from ._fmu_src.native.build_native import install_wrapper
-    except ImportError:
-        sys.path.insert(0, str(_fmu_src_dir().parent))
-        try:
-            from fmu_src.native.build_native import install_wrapper  # type: ignore[no-redef]
-        except ImportError:
-            return  # no native wrapper in this tree: the FMU keeps pythonfmu's
-        finally:
-            sys.path.pop(0)
+    from ._fmu_src.native.build_native import install_wrapper
+
     install_wrapper(fmu, ident)
 
 

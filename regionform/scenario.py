@@ -1,8 +1,8 @@
 """Scenario files: one TOML document per simulation, validated into a :class:`Scenario`.
 
-``load_scenario("ring")`` finds ``scenarios/ring.toml`` (the current directory's
-``scenarios/`` first, then the one shipped next to the package); ``load_scenario(path)``
-reads any file. Every mistake is a :class:`~regionform.errors.ScenarioError` naming the
+``load_scenario("ring")`` finds ``ring.toml`` in the current directory's ``scenarios/``
+first, then among the scenarios shipped in the package (:mod:`regionform.package_data`);
+``load_scenario(path)`` reads any file. Every mistake is a :class:`~regionform.errors.ScenarioError` naming the
 file and the dotted key (``FILE: controller.kp: expected a positive number, got 'abc'``).
 List positions in keys and messages are 1-based, like robot numbers (``events[2].leave``).
 Unknown sections and keys are errors, with a did-you-mean.
@@ -67,6 +67,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from . import package_data
 from .dynamics import KINEMATIC_MODELS, MODELS, MODELS_3D, make_model
 from .errors import ScenarioError, did_you_mean
 from .paths import PATHS, PATHS_3D, make_path
@@ -79,7 +80,6 @@ from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_posi
 __all__ = ["Event", "Scenario", "load_scenario", "parse_scenario", "scenario_path", "list_scenarios",
            "apply_overrides"]
 
-REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 MAX_ROBOTS = 10_000_000  # no policy (the master checks FMU capacity): beyond it the arrays exhaust memory
 DEMAND_WARNING = 50.0    # m/s; measured: starts this far from the region blow up
 
@@ -158,24 +158,14 @@ class Scenario:
 
 # ----------------------------------------------------------------------------- finding and reading files
 
-def _scenario_dirs() -> list[Path]:
-    here = Path.cwd() / "scenarios"
-    return [here] if here.resolve() == REPO_SCENARIOS else [here, REPO_SCENARIOS]
-
-
 def list_scenarios() -> list[str]:
     """Names reachable by :func:`load_scenario` (the current directory's and the shipped ones)."""
-    return sorted({p.stem for d in _scenario_dirs() if d.is_dir() for p in d.glob("*.toml") if p.is_file()})
+    return package_data.names(package_data.SCENARIOS)
 
 
 def scenario_path(name: str) -> Path:
     """The file behind a scenario name; the current directory's ``scenarios/`` wins."""
-    for folder in _scenario_dirs():
-        if (folder / f"{name}.toml").is_file():
-            return folder / f"{name}.toml"
-    known = list_scenarios()
-    raise ScenarioError(f"unknown scenario{did_you_mean(name, known)} (available: {', '.join(known) or 'none'})",
-                        source=str(name))
+    return package_data.named_file(package_data.SCENARIOS, name)
 
 
 def read_toml_file(path: Path, what: str = "scenario") -> dict:
@@ -210,8 +200,7 @@ def load_scenario(source: str | os.PathLike, overrides: Mapping[str, Any] | None
 
     A bare word without suffix or slash (``"ring"``) is a name, anything else a path.
     """
-    is_name = isinstance(source, str) and not Path(source).suffix and not re.search(r"[\\/]", source)
-    path = scenario_path(source) if is_name else Path(source)
+    path = scenario_path(source) if package_data.is_name(source) else Path(source)
     document = read_toml_file(path)
     if overrides:
         try:

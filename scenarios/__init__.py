@@ -1,0 +1,1 @@
+"""The scenarios shipped with regionform (package data: ``regionform._scenarios``)."""

@@ -1,0 +1,1 @@
+"""The sweeps shipped with regionform (package data: ``regionform._sweeps``)."""
