@@ -52,7 +52,11 @@ def cmd_run(args) -> int:
     for w in scenario.warnings:
         print(f"warning: {w}", file=sys.stderr)
     out = Path(args.out) if args.out else Path("results") / scenario.name
-    result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet)
+    if args.runtime == "native" and args.backend == "fmu":
+        from .native_build import check_supported
+
+        check_supported(scenario)  # before building anything
+    result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet, runtime=args.runtime)
     summary = result.summary()
 
     with _signals_deferred():  # result.csv and summary.json land together or not at all
@@ -103,7 +107,7 @@ def cmd_build(args) -> int:
         if model != "point_mass":
             raise RegionformError(f"--dim 3 builds 3-D point masses; --model {model} is planar")
         model = "point_mass_3d"
-    path = build_fmu(args.robots, args.output, model=model, groups=args.groups)
+    path = build_fmu(args.robots, args.output, model=model, groups=args.groups, runtime=args.runtime)
     print(path)
     return 0
 
@@ -185,6 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", choices=("fmu", "engine"), default="fmu")
     r.add_argument("--robots", type=int, help="override robots.count")
     r.add_argument("--fmu", help="use this FMU instead of building/reusing dist/<id>.fmu")
+    r.add_argument("--runtime", choices=("python", "native"), default="python",
+                   help="FMU runtime of the fmu backend: python (pythonfmu) or native (self-contained C)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. controller.kp=20")
     r.add_argument("--no-figures", action="store_true")
     r.add_argument("--quiet", action="store_true")
@@ -194,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--robots", type=int, default=100)
     b.add_argument("--output", help="FMU file or folder (default dist/)")
     b.add_argument("--model", default="point_mass", choices=("point_mass", "unicycle"))  # unicycle: docs/unicycle.md
+    b.add_argument("--runtime", choices=("python", "native"), default="python",
+                   help="native: the model in C, an FMU that needs no Python (planar point masses)")
     b.add_argument("--dim", type=int, default=2, choices=(2, 3),
                    help="3: robots in space (model point_mass_3d, robot[i].z / vz outputs; docs/three_d.md)")
     b.add_argument("--groups", action="store_true",

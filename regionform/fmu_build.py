@@ -62,63 +62,75 @@ def _native_default() -> bool:
     return os.environ.get("REGIONFORM_FMU_NATIVE", "1") != "0"
 
 
+RUNTIMES = ("python", "native")
+
+
 def model_identifier(n_robots: int, model: str = "point_mass", native: bool | None = None, *,
-                     groups: bool = False) -> str:
+                     groups: bool = False, runtime: str = "python") -> str:
+    """``regionform_n<N>_<hash>`` (``regionform_native_n<N>_<hash>`` for the native runtime)."""
     native = _native_default() if native is None else native
-    digest = hashlib.sha256(f"{BUILD_VERSION}|{n_robots}|{model}|{native}|{bool(groups)}".encode())
+    key = (f"{BUILD_VERSION}|{n_robots}|{model}|{native}|{bool(groups)}" if runtime == "python"
+           else f"{BUILD_VERSION}|{n_robots}|{runtime}")
+    digest = hashlib.sha256(key.encode())
     for path in _source_files(model):
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
-    return f"regionform_n{n_robots}_{digest.hexdigest()[:10]}"
+    prefix = "regionform" if runtime == "python" else f"regionform_{runtime}"
+    return f"{prefix}_n{n_robots}_{digest.hexdigest()[:10]}"
 
 
 def default_fmu_path(n_robots: int, model: str = "point_mass", dist: Path | None = None, *,
-                     groups: bool = False) -> Path:
-    return Path(dist or Path.cwd() / "dist") / f"{model_identifier(n_robots, model, groups=groups)}.fmu"
+                     groups: bool = False, runtime: str = "python") -> Path:
+    ident = model_identifier(n_robots, model, groups=groups, runtime=runtime)
+    return Path(dist or Path.cwd() / "dist") / f"{ident}.fmu"
 
 
 def ensure_fmu(n_robots: int, model: str = "point_mass", dist: Path | None = None, *, quiet: bool = True,
-               groups: bool = False) -> Path:
+               groups: bool = False, runtime: str = "python") -> Path:
     """The FMU for ``n_robots`` in ``dist`` (default ``./dist``), built if missing or stale;
-    ``groups``: one with the [[groups]] parameters."""
-    path = default_fmu_path(n_robots, model, dist, groups=groups)
+    ``groups``: one with the [[groups]] parameters; ``runtime``: "python" or "native"."""
+    path = default_fmu_path(n_robots, model, dist, groups=groups, runtime=runtime)
     if not path.exists():
         if not quiet:
-            print(f"building {path.name} ({n_robots} robots) ...", file=sys.stderr)
-        build_fmu(n_robots, path, model=model, groups=groups)
+            print(f"building {path.name} ({n_robots} robots, {runtime} runtime) ...", file=sys.stderr)
+        build_fmu(n_robots, path, model=model, groups=groups, runtime=runtime)
     return path
 
 
 def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", native: bool | None = None,
-              groups: bool = False) -> Path:
+              groups: bool = False, runtime: str = "python") -> Path:
     """Build the FMU for ``n_robots`` robots; ``output`` is a .fmu path or a folder (default dist/).
 
-    ``native`` (default: true unless the environment sets REGIONFORM_FMU_NATIVE=0) replaces
+    ``runtime`` "python" packs the engine with pythonfmu; "native" builds the self-contained
+    C runtime (regionform.native_build), which needs no Python at all. ``native`` (Python
+    runtime; default: true unless the environment sets REGIONFORM_FMU_NATIVE=0) replaces
     pythonfmu's binary by our own FMI wrapper, which also runs in non-Python hosts.
     ``groups`` adds the [[groups]] parameters (groups.count, group[g].*, robot[i].group),
     which an FMU for one swarm does without.
     """
+    if not isinstance(n_robots, int) or isinstance(n_robots, bool) or n_robots < 1:
+        raise RegionformError(f"--robots must be a positive integer, got {n_robots!r}")
+    if runtime not in RUNTIMES:
+        raise RegionformError(f"--runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+    if runtime == "native":
+        if groups:
+            raise RegionformError("--groups: the native runtime has no [[groups]] (use --runtime python)")
+        if model != "point_mass":
+            raise RegionformError(f"--model {model}: the native runtime covers planar point masses only "
+                                  "(use --runtime python)")
+        from .native_build import build_native_fmu
+
+        return build_native_fmu(n_robots, output)
     if native is None:
         native = _native_default()
     from .dynamics import make_model
-    from .fmi_variables import fmu_variables, parameters_from_scenario
-    from .scenario import load_scenario
+    from .fmi_variables import fmu_variables
 
-    if not isinstance(n_robots, int) or n_robots < 1:
-        raise RegionformError(f"--robots must be a positive integer, got {n_robots!r}")
     ident = model_identifier(n_robots, model, native, groups=groups)
     output = Path(output) if output is not None else Path.cwd() / "dist"
     target = output if output.suffix == ".fmu" else output / f"{ident}.fmu"
     dyn = make_model(model)
-    # Start values: the paper's ring (unicycle_ring for --model unicycle, sphere_shell_3d for
-    # --dim 3; docs/three_d.md), always the shipped file, whatever the working directory holds.
-    defaults_name = _defaults_scenario_name(model)
-    try:
-        defaults_scenario = load_scenario(package_data.shipped_file(package_data.SCENARIOS, defaults_name),
-                                          overrides={"robots.count": n_robots})
-    except RegionformError as exc:
-        raise FMUError(f"cannot derive the FMU's start values from the shipped {defaults_name} scenario: {exc}") from None
-    defaults = parameters_from_scenario(defaults_scenario)
+    defaults = default_values(n_robots, model)
     variables = fmu_variables(n_robots, dyn, groups=groups)
     package_name = f"regionform_{ident.rsplit('_', 1)[1]}"
     class_name = ident  # pythonfmu uses the class name as the model identifier
@@ -147,19 +159,40 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         _postprocess(raw, final, variables, defaults, ident)
         if native:
             _install_native_wrapper(final, ident)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        # A staging file of its own: two builds of the same FMU may run at once (two shells,
-        # campaign workers); each replace is atomic and both FMUs are identical.
-        fd, staged = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        os.close(fd)
-        try:
-            shutil.copyfile(final, staged)
-            os.chmod(staged, 0o644)
-            os.replace(staged, target)
-        finally:
-            if os.path.exists(staged):
-                os.unlink(staged)
+        install_fmu_file(final, target)
     return target
+
+
+def install_fmu_file(final: Path, target: Path) -> None:
+    """Copy a finished FMU to ``target`` atomically (no half-written file is ever visible)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # A staging file of its own: two builds of the same FMU may run at once (two shells,
+    # campaign workers); each replace is atomic and both FMUs are identical.
+    fd, staged = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    try:
+        shutil.copyfile(final, staged)
+        os.chmod(staged, 0o644)
+        os.replace(staged, target)
+    finally:
+        if os.path.exists(staged):
+            os.unlink(staged)
+
+
+def default_values(n_robots: int, model: str = "point_mass") -> dict:
+    """The FMU's start values (name -> value): the paper's ring (unicycle_ring for --model
+    unicycle, sphere_shell_3d for --dim 3; docs/three_d.md) with ``n_robots`` robots, always
+    the shipped file, whatever the working directory holds."""
+    from .fmi_variables import parameters_from_scenario
+    from .scenario import load_scenario
+
+    defaults_name = _defaults_scenario_name(model)
+    try:
+        defaults_scenario = load_scenario(package_data.shipped_file(package_data.SCENARIOS, defaults_name),
+                                          overrides={"robots.count": n_robots})
+    except RegionformError as exc:
+        raise FMUError(f"cannot derive the FMU's start values from the shipped {defaults_name} scenario: {exc}") from None
+    return parameters_from_scenario(defaults_scenario)
 
 
 def _requirements() -> str:
@@ -204,40 +237,47 @@ def _run_pythonfmu(script, dest, project_files, doc_dir, package_name, ident) ->
 
 
 def _postprocess(raw: Path, final: Path, variables, defaults, ident) -> None:
-    """Units, exact start values, InitialUnknowns and the default experiment."""
+    """pythonfmu's modelDescription finished by :func:`finish_model_description`."""
     with zipfile.ZipFile(raw) as zin:
         root = ET.fromstring(zin.read("modelDescription.xml"))
-        root.set("description", f"Region following formation control of a swarm ({ident})")
-        units = sorted({v.unit for v in variables if v.unit})
-        unit_defs = ET.Element("UnitDefinitions")
-        for u in units:
-            ET.SubElement(unit_defs, "Unit", name=u)
-        root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_defs)
-        experiment = root.find("DefaultExperiment")
-        if experiment is None:
-            experiment = ET.Element("DefaultExperiment")
-            root.insert(list(root).index(root.find("ModelVariables")), experiment)
-        experiment.attrib.update(startTime="0", stopTime="20", stepSize="0.01")
-        for sv, var in zip(root.find("ModelVariables"), variables):
-            if sv.get("name") != var.name:
-                raise FMUError(f"model description out of order at {sv.get('name')} / {var.name}")
-            typed = sv[0]
-            if var.type == "Real" and var.unit:
-                typed.set("unit", var.unit)
-            if var.name in defaults and "start" in typed.attrib:
-                value = defaults[var.name]
-                typed.set("start", ("true" if value else "false") if var.type == "Boolean" else repr(value))
-        structure = root.find("ModelStructure")
-        initial = ET.SubElement(structure, "InitialUnknowns")
-        for vr, var in enumerate(variables, start=1):
-            if var.causality == "output":
-                ET.SubElement(initial, "Unknown", index=str(vr))
-        ET.indent(root)
-        xml = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+        xml = finish_model_description(root, variables, defaults, ident)
         with zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as zout:
             for item in zin.infolist():
                 data = xml if item.filename == "modelDescription.xml" else zin.read(item.filename)
                 zout.writestr(item, data)
+
+
+def finish_model_description(root, variables, defaults, ident) -> bytes:
+    """Units, exact start values, InitialUnknowns and the default experiment, into the
+    modelDescription ``root`` (one ScalarVariable per entry of ``variables``, in order);
+    returns the XML. Both runtimes' builds (Python and native) end here."""
+    root.set("description", f"Region following formation control of a swarm ({ident})")
+    units = sorted({v.unit for v in variables if v.unit})
+    unit_defs = ET.Element("UnitDefinitions")
+    for u in units:
+        ET.SubElement(unit_defs, "Unit", name=u)
+    root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_defs)
+    experiment = root.find("DefaultExperiment")
+    if experiment is None:
+        experiment = ET.Element("DefaultExperiment")
+        root.insert(list(root).index(root.find("ModelVariables")), experiment)
+    experiment.attrib.update(startTime="0", stopTime="20", stepSize="0.01")
+    for sv, var in zip(root.find("ModelVariables"), variables):
+        if sv.get("name") != var.name:
+            raise FMUError(f"model description out of order at {sv.get('name')} / {var.name}")
+        typed = sv[0]
+        if var.type == "Real" and var.unit:
+            typed.set("unit", var.unit)
+        if var.name in defaults and "start" in typed.attrib:
+            value = defaults[var.name]
+            typed.set("start", ("true" if value else "false") if var.type == "Boolean" else repr(value))
+    structure = root.find("ModelStructure")
+    initial = ET.SubElement(structure, "InitialUnknowns")
+    for vr, var in enumerate(variables, start=1):
+        if var.causality == "output":
+            ET.SubElement(initial, "Unknown", index=str(vr))
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
 def _install_native_wrapper(fmu: Path, ident: str) -> None:
@@ -246,7 +286,9 @@ def _install_native_wrapper(fmu: Path, ident: str) -> None:
     install_wrapper(fmu, ident)
 
 
-def documentation_html(ident, n_robots, variables, defaults) -> str:
+def documentation_html(ident, n_robots, variables, defaults, host_needs: str | None = None) -> str:
+    """The FMU's documentation/index.html; ``host_needs`` is the HTML of its "What the host
+    machine needs" list (default: the Python runtime's)."""
     rows = []
     for vr, v in enumerate(variables):
         start = defaults.get(v.name, v.start)
@@ -257,6 +299,14 @@ def documentation_html(ident, n_robots, variables, defaults) -> str:
             ) + "</tr>"
         )
     py = sys.version_info
+    if host_needs is None:
+        host_needs = f"""<li>CPython {py.major}.{py.minor} (64-bit Linux), the version that built this FMU, with numpy and scipy installed
+(see <code>resources/requirements.txt</code>); no other package, pythonfmu and regionform travel inside the FMU.</li>
+<li>In a Python host (fmpy) the host's interpreter is used. In any other host the FMU loads libpython itself:
+by default the one recorded at build time in <code>resources/python_env.json</code>; override with the
+environment variables <code>REGIONFORM_LIBPYTHON</code> (path of libpython3.x.so), <code>REGIONFORM_PYTHONHOME</code>
+(the interpreter's prefix) and <code>REGIONFORM_PYTHONPATH</code> (extra folders holding numpy and scipy, separated
+by <code>:</code>). When Python cannot start, fmi2Instantiate logs what it tried and returns NULL.</li>"""
     return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{ident}</title>
 <style>body{{font-family:sans-serif;max-width:70em;margin:auto}} td,th{{border-bottom:1px solid #ccc;padding:2px 6px}}</style>
@@ -267,13 +317,7 @@ for multi-robot systems" (eqs. 1-20): {n_robots} fully actuated point-mass robot
 region while keeping a minimum distance r from each other. Start values reproduce the paper's ring (sec. IV-A).</p>
 <h2>What the host machine needs</h2>
 <ul>
-<li>CPython {py.major}.{py.minor} (64-bit Linux), the version that built this FMU, with numpy and scipy installed
-(see <code>resources/requirements.txt</code>); no other package, pythonfmu and regionform travel inside the FMU.</li>
-<li>In a Python host (fmpy) the host's interpreter is used. In any other host the FMU loads libpython itself:
-by default the one recorded at build time in <code>resources/python_env.json</code>; override with the
-environment variables <code>REGIONFORM_LIBPYTHON</code> (path of libpython3.x.so), <code>REGIONFORM_PYTHONHOME</code>
-(the interpreter's prefix) and <code>REGIONFORM_PYTHONPATH</code> (extra folders holding numpy and scipy, separated
-by <code>:</code>). When Python cannot start, fmi2Instantiate logs what it tried and returns NULL.</li>
+{host_needs}
 </ul>
 <h2>Using it</h2>
 <p>Set parameters before initialisation; they are validated in fmi2ExitInitializationMode, which returns fmi2Error

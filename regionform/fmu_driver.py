@@ -36,17 +36,21 @@ class FMUDriver:
 
     name = "fmu"
 
-    def __init__(self, scenario, fmu_path=None):
+    def __init__(self, scenario, fmu_path=None, runtime: str = "python"):
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
         # Whether the scenario fits an FMU at all is known before anything is built or loaded.
         values = scenario_fits_fmu(scenario)
+        if runtime == "native":
+            from .native_build import check_supported
+
+            check_supported(scenario)
         if fmu_path is None:
             from .fmu_build import ensure_fmu
 
             fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False,
-                                  groups=getattr(scenario, "groups", None) is not None)
+                                  groups=getattr(scenario, "groups", None) is not None, runtime=runtime)
         self.messages: list[tuple[str, str]] = []
         try:
             md = read_model_description(str(fmu_path))
@@ -62,6 +66,10 @@ class FMUDriver:
             )
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.types = {v.name: v.type for v in md.modelVariables}
+        from .native_build import is_native, native_parameters
+
+        if is_native(md):  # what the native runtime leaves out must be off
+            values = native_parameters(scenario, self.vr)
         missing = next((name for name in values if name not in self.vr), None)
         if missing == "groups.count":
             raise ScenarioError(f"{fmu_path} has no group parameters; build one with `regionform build --groups "

@@ -84,7 +84,7 @@ class EngineDriver:
         pass
 
 
-def make_driver(scenario, backend: str, fmu_path=None):
+def make_driver(scenario, backend: str, fmu_path=None, runtime: str = "python"):
     if backend == "engine":
         if fmu_path is not None:
             raise RegionformError("--fmu only applies to the fmu backend")
@@ -92,12 +92,16 @@ def make_driver(scenario, backend: str, fmu_path=None):
     if backend == "fmu":
         from .fmu_driver import FMUDriver
 
-        return FMUDriver(scenario, fmu_path)
+        return FMUDriver(scenario, fmu_path, runtime=runtime)
     raise RegionformError(f"unknown backend '{backend}': choose one of {', '.join(BACKENDS)}")
 
 
-def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool = False) -> Result:
+def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool = False,
+             runtime: str = "python") -> Result:
     """Run ``scenario`` on ``backend`` ("engine" or "fmu") and return its :class:`Result`.
+
+    ``runtime`` picks the FMU the fmu backend builds when ``fmu_path`` is None: "python"
+    (pythonfmu) or "native" (self-contained C, regionform.native_build).
 
     A run that diverges or is interrupted (Ctrl-C) returns the series up to the last good
     output point with ``status = "incomplete"`` and a message naming time (and robot).
@@ -119,7 +123,7 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     tol = TIME_TOLERANCE * scenario.output_interval
     active = np.array(scenario.initially_active, dtype=bool)
     status, message, recorded = "complete", None, 0
-    driver = make_driver(scenario, backend, fmu_path)
+    driver = make_driver(scenario, backend, fmu_path, runtime)
     bar = _progress_bar(scenario, progress)  # after the driver: a failed FMU build leaves no bar open
     try:
         for k, t in enumerate(points):

@@ -1,0 +1,461 @@
+/* The swarm engine: right-hand side, RK4, divergence guard, inputs (see rf_engine.h). */
+#include "rf_engine.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* work buffers, each (n, 2), numbered as in regionform.kernels */
+enum { QS = 0, VS = 1, TS = 2, K0 = 3, QN = 15, VN = 16, TN = 17, PLUS = 18, MINUS = 19,
+       PLUS_DOT = 20, MINUS_DOT = 21, N_WORK = 22 };
+
+#define BUFFER(e, k) ((e)->work + (size_t)(k) * 2u * (size_t)(e)->n)
+
+rf_engine *rf_engine_new(int n_robots) {
+    rf_engine *e = calloc(1, sizeof *e);
+    if (e == NULL || n_robots < 1) {
+        free(e);
+        return NULL;
+    }
+    size_t n = (size_t)n_robots;
+    e->n = n_robots;
+    e->q = calloc(2 * n, sizeof(double));
+    e->v = calloc(2 * n, sizeof(double));
+    e->th = calloc(2 * n, sizeof(double));
+    e->theta = calloc(2 * n, sizeof(double));
+    e->active = calloc(n, 1);
+    e->members = calloc(n, sizeof(int));
+    e->cq = calloc(2 * n, sizeof(double));
+    e->cv = calloc(2 * n, sizeof(double));
+    e->cth = calloc(2 * n, sizeof(double));
+    e->ctheta = calloc(2 * n, sizeof(double));
+    e->work = calloc((size_t)N_WORK * 2 * n, sizeof(double));
+    e->reference = calloc(2 * n, sizeof(double));
+    e->pair_capacity = 16 * n_robots;
+    e->pair_i = calloc((size_t)e->pair_capacity, sizeof(int));
+    e->pair_j = calloc((size_t)e->pair_capacity, sizeof(int));
+    e->cell_capacity = 4 * n_robots + 16;
+    e->cell_head = calloc((size_t)e->cell_capacity, sizeof(int));
+    e->cell_next = calloc(n, sizeof(int));
+    e->scratch = calloc(n, sizeof(int));
+    e->f = calloc(n * RF_MAX_OBJECTIVES, sizeof(double));
+    e->sliding = calloc(2 * n, sizeof(double));
+    if (!e->q || !e->v || !e->th || !e->theta || !e->active || !e->members || !e->cq || !e->cv ||
+        !e->cth || !e->ctheta || !e->work || !e->reference || !e->pair_i || !e->pair_j ||
+        !e->cell_head || !e->cell_next || !e->scratch || !e->f || !e->sliding) {
+        rf_engine_free(e);
+        return NULL;
+    }
+    return e;
+}
+
+void rf_engine_free(rf_engine *e) {
+    if (e == NULL) return;
+    free(e->q); free(e->v); free(e->th); free(e->theta); free(e->active); free(e->members);
+    free(e->cq); free(e->cv); free(e->cth); free(e->ctheta); free(e->work); free(e->reference);
+    free(e->pair_i); free(e->pair_j); free(e->cell_head); free(e->cell_next); free(e->scratch);
+    free(e->f); free(e->sliding);
+    free(e);
+}
+
+int rf_engine_configure(rf_engine *e, const rf_settings *s, const rf_region_params *region,
+                        const rf_path_params *path, char *err, size_t err_len) {
+    rf_region built_region;
+    rf_path built_path;
+    if (rf_region_build(&built_region, region, err, err_len) != 0) return -1;
+    if (rf_path_build(&built_path, path, err, err_len) != 0) return -1;
+    double old_rn = e->s.rN;
+    e->s = *s;
+    e->region = built_region;
+    e->path = built_path;
+    for (int m = 0; m < built_region.n; ++m) {
+        for (int a = 0; a < 2; ++a)
+            for (int b = 0; b < 2; ++b) e->hessian[m][a][b] = 2.0 * built_region.matrix[m][a][b];
+        e->kl[m] = s->kl[m];
+    }
+    e->skin = 0.5 * s->rN;  /* VerletPairs(rN, 0.5 rN) */
+    if (s->rN != old_rn) e->has_reference = 0;
+    return 0;
+}
+
+void rf_engine_refresh_members(rf_engine *e) {
+    int m = 0;
+    for (int i = 0; i < e->n; ++i)
+        if (e->active[i]) e->members[m++] = i;
+    e->n_members = m;
+    e->has_reference = 0;  /* VerletPairs.invalidate */
+}
+
+void rf_engine_start(rf_engine *e, double t0, const double *x0, const double *theta,
+                     const double *theta_hat0, const unsigned char *active) {
+    size_t n2 = 2u * (size_t)e->n;
+    e->time = t0;
+    memmove(e->q, x0, n2 * sizeof(double));  /* x0 may be e->q itself */
+    memset(e->v, 0, n2 * sizeof(double));
+    memmove(e->theta, theta, n2 * sizeof(double));
+    memmove(e->th, theta_hat0, n2 * sizeof(double));
+    for (int i = 0; i < e->n; ++i) e->active[i] = active[i] ? 1 : 0;
+    e->external = 0;
+    rf_engine_refresh_members(e);
+}
+
+int rf_engine_apply_inputs(rf_engine *e, const unsigned char *active, const double *entry,
+                           char *err, size_t err_len) {
+    int changed = 0;
+    for (int i = 0; i < e->n && !changed; ++i) changed = (active[i] != 0) != (e->active[i] != 0);
+    if (!changed) return 0;
+    for (int i = 0; i < e->n; ++i) {
+        if (active[i] && !e->active[i] && !(isfinite(entry[2 * i]) && isfinite(entry[2 * i + 1]))) {
+            snprintf(err, err_len, "entry position of joining robot %d is not finite", i + 1);
+            return -1;
+        }
+    }
+    for (int i = 0; i < e->n; ++i) {
+        if (active[i] && !e->active[i]) {
+            e->q[2 * i] = entry[2 * i];
+            e->q[2 * i + 1] = entry[2 * i + 1];
+            e->v[2 * i] = 0.0;
+            e->v[2 * i + 1] = 0.0;
+        }
+        e->active[i] = active[i] ? 1 : 0;
+    }
+    rf_engine_refresh_members(e);
+    return 0;
+}
+
+int rf_engine_set_external(rf_engine *e, int enabled, const double p[2], const double v[2],
+                           const double a[2], char *err, size_t err_len) {
+    if (!enabled) {
+        e->external = 0;
+        return 0;
+    }
+    for (int k = 0; k < 2; ++k) {
+        if (!(isfinite(p[k]) && isfinite(v[k]) && isfinite(a[k]))) {
+            snprintf(err, err_len, "external region reference is not finite");
+            return -1;
+        }
+    }
+    e->external = 1;
+    e->ext_time = e->time;
+    for (int k = 0; k < 2; ++k) {
+        e->ext_p[k] = p[k];
+        e->ext_v[k] = v[k];
+        e->ext_a[k] = a[k];
+    }
+    return 0;
+}
+
+void rf_engine_reference(const rf_engine *e, double t, double xo[2], double vo[2], double ao[2]) {
+    if (!e->external) {
+        rf_path_sample(&e->path, t, xo, vo, ao);
+        return;
+    }
+    double dt = t - e->ext_time;  /* a second-order hold of the host's reference */
+    for (int k = 0; k < 2; ++k) {
+        xo[k] = e->ext_p[k] + e->ext_v[k] * dt + 0.5 * e->ext_a[k] * dt * dt;
+        vo[k] = e->ext_v[k] + e->ext_a[k] * dt;
+        ao[k] = e->ext_a[k];
+    }
+}
+
+/* Derivatives of (q, v, theta_hat) of the members at one stage (eqs. 1, 8-20), the operations
+ * of regionform.kernels._rhs in its order. record: also keep f_l and s (for the metrics). */
+static void rhs(rf_engine *e, const double *x, const double *vel, const double *th,
+                const double xo[2], const double vo[2], const double ao[2],
+                double *kq, double *kv, double *kt, int record) {
+    const rf_settings *s = &e->s;
+    int n_robots = e->n_members, n_objectives = e->region.n;
+    double *plus = BUFFER(e, PLUS), *minus = BUFFER(e, MINUS);
+    double *plus_dot = BUFFER(e, PLUS_DOT), *minus_dot = BUFFER(e, MINUS_DOT);
+    size_t n2 = 2u * (size_t)n_robots;
+    memset(plus, 0, n2 * sizeof(double));
+    memset(minus, 0, n2 * sizeof(double));
+    memset(plus_dot, 0, n2 * sizeof(double));
+    memset(minus_dot, 0, n2 * sizeof(double));
+    /* eqs. 9, 13, 33-34: pair (i, j) adds its term to i and subtracts it from j (eq. 11) */
+    double cut = s->r * s->r, kij = s->kij;
+    for (int p = 0; p < e->n_pairs; ++p) {
+        int i = e->pair_i[p], j = e->pair_j[p];
+        double dx0 = x[2 * i] - x[2 * j], dx1 = x[2 * i + 1] - x[2 * j + 1];
+        double g = cut - (dx0 * dx0 + dx1 * dx1);
+        if (g > 0.0) {
+            double dv0 = vel[2 * i] - vel[2 * j], dv1 = vel[2 * i + 1] - vel[2 * j + 1];
+            double gdot = -2.0 * (dx0 * dv0 + dx1 * dv1);
+            double c = -2.0 * kij * g;
+            double f0 = c * dx0, f1 = c * dx1;
+            double fd0 = (-2.0 * kij) * (gdot * dx0 + g * dv0);
+            double fd1 = (-2.0 * kij) * (gdot * dx1 + g * dv1);
+            plus[2 * i] += f0;
+            plus[2 * i + 1] += f1;
+            minus[2 * j] += f0;
+            minus[2 * j + 1] += f1;
+            plus_dot[2 * i] += fd0;
+            plus_dot[2 * i + 1] += fd1;
+            minus_dot[2 * j] += fd0;
+            minus_dot[2 * j + 1] += fd1;
+        }
+    }
+    double kp = s->kp, alpha = s->alpha, gamma = s->gamma;
+    double vo0 = vo[0], vo1 = vo[1], ao0 = ao[0], ao1 = ao[1];
+    for (int n = 0; n < n_robots; ++n) {
+        double x0 = x[2 * n], x1 = x[2 * n + 1];
+        double v0 = vel[2 * n], v1 = vel[2 * n + 1];
+        double dv0 = v0 - vo0, dv1 = v1 - vo1;
+        double xi0 = 0.0, xi1 = 0.0;
+        double rate_a0 = 0.0, rate_a1 = 0.0, rate_b0 = 0.0, rate_b1 = 0.0;
+        for (int m = 0; m < n_objectives; ++m) {
+            /* eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A */
+            double d0 = x0 - (xo[0] + e->region.offset[m][0]);
+            double d1 = x1 - (xo[1] + e->region.offset[m][1]);
+            double h00 = e->hessian[m][0][0], h01 = e->hessian[m][0][1];
+            double h10 = e->hessian[m][1][0], h11 = e->hessian[m][1][1];
+            double b0 = e->region.linear[m][0], b1 = e->region.linear[m][1];
+            double g0 = (d0 * h00 + d1 * h10) + b0;
+            double g1 = (d0 * h01 + d1 * h11) + b1;
+            double f = 0.5 * ((g0 + b0) * d0 + (g1 + b1) * d1) + e->region.constant[m];
+            if (record) e->f[(size_t)n * RF_MAX_OBJECTIVES + (size_t)m] = f;
+            double w = e->kl[m] * (f > 0.0 ? f : 0.0);
+            /* eq. 8 and eqs. 31-32 (fdot switches off with the constraint) */
+            xi0 += w * g0;
+            xi1 += w * g1;
+            double fdot = f > 0.0 ? g0 * dv0 + g1 * dv1 : 0.0;
+            rate_a0 += (e->kl[m] * fdot) * g0;
+            rate_a1 += (e->kl[m] * fdot) * g1;
+            rate_b0 += w * (h00 * dv0 + h01 * dv1);
+            rate_b1 += w * (h10 * dv0 + h11 * dv1);
+        }
+        double rho0 = plus[2 * n] - minus[2 * n], rho1 = plus[2 * n + 1] - minus[2 * n + 1];
+        double rho_dot0 = plus_dot[2 * n] - minus_dot[2 * n];
+        double rho_dot1 = plus_dot[2 * n + 1] - minus_dot[2 * n + 1];
+        /* eqs. 14-16 */
+        double xr_dot0 = vo0 - alpha * xi0 - gamma * rho0;
+        double xr_dot1 = vo1 - alpha * xi1 - gamma * rho1;
+        double xr_ddot0 = ao0 - alpha * (rate_a0 + rate_b0) - gamma * rho_dot0;
+        double xr_ddot1 = ao1 - alpha * (rate_a1 + rate_b1) - gamma * rho_dot1;
+        double s0 = v0 - xr_dot0, s1 = v1 - xr_dot1;
+        if (record) {
+            e->sliding[2 * n] = s0;
+            e->sliding[2 * n + 1] = s1;
+        }
+        /* eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18), then eq. 1: m q'' + d q' = u */
+        const double *hat = th + 2 * n, *true_theta = e->ctheta + 2 * n;
+        double u0 = -s->Ks[0] * s0 + (hat[0] * xr_ddot0 + hat[1] * xr_dot0);
+        double u1 = -s->Ks[1] * s1 + (hat[0] * xr_ddot1 + hat[1] * xr_dot1);
+        u0 -= kp * (alpha * xi0 + gamma * rho0);
+        u1 -= kp * (alpha * xi1 + gamma * rho1);
+        kq[2 * n] = v0;
+        kq[2 * n + 1] = v1;
+        kv[2 * n] = (u0 - true_theta[1] * v0) / true_theta[0];
+        kv[2 * n + 1] = (u1 - true_theta[1] * v1) / true_theta[0];
+        /* eq. 20: theta_hat' = -L Y^T s */
+        if (s->adapt) {
+            kt[2 * n] = -s->adaptation_gain[0] * (xr_ddot0 * s0 + xr_ddot1 * s1);
+            kt[2 * n + 1] = -s->adaptation_gain[1] * (xr_dot0 * s0 + xr_dot1 * s1);
+        } else {
+            kt[2 * n] = 0.0;
+            kt[2 * n + 1] = 0.0;
+        }
+    }
+}
+
+/* members' rows of the full arrays into the compact ones, and back */
+static void gather(rf_engine *e) {
+    for (int k = 0; k < e->n_members; ++k) {
+        int i = e->members[k];
+        for (int c = 0; c < 2; ++c) {
+            e->cq[2 * k + c] = e->q[2 * i + c];
+            e->cv[2 * k + c] = e->v[2 * i + c];
+            e->cth[2 * k + c] = e->th[2 * i + c];
+            e->ctheta[2 * k + c] = e->theta[2 * i + c];
+        }
+    }
+}
+
+static void scatter(rf_engine *e) {
+    for (int k = 0; k < e->n_members; ++k) {
+        int i = e->members[k];
+        for (int c = 0; c < 2; ++c) {
+            e->q[2 * i + c] = e->cq[2 * k + c];
+            e->v[2 * i + c] = e->cv[2 * k + c];
+            e->th[2 * i + c] = e->cth[2 * k + c];
+        }
+    }
+}
+
+/* One RK4 step of the members into QN, VN, TN (regionform.kernels._advance). */
+static void rk4_step(rf_engine *e, double tk, double h) {
+    int m = e->n_members;
+    double half = 0.5 * h, sixth = h / 6.0;
+    double *qs = BUFFER(e, QS), *vs = BUFFER(e, VS), *ts = BUFFER(e, TS);
+    double stage_time[3] = {tk, tk + 0.5 * h, tk + h};
+    double xo[3][2], vo[3][2], ao[3][2];
+    for (int w = 0; w < 3; ++w) rf_engine_reference(e, stage_time[w], xo[w], vo[w], ao[w]);
+    for (int stage = 0; stage < 4; ++stage) {
+        double *kq = BUFFER(e, K0 + 3 * stage), *kv = BUFFER(e, K0 + 3 * stage + 1);
+        double *kt = BUFFER(e, K0 + 3 * stage + 2);
+        const double *sq = e->cq, *sv = e->cv, *st = e->cth;
+        if (stage > 0) {
+            double factor = stage == 3 ? h : half;
+            const double *pq = BUFFER(e, K0 + 3 * stage - 3), *pv = BUFFER(e, K0 + 3 * stage - 2);
+            const double *pt = BUFFER(e, K0 + 3 * stage - 1);
+            for (int k = 0; k < 2 * m; ++k) {
+                qs[k] = e->cq[k] + factor * pq[k];
+                vs[k] = e->cv[k] + factor * pv[k];
+                ts[k] = e->cth[k] + factor * pt[k];
+            }
+            sq = qs;
+            sv = vs;
+            st = ts;
+        }
+        int when = stage == 0 ? 0 : (stage == 3 ? 2 : 1);
+        rhs(e, sq, sv, st, xo[when], vo[when], ao[when], kq, kv, kt, 0);
+    }
+    double *qn = BUFFER(e, QN), *vn = BUFFER(e, VN), *tn = BUFFER(e, TN);
+    const double *k1q = BUFFER(e, 3), *k1v = BUFFER(e, 4), *k1t = BUFFER(e, 5);
+    const double *k2q = BUFFER(e, 6), *k2v = BUFFER(e, 7), *k2t = BUFFER(e, 8);
+    const double *k3q = BUFFER(e, 9), *k3v = BUFFER(e, 10), *k3t = BUFFER(e, 11);
+    const double *k4q = BUFFER(e, 12), *k4v = BUFFER(e, 13), *k4t = BUFFER(e, 14);
+    for (int k = 0; k < 2 * m; ++k) {
+        qn[k] = e->cq[k] + sixth * (k1q[k] + 2.0 * (k2q[k] + k3q[k]) + k4q[k]);
+        vn[k] = e->cv[k] + sixth * (k1v[k] + 2.0 * (k2v[k] + k3v[k]) + k4v[k]);
+        tn[k] = e->cth[k] + sixth * (k1t[k] + 2.0 * (k2t[k] + k3t[k]) + k4t[k]);
+    }
+}
+
+/* The engine's divergence guard on the candidate step: first non-finite robot, then the
+ * fastest one. 0 when the step is good, else -1 with the engine's message. */
+static int guard(rf_engine *e, double when, char *err, size_t err_len) {
+    const double *qn = BUFFER(e, QN), *vn = BUFFER(e, VN), *tn = BUFFER(e, TN);
+    int m = e->n_members;
+    for (int n = 0; n < m; ++n) {
+        if (!(isfinite(qn[2 * n]) && isfinite(qn[2 * n + 1]) && isfinite(vn[2 * n]) &&
+              isfinite(vn[2 * n + 1]) && isfinite(tn[2 * n]) && isfinite(tn[2 * n + 1]))) {
+            snprintf(err, err_len, "simulation diverged at t = %.6g s (robot %d): state is not finite",
+                     when, e->members[n] + 1);
+            return -1;
+        }
+    }
+    int fastest = -1;
+    double top = -1.0;
+    for (int n = 0; n < m; ++n) {
+        double speed = sqrt(vn[2 * n] * vn[2 * n] + vn[2 * n + 1] * vn[2 * n + 1]);
+        if (speed > top) {
+            fastest = n;
+            top = speed;
+        }
+    }
+    if (m && top > e->s.max_speed) {
+        snprintf(err, err_len,
+                 "simulation diverged at t = %.6g s (robot %d): speed %.3g m/s exceeds max_speed %g m/s",
+                 when, e->members[fastest] + 1, top, e->s.max_speed);
+        return -1;
+    }
+    return 0;
+}
+
+int rf_engine_advance(rf_engine *e, double t, double interval, char *err, size_t err_len,
+                      double *good_time) {
+    *good_time = e->time;
+    if (!(interval > 0 && isfinite(interval))) {
+        snprintf(err, err_len, "communication step must be a positive number, got %.17g", interval);
+        return RF_ERROR;
+    }
+    if (fabs(t - e->time) > 1e-9 * fmax(1.0, fabs(t))) {
+        snprintf(err, err_len, "communication point t = %.17g does not continue from t = %.17g", t,
+                 e->time);
+        return RF_ERROR;
+    }
+    double count = ceil(interval / e->s.step * (1.0 - RF_SUBSTEP_TOLERANCE));
+    if (!(count <= 2147483647.0)) {
+        snprintf(err, err_len, "communication step %.17g s needs more than 2^31 RK4 steps of %g s",
+                 interval, e->s.step);
+        return RF_ERROR;
+    }
+    long n = count < 1.0 ? 1 : (long)count;
+    double h = interval / (double)n;
+    if (e->n_members > 0) {
+        gather(e);
+        for (long k = 0; k < n; ++k) {
+            /* VerletPairs.update's rule, counting 1.5 max|v| h for the coming step */
+            if (!e->has_reference || rf_pairs_stale(e, 1.0 * h)) {
+                if (rf_pairs_build(e) != 0) {
+                    scatter(e);
+                    snprintf(err, err_len, "out of memory for the neighbour pair list");
+                    return RF_ERROR;
+                }
+            }
+            rk4_step(e, t + (double)k * h, h);
+            if (guard(e, t + (double)(k + 1) * h, err, err_len) != 0) {
+                scatter(e);
+                *good_time = t + (double)k * h;
+                return RF_DIVERGED;
+            }
+            size_t bytes = 2u * (size_t)e->n_members * sizeof(double);
+            memcpy(e->cq, BUFFER(e, QN), bytes);
+            memcpy(e->cv, BUFFER(e, VN), bytes);
+            memcpy(e->cth, BUFFER(e, TN), bytes);
+        }
+        scatter(e);
+    }
+    e->time = t + interval;
+    *good_time = e->time;
+    return RF_OK;
+}
+
+void rf_engine_measure(rf_engine *e, rf_metrics *out) {
+    memset(out, 0, sizeof *out);
+    int m = e->n_members;
+    if (m == 0) {
+        out->min_spacing = RF_NO_PAIR_SPACING;
+        return;
+    }
+    gather(e);
+    if (!e->has_reference || rf_pairs_stale(e, 0.0)) rf_pairs_build(e);
+    double xo[3][2];
+    rf_engine_reference(e, e->time, xo[0], xo[1], xo[2]);
+    rhs(e, e->cq, e->cv, e->cth, xo[0], xo[1], xo[2], BUFFER(e, 3), BUFFER(e, 4), BUFFER(e, 5), 1);
+    const rf_settings *s = &e->s;
+    double kinetic = 0.0, estimate = 0.0, region = 0.0, spacing = 0.0, worst_distance = 0.0;
+    int n_inside = 0, any_near = 0;
+    for (int n = 0; n < m; ++n) {
+        const double *sl = e->sliding + 2 * n, *theta = e->ctheta + 2 * n, *hat = e->cth + 2 * n;
+        kinetic += 0.5 * theta[0] * (sl[0] * sl[0] + sl[1] * sl[1]);
+        for (int c = 0; c < 2; ++c) {
+            double dtheta = theta[c] - hat[c];
+            estimate += dtheta * dtheta * (s->adapt ? 1.0 / s->adaptation_gain[c] : 1.0);
+        }
+        int inside = 1;
+        double worst = -INFINITY;
+        for (int l = 0; l < e->region.n; ++l) {
+            double f = e->f[(size_t)n * RF_MAX_OBJECTIVES + (size_t)l];
+            if (!(f <= 0.0)) {
+                inside = 0;
+                region += e->kl[l] * f * f;
+            }
+            worst = f > worst ? f : worst;
+        }
+        n_inside += inside;
+        if (!(worst <= -RF_VIOLATION_SCREEN)) {  /* maybe outside: the exact distance */
+            double d = rf_region_distance_at(&e->region, e->cq + 2 * n, xo[0]);
+            worst_distance = any_near && !(d > worst_distance) ? worst_distance : d;
+            any_near = 1;
+        }
+    }
+    double nearest2 = INFINITY;
+    for (int p = 0; p < e->n_pairs; ++p) {
+        int i = e->pair_i[p], j = e->pair_j[p];
+        double dx0 = e->cq[2 * i] - e->cq[2 * j], dx1 = e->cq[2 * i + 1] - e->cq[2 * j + 1];
+        double d2 = dx0 * dx0 + dx1 * dx1;
+        nearest2 = d2 < nearest2 ? d2 : nearest2;
+        double g = s->r * s->r - d2;
+        if (g > 0.0) spacing += g * g;
+    }
+    out->V = kinetic + 0.5 * estimate + 0.5 * s->alpha * s->kp * region + 0.5 * s->gamma * s->kp * s->kij * spacing;
+    out->max_violation = worst_distance;
+    double nearest = sqrt(nearest2);
+    if (!(nearest < s->rN)) nearest = sqrt(rf_nearest_spacing2(e));  /* the list has no pair below rN */
+    out->min_spacing = isfinite(nearest) ? nearest : RF_NO_PAIR_SPACING;
+    out->n_inside = n_inside;
+    out->n_active = m;
+}
