@@ -253,6 +253,20 @@ def test_runs_where_python_never_was(native_fmu, tmp_path):
     np.testing.assert_array_equal(rows[1], rows[0][26:])  # the host's replay from a serialised state
 
 
+def test_valgrind_finds_no_memory_error(small_native_fmu, tmp_path):
+    """Two instances, a state saved, serialised, restored, replayed: no invalid access, no leak."""
+    host = hostlib.build_host(tmp_path / "host")
+    folder = hostlib.extract_fmu(small_native_fmu, tmp_path / "fmu")
+    names = ["robot[1].x", "V", "max_violation", "min_spacing"]
+    for options in (["--replay"], ["--instances", "2"]):
+        command = hostlib.host_command(folder, 0.1, 0.01, names, options=options, host=host)
+        done = subprocess.run(["valgrind", "--error-exitcode=99", "--leak-check=full",
+                               "--errors-for-leak-kinds=definite,indirect", *command],
+                              capture_output=True, text=True, env=hostlib.clean_environment(), timeout=300)
+        assert done.returncode == 0, done.stderr[-3000:]
+        assert "ERROR SUMMARY: 0 errors" in done.stderr
+
+
 def test_outputs_hold_their_values_in_initialization_mode(native_fmu):
     scenario = load_scenario("ring")
     instance = Instance(native_fmu)
