@@ -34,6 +34,7 @@
 #include <string.h>
 
 #include "fmi2Functions.h"
+#include "host_log.h"
 
 #define MAX_VARIABLES 64
 #define MAX_SETTINGS 16
@@ -79,16 +80,12 @@ static pthread_mutex_t output_lock = PTHREAD_MUTEX_INITIALIZER;
 static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
                    fmi2String category, fmi2String message, ...) {
     (void)env;
-    char text[16384];
     va_list args;
     va_start(args, message);
-    vsnprintf(text, sizeof text, message, args);
-    va_end(args);
     pthread_mutex_lock(&output_lock);
-    fprintf(stderr, "LOG status=%d category=%s instance=%s: %s\n", (int)status,
-            category ? category : "", instance ? instance : "", text);
-    fflush(stderr);
+    write_log_line(instance, status, category, message, args);
     pthread_mutex_unlock(&output_lock);
+    va_end(args);
 }
 
 static int check(fmi2Status status, const char *call, int instance, double time) {

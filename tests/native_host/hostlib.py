@@ -59,7 +59,7 @@ def fmi2_include_dir() -> Path:
 
 def build_host(output_dir: Path | None = None, *, cc: str = "cc") -> Path:
     """Compile host.c (cached by source hash when ``output_dir`` is None)."""
-    digest = hashlib.sha256(HOST_SOURCE.read_bytes()).hexdigest()[:16]
+    digest = hashlib.sha256(HOST_SOURCE.read_bytes() + (HERE / "host_log.h").read_bytes()).hexdigest()[:16]
     folder = Path(output_dir) if output_dir else Path(tempfile.gettempdir()) / f"regionform-host-{digest}"
     executable = folder / "host"
     if executable.is_file() and output_dir is None:
