@@ -43,6 +43,7 @@ def _parse_set(items) -> dict:
 def cmd_run(args) -> int:
     from .master import simulate
     from .plots import plot_metrics, plot_snapshots
+    from .result_folder import ResultSet
     from .scenario import load_scenario
 
     overrides = _parse_set(args.set)
@@ -59,12 +60,15 @@ def cmd_run(args) -> int:
     result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet, runtime=args.runtime)
     summary = result.summary()
 
-    with _signals_deferred():  # result.csv and summary.json land together or not at all
-        result.write_csv(out / "result.csv")
-        result.write_summary(out / "summary.json", summary)
-    if not args.no_figures:
-        plot_snapshots(result, out / "snapshots.png")
-        plot_metrics(result, out / "metrics.png", summary)
+    # The set (CSV, summary, figures) replaces the old one in one step; Ctrl-C meanwhile takes
+    # effect once it is in place. Other files in the folder are kept (regionform.result_folder).
+    with _signals_deferred(), ResultSet(out) as files:
+        result.write_csv(files.path("result.csv"))
+        result.write_summary(files.path("summary.json"), summary)
+        if not args.no_figures:
+            plot_snapshots(result, files.path("snapshots.png"))
+            plot_metrics(result, files.path("metrics.png"), summary)
+        files.commit()
     if not args.quiet:
         _print_summary(summary, out, figures=not args.no_figures)
     if result.status != "complete":
