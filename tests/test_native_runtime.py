@@ -316,6 +316,34 @@ def test_state_replay_is_bit_identical(native_fmu):
     b.close()
 
 
+def test_two_instances_in_one_process_and_reset(small_native_fmu):
+    """No global state: interleaved instances with other gains run as they do alone; fmi2Reset
+    gives a fresh instance's run again."""
+    alone = []
+    for kp in (10.0, 20.0):
+        x = Instance(small_native_fmu, {"controller.kp": kp})
+        x.fmu.exitInitializationMode()
+        alone.append(_run(x, 0, 20))
+        x.close()
+    a, b = Instance(small_native_fmu, {"controller.kp": 10.0}), Instance(small_native_fmu, {"controller.kp": 20.0})
+    a.fmu.exitInitializationMode()
+    b.fmu.exitInitializationMode()
+    rows = [[], []]
+    for k in range(20):
+        for x, out in zip((a, b), rows):
+            out.extend(_run(x, k, 1))
+    np.testing.assert_array_equal(np.array(rows[0]), alone[0])
+    np.testing.assert_array_equal(np.array(rows[1]), alone[1])
+    b.fmu.reset()
+    b.fmu.setupExperiment(startTime=0.0)
+    b.set({"controller.kp": 10.0})
+    b.fmu.enterInitializationMode()
+    b.fmu.exitInitializationMode()
+    np.testing.assert_array_equal(_run(b, 0, 20), alone[0])
+    a.close()
+    b.close()
+
+
 def test_foreign_truncated_and_corrupted_states_refused(native_fmu, small_native_fmu):
     from fmpy.fmi1 import FMICallException
 
