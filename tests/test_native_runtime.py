@@ -135,6 +135,50 @@ def test_same_numbers_as_the_engine(native_fmu, name):
         assert _relative_deviation(engine.metrics[metric], native.metrics[metric]) <= 1e-9, metric
 
 
+VARIANTS = {  # beyond the shipped files: the known-parameter mode, per-robot (m, d), other shapes and paths
+    "known parameters": ("ring", {"controller.adapt": False, "controller.theta_hat0": "true"}),
+    "damping and per-robot masses": ("ring", {"robots.damping": 0.4, "robots.mass": [1.0 + 0.01 * i for i in range(N)],
+                                              "controller.adaptation_gain": [2.0, 0.5]}),
+    "crescent, two k_l": ("crescent", {"controller.kl": [1.0, 2.5], "controller.Ks": [5.0, 8.0]}),
+    "circle on a clockwise circle": ("ellipse", {"region": {"shape": "circle", "radius": 2.6, "center": [0.2, -0.1]},
+                                                 "path.clockwise": True, "path.phase": 30.0}),
+    "rectangle, static, later start": ("square", {"region": {"shape": "rectangle", "width": 5.0, "height": 4.0,
+                                                             "angle": 20.0},
+                                                  "path": {"kind": "static", "position": [1.0, 1.0]},
+                                                  "simulation.start_time": 1.5}),
+    "polygon on the paper path": ("ring", {"region": {"shape": "polygon", "vertices": [
+        [-2.5, -2.0], [2.5, -2.0], [3.0, 0.5], [0.0, 2.8], [-3.0, 0.5]]}}),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_same_numbers_as_the_engine_beyond_the_shipped_files(native_fmu, variant):
+    name, overrides = VARIANTS[variant]
+    start = overrides.get("simulation.start_time", 0.0)
+    scenario = load_scenario(name, overrides={**overrides, "simulation.stop_time": start + 2.0})
+    engine = simulate(scenario, "engine")
+    native = simulate(scenario, "fmu", fmu_path=native_fmu)
+    assert engine.status == native.status == "complete"
+    for a, b in ((engine.positions, native.positions), (engine.velocities, native.velocities)):
+        assert _relative_deviation(a.reshape(len(a), -1), b.reshape(len(b), -1)) <= 1e-9
+    for metric in METRICS:
+        assert _relative_deviation(engine.metrics[metric], native.metrics[metric]) <= 1e-9, metric
+
+
+def test_dense_swarm_of_2000(tmp_path):
+    """~90 candidate pairs per robot: the pair list grows past its first allocation."""
+    n = 2000
+    scenario = load_scenario("ring", overrides={
+        "robots.count": n, "region.r1": 0.1, "region.r2": round(0.3 * n ** 0.5 + 1.0, 3),
+        "robots.initial": {"kind": "grid", "spacing": 0.1}, "simulation.stop_time": 0.05})
+    fmu = build_fmu(n, tmp_path / "n2000.fmu", runtime="native")
+    engine, native = simulate(scenario, "engine"), simulate(scenario, "fmu", fmu_path=fmu)
+    assert _relative_deviation(engine.positions.reshape(len(engine.time), -1),
+                               native.positions.reshape(len(native.time), -1)) <= 1e-9
+    for metric in METRICS:
+        assert _relative_deviation(engine.metrics[metric], native.metrics[metric]) <= 1e-9, metric
+
+
 def test_sparse_swarm_min_spacing_from_the_full_search(native_fmu):
     """Robots 0.6 m apart (> rN): no pair in the Verlet list, min_spacing from the cell search."""
     scenario = load_scenario("ring", overrides={"simulation.stop_time": 0.5, "robots.initial.spacing": 0.6})
