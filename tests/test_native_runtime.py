@@ -414,6 +414,25 @@ def test_foreign_truncated_and_corrupted_states_refused(native_fmu, small_native
     other.close()
 
 
+@pytest.mark.parametrize("values, named", [
+    ({"controller.kp": -1.0}, "controller.kp: expected a positive number"),
+    ({"controller.rN": 0.2}, "controller.rN: must exceed r"),
+    ({"robot[3].mass": 0.0}, "robot[3].mass: expected a positive number"),
+    ({"region.r2": 0.5}, "region.r2"),
+    ({"path.kind": 99}, "path.kind"),
+    ({"simulation.step": float("nan")}, "simulation.step: expected a finite number"),
+])
+def test_invalid_parameters_refused_at_initialisation(small_native_fmu, values, named):
+    from fmpy.fmi1 import FMICallException
+
+    instance = Instance(small_native_fmu, values)
+    with pytest.raises(FMICallException):
+        instance.fmu.exitInitializationMode()
+    errors = [m for status, m in instance.messages if status == 3]
+    assert errors and named in errors[-1] and "\n" not in errors[-1], instance.messages
+    instance.fmu.freeInstance()
+
+
 def test_guid_mismatch_refused(native_fmu):
     with pytest.raises(Exception, match="Failed to instantiate"):
         Instance(native_fmu, guid="{00000000-0000-0000-0000-000000000000}")
