@@ -28,6 +28,7 @@ rf = importlib.import_module("__PACKAGE__")
 importlib.import_module("__PACKAGE__.kernels").use_stable_copy("__PACKAGE__")
 from __PACKAGE__ import fmi_variables as fv  # noqa: E402
 from __PACKAGE__.engine import Engine  # noqa: E402
+from __PACKAGE__.metrics import COUNT_METRICS, METRIC_NAMES, REAL_METRICS  # noqa: E402
 from __PACKAGE__.errors import RegionformError  # noqa: E402
 from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS  # noqa: E402
 from __PACKAGE__.scenario import parse_scenario  # noqa: E402
@@ -73,7 +74,7 @@ _HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) i
 # The metric outputs need a full Engine.measure(): computed on the first read after a step
 # (positions and velocities are copied at every step, which is cheap).
 _METRIC = np.zeros(len(_VARIABLES), dtype=bool)
-_METRIC[[_VR[n] for n in ("V", "max_violation", "min_spacing", "n_inside", "n_active")]] = True
+_METRIC[[_VR[n] for n in METRIC_NAMES]] = True
 _STATE_LAYOUT = fmu_state.StateLayout(
     guid=GUID, model_identifier="__CLASS_NAME__", n_robots=N_ROBOTS, dim=_DIM, dof=_MODEL.dof,
     n_params=len(_MODEL.param_names), value_counts=tuple(int(np.count_nonzero(_KIND == k)) for k in range(3)),
@@ -271,9 +272,9 @@ class __CLASS_NAME__(Fmi2Slave):
         reals, ints = self._values[0], self._values[1]
         m = self._engine.measure()
         spacing = m["min_spacing"] if np.isfinite(m["min_spacing"]) else fv.NO_PAIR_SPACING
-        for name, value in (("V", m["V"]), ("max_violation", m["max_violation"]), ("min_spacing", spacing)):
-            reals[_SLOT[_VR[name]]] = value
-        for name in ("n_inside", "n_active"):
+        for name in REAL_METRICS:
+            reals[_SLOT[_VR[name]]] = spacing if name == "min_spacing" else m[name]
+        for name in COUNT_METRICS:
             ints[_SLOT[_VR[name]]] = m[name]
         self._stale = False
 

@@ -115,21 +115,28 @@ def control(model, q, v, theta_hat, xr_dot, xr_ddot, dxi, drho, gains: Gains):
     return s, u, theta_hat_dot
 
 
-def lyapunov(model, q, s, theta, theta_hat, f, pair_g, gains: Gains):
+def lyapunov(model, q, s, theta, theta_hat, f, pair_g, gains: Gains, pair_weight=None):
     """The Lyapunov-like function V of eq. 22, all four terms.
 
-    V = sum_i 1/2 s_i^T M_i s_i + sum_i 1/2 dtheta_i^T L^-1 dtheta_i
-      + sum_i 1/2 alpha k_p sum_l k_l max(0, f_l)^2
+    V = sum_i 1/2 s_i^T M_i s_i + sum_i 1/2 dtheta_i^T L_i^-1 dtheta_i
+      + sum_i 1/2 alpha_i k_p,i sum_l k_l max(0, f_l)^2
       + 1/4 gamma k_p sum_i sum_{j in N_i} k_ij max(0, g_ij)^2.
     ``pair_g`` holds g_ij once per unordered pair, so the last double sum is twice its sum.
     Without adaptation L^-1 is taken as the identity: the term is then constant.
+
+    Gains are scalars (one group: the constants factor out of the sums) or one row per robot
+    (several groups, docs/groups.md); then ``pair_weight`` is gamma k_p k_ij per pair.
     """
     dtheta = theta - theta_hat
     inv_l = 1.0 / gains.adaptation_gain if gains.adapt else np.ones_like(gains.adaptation_gain)
     kinetic = float(np.sum(model.kinetic(q, s, theta)))
     estimate = 0.5 * float(np.sum(dtheta * dtheta * inv_l))
-    region = 0.5 * gains.alpha * gains.kp * float(np.sum(gains.kl * np.maximum(f, 0.0) ** 2))
-    spacing = 0.5 * gains.gamma * gains.kp * gains.kij * float(np.sum(np.maximum(pair_g, 0.0) ** 2))
+    if pair_weight is None:
+        region = 0.5 * gains.alpha * gains.kp * float(np.sum(gains.kl * np.maximum(f, 0.0) ** 2))
+        spacing = 0.5 * gains.gamma * gains.kp * gains.kij * float(np.sum(np.maximum(pair_g, 0.0) ** 2))
+    else:
+        region = 0.5 * float(np.sum(gains.alpha * gains.kp * gains.kl * np.maximum(f, 0.0) ** 2))
+        spacing = 0.5 * float(np.sum(pair_weight * np.maximum(pair_g, 0.0) ** 2))
     return kinetic + estimate + region + spacing
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .errors import RegionformError
+from .metrics import METRIC_NAMES
 from .results import atomic_write_text
 
 # Signals kept in the reference: the swarm-level outputs and a few robots' positions. All
@@ -23,7 +24,7 @@ def reference_columns(result) -> list[str]:
     for i in ROBOTS_IN_REFERENCE:
         if i <= result.n_robots:
             cols += [f"robot[{i}].x", f"robot[{i}].y"]
-    return cols + ["V", "max_violation", "min_spacing", "n_inside", "n_active"]
+    return cols + list(METRIC_NAMES)
 
 
 def write_cross_check(out, scenarios=("ring", "crescent"), backend: str = "fmu") -> list[Path]:

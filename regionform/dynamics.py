@@ -67,16 +67,23 @@ def _per_robot(key: str, value, n_robots: int, sign: str) -> np.ndarray:
 
 
 class DynamicsModel:
-    """One robot model of eq. 1; every method works on all N robots at once.
+    """The robot-model interface; this base class is eq. 1, every method works on all N robots at once.
 
-    Subclasses set ``name``, ``dof``, ``param_names``, ``_defaults`` (the value of each
-    parameter when a key is not given) and ``_signs`` (``"positive"`` or
-    ``"nonnegative"`` per parameter) and implement the dynamics.
+    What every model declares: ``name`` (its registry key), ``dim`` (position coordinates, the
+    ones the region and the spacing act on), ``dof`` (stored coordinates, >= dim),
+    ``param_names`` (columns of theta) with ``_defaults`` (the value of each parameter when a
+    key is not given) and ``_signs`` (``"positive"`` or ``"nonnegative"`` per parameter),
+    ``kinematic`` (True: no eq. 1, no velocity state; the stored state is what the model's
+    own stepper integrates) and ``stepper`` (None: the engine's RK4 or compiled stepper; else
+    the class of the model's own, see regionform.steppers). Models of eq. 1 implement the
+    dynamics below.
     """
 
     name: str = ""
     dof: int = 0
     dim: int = 2
+    kinematic: bool = False
+    stepper = None
     param_names: tuple[str, ...] = ()
     _defaults = MappingProxyType({})
     _signs = MappingProxyType({})

@@ -27,7 +27,7 @@ def _path_codes() -> dict:
 
 def supports(model) -> bool:
     """Groups exist in FMUs of planar, fully actuated robots (x, y keys only)."""
-    return model.dim == 2 and model.dof == 2 and not getattr(model, "kinematic", False)
+    return model.dim == 2 and model.dof == 2 and not model.kinematic
 
 
 def group_parameters(par, n_robots: int, model) -> None:

@@ -10,6 +10,7 @@ import numpy as np
 
 from .errors import DivergenceError, FMUError, RegionformError, ScenarioError
 from .fmi_variables import NO_PAIR_SPACING, parameters_from_scenario
+from .metrics import COUNT_METRICS, REAL_METRICS
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _ABANDONED: list = []  # instances that returned fmi2Fatal: never freed (see FMUDriver._note_fatal)
@@ -83,8 +84,8 @@ class FMUDriver:
         axes = ("x", "y", "z")[:dim]
         self._pos_vr = [self.vr[f"robot[{i}].{a}"] for i in range(1, n + 1) for a in axes]
         self._vel_vr = [self.vr[f"robot[{i}].v{a}"] for i in range(1, n + 1) for a in axes]
-        self._real_out = self._pos_vr + self._vel_vr + [self.vr[m] for m in ("V", "max_violation", "min_spacing")]
-        self._int_out = [self.vr["n_inside"], self.vr["n_active"]]
+        self._real_out = self._pos_vr + self._vel_vr + [self.vr[m] for m in REAL_METRICS]
+        self._int_out = [self.vr[m] for m in COUNT_METRICS]
         self._active_vr = [self.vr[f"robot[{i}].active"] for i in range(1, n + 1)]
         self._entry_vr = [self.vr[f"robot[{i}].{a}_entry"] for i in range(1, n + 1) for a in axes]
         self.n, self.dim = n, dim
@@ -214,14 +215,10 @@ class FMUDriver:
         reals = self._get_outputs()
         ints = self.fmu.getInteger(self._int_out)
         k = self.n * self.dim
-        spacing = float(reals[2 * k + 2])
-        metrics = {
-            "V": float(reals[2 * k]),
-            "max_violation": float(reals[2 * k + 1]),
-            "min_spacing": float("inf") if spacing >= NO_PAIR_SPACING else spacing,
-            "n_inside": int(ints[0]),
-            "n_active": int(ints[1]),
-        }
+        metrics = {name: float(value) for name, value in zip(REAL_METRICS, reals[2 * k:])}
+        metrics.update((name, int(value)) for name, value in zip(COUNT_METRICS, ints))
+        if metrics["min_spacing"] >= NO_PAIR_SPACING:
+            metrics["min_spacing"] = float("inf")
         return reals[:k].reshape(self.n, self.dim), reals[k : 2 * k].reshape(self.n, self.dim), metrics
 
     def close(self) -> None:

@@ -22,10 +22,12 @@ from typing import Mapping
 
 import numpy as np
 
-from .controller import Gains, control, reference_velocity, region_terms, spacing_terms
-from .errors import ScenarioError
+from .controller import Gains, region_terms, spacing_terms
+from .errors import RegionformError, ScenarioError
+from .frames import RegionFrames
 from .paths import PATHS, make_path
 from .regions import SHAPES, make_region
+from .swarm import Forcing, OneGroup
 
 GROUP_KEYS = ("name", "robots", "count", "region", "path", "controller", "initial")
 GROUP_GAIN_KEYS = ("Ks", "kp", "kij", "kl", "alpha", "gamma", "r", "adaptation_gain")
@@ -66,11 +68,6 @@ class SwarmGroups:
         """0-based robots of group ``g``."""
         return np.flatnonzero(self.group_of == g)
 
-    def references(self, t: float):
-        """x_o, x_o', x_o'' of every group at time t, each (G, dim)."""
-        rows = [path(t) for path in self.paths]
-        return tuple(np.array([row[k] for row in rows]) for k in range(3))
-
     def robot_gains(self, gid: np.ndarray, adapt: bool) -> Gains:
         """Gains with one row per robot (``gid``: group of each row), shaped to broadcast in
         controller.region_terms / reference_velocity / control. kij and r there are unused
@@ -79,45 +76,25 @@ class SwarmGroups:
                      alpha=self.alpha[gid, None], gamma=self.gamma[gid, None], r=float("nan"),
                      adaptation_gain=self.adaptation_gain[gid], adapt=adapt)
 
+    def group_gains(self, g: int, adapt: bool) -> Gains:
+        """The gains of group ``g`` alone (its own kl, without the padding)."""
+        k = self.regions[g].n_objectives
+        return Gains(Ks=self.Ks[g], kp=float(self.kp[g]), kij=float(self.kij[g]), kl=self.kl[g, :k],
+                     alpha=float(self.alpha[g]), gamma=float(self.gamma[g]), r=float(self.r[g]),
+                     adaptation_gain=self.adaptation_gain[g], adapt=adapt)
+
     def pair_constants(self, gid: np.ndarray, pi: np.ndarray, pj: np.ndarray):
         """r_ij and k_ij per pair: the group's own inside a group, the inter-group ones across."""
         a, b = gid[pi], gid[pj]
         same = a == b
         return np.where(same, self.r[a], self.inter_r), np.where(same, self.kij[a], self.inter_kij)
 
-    def evaluate(self, pos: np.ndarray, gid: np.ndarray, xo: np.ndarray, layout=None):
-        """f (n, M_max), grad (n, M_max, dim), hess (n, M_max, dim, dim) of every robot's own
-        group region (eqs. 3, 8), padded with inactive objectives. ``layout`` (group_rhs's
-        cache) supplies the rows of each group and the constant Hessians."""
-        n, dim = pos.shape
-        m = self.max_objectives
-        f = np.full((n, m), PADDED_OBJECTIVE)
-        grad = np.zeros((n, m, dim))
-        hess = None if layout is None else layout.hess
-        if hess is None:
-            hess = np.zeros((n, m, dim, dim))
-        for g, region in enumerate(self.regions):  # over groups, not robots
-            rows = np.flatnonzero(gid == g) if layout is None else layout.rows[g]
-            if not len(rows):
-                continue
-            k = region.n_objectives
-            if layout is None:
-                f[rows, :k], grad[rows, :k], hess[rows, :k] = region.evaluate(pos[rows], xo[g])
-            else:
-                f[rows, :k], grad[rows, :k], _ = region.evaluate(pos[rows], xo[g])
-        return f, grad, hess
-
-    def distance(self, pos: np.ndarray, gid: np.ndarray, xo: np.ndarray) -> np.ndarray:
-        """(n,) distance of every robot to its own group's region (0 inside)."""
-        out = np.zeros(len(pos))
-        for g, region in enumerate(self.regions):
-            rows = np.flatnonzero(gid == g)
-            if len(rows):
-                out[rows] = region.distance(pos[rows], xo[g])
-        return out
+    def structure(self, dim: int, adapt: bool, path) -> SeveralGroups:
+        """The swarm structure (regionform.swarm) of these groups, for one engine."""
+        return SeveralGroups(self, dim, adapt, path)
 
 
-# ----------------------------------------------------------------------------- the controller
+# ----------------------------------------------------------------------------- the swarm structure
 
 def pair_spacing_terms(pos, vel, pi, pj, r_pair, k_pair, n):
     """drho (eqs. 9, 13) and drho' (eqs. 33-34) with per-pair r_ij and k_ij.
@@ -128,17 +105,81 @@ def pair_spacing_terms(pos, vel, pi, pj, r_pair, k_pair, n):
     return spacing_terms(pos, vel, pi, pj, r_pair, k_pair, n)
 
 
-class _Layout:
-    """What group_rhs derives from who is active and from the pair list, kept between calls
-    (numpy here is bound by its call count, not by N). Keys are the arrays themselves, held
-    so that ``is`` cannot match a recycled id; the values depend on nothing else."""
+class SeveralGroups:
+    """Several groups as one swarm structure (regionform.swarm): a composition of one-group
+    structures (each group's region, path and gains), with per-pair r_ij, k_ij across them.
 
-    def __init__(self, groups, members, all_active, adapt):
+    Each group evaluates its own region on its own robots; the region force and everything
+    after it run once over all robots with one row of gains per robot, the arrays padded to
+    the largest number of objectives (docs/groups.md).
+    """
+
+    uniform = False
+    motion = None
+    moving = False
+    host_moves_region = False
+
+    def __init__(self, groups: SwarmGroups, dim: int, adapt: bool, path):
+        self.groups = groups
+        self.dim = dim
+        self.adapt = adapt
+        self.path = path  # the scenario's [path] (the first group's by default): Engine.reference
+        self.members = tuple(
+            OneGroup(region, RegionFrames(group_path, None, dim), groups.group_gains(g, adapt))
+            for g, (region, group_path) in enumerate(zip(groups.regions, groups.paths)))
+        self._view = None
+
+    def view(self, members, all_active) -> _GroupsView:
+        """The structure for these active robots, kept while they stay the same (numpy here is
+        bound by its call count, not by N)."""
+        if self._view is None or self._view.members is not members:
+            self._view = _GroupsView(self, members, all_active)
+        return self._view
+
+    def reference(self, t: float):
+        return self.path(t)
+
+    def references(self, t: float):
+        """x_o, x_o', x_o'' of every group at time t, each (G, dim)."""
+        rows = [group.reference(t) for group in self.members]
+        return tuple(np.array([row[k] for row in rows]) for k in range(3))
+
+    def rise_bound(self, t, pos, pairs, measure) -> float:
+        """max(0, E): groups moving apart or together (docs/groups.md)."""
+        return max(0.0, measure()["inter_group_rate"])
+
+    def set_external_reference(self, time, enabled, position=None, velocity=None, acceleration=None) -> None:
+        if enabled:
+            raise RegionformError("an external region reference cannot steer [[groups]]: each group follows its path")
+
+    def set_external_motion(self, time, enabled, **inputs) -> None:
+        if enabled:
+            raise RegionformError("an external region motion cannot turn [[groups]]: each group has its own region")
+
+    def check_step(self, t, interval) -> None:
+        pass
+
+    def frame_state(self) -> tuple:
+        return None, None
+
+    def set_frame_state(self, external, external_motion) -> None:
+        pass
+
+
+class _GroupsView:
+    """SeveralGroups for one set of active robots: what derives from who is active and from the
+    pair list, kept between calls. Keys are the arrays themselves, held so that ``is`` cannot
+    match a recycled id; the values depend on nothing else."""
+
+    def __init__(self, structure: SeveralGroups, members, all_active):
+        groups = structure.groups
+        self.structure = structure
+        self.dim = structure.dim
         self.members = members
         self.gid = groups.group_of if all_active else groups.group_of[members]
         self.rows = [np.flatnonzero(self.gid == g) for g in range(groups.count)]
-        self.gains = groups.robot_gains(self.gid, adapt)
-        n, m, dim = len(self.gid), groups.max_objectives, groups.regions[0].dim
+        self.gains = groups.robot_gains(self.gid, structure.adapt)
+        n, m, dim = len(self.gid), groups.max_objectives, structure.dim
         self.hess = np.zeros((n, m, dim, dim))
         for g, region in enumerate(groups.regions):  # constant Hessians (every objective is quadratic)
             self.hess[self.rows[g], : region.n_objectives] = region.evaluate(np.zeros((1, dim)), np.zeros(dim))[2][0]
@@ -147,103 +188,57 @@ class _Layout:
         self.pair_j = None
         self.pair_r = self.pair_k = None
 
-    def pair_constants(self, groups, pi, pj):
+    def forcing(self, t, pos, vel) -> Forcing:
+        """Each robot's own group's x_o and region (eqs. 3, 8, 31-32), padded with inactive objectives."""
+        xo, vo, ao = self.structure.references(t)
+        n, dim = pos.shape
+        f = np.full((n, self.structure.groups.max_objectives), PADDED_OBJECTIVE)
+        grad = np.zeros(f.shape + (dim,))
+        for g, group in enumerate(self.structure.members):  # over groups, not robots
+            rows = self.rows[g]
+            if len(rows):
+                k = group.region.n_objectives
+                f[rows, :k], grad[rows, :k], _ = group.region.evaluate(pos[rows], xo[g])
+        vo_i, ao_i = vo[self.gid], ao[self.gid]
+        dxi, dxi_dot = region_terms(f, grad, self.hess, self.gains.kl, vel - vo_i)
+        return Forcing(f, dxi, dxi_dot, vo_i, ao_i, xo, vo, None, ())
+
+    def pair_constants(self, pi, pj):
+        """r_ij and k_ij per pair: the group's own inside a group, the inter-group ones across."""
         if pi is not self.pair_i or pj is not self.pair_j:
             self.pair_i, self.pair_j = pi, pj
-            self.pair_r, self.pair_k = groups.pair_constants(self.gid, pi, pj)
+            self.pair_r, self.pair_k = self.structure.groups.pair_constants(self.gid, pi, pj)
         return self.pair_r, self.pair_k
 
+    def pair_weight(self, pi, k_pair):
+        """gamma kp k_ij per pair (kp gamma is the same in every group, docs/groups.md)."""
+        return (self.gains.gamma * self.gains.kp)[pi, 0] * k_pair
 
-def _layout(engine) -> _Layout:
-    layout = getattr(engine, "_group_layout", None)
-    if layout is None or layout.members is not engine._members:
-        layout = _Layout(engine.groups, engine._members, engine._all_active, engine.gains.adapt)
-        engine._group_layout = layout
-    return layout
+    def max_violation(self, pos, details) -> float:
+        """Each robot's distance to its own group's region (0 inside)."""
+        out = np.zeros(len(pos))
+        for g, region in enumerate(self.structure.groups.regions):
+            rows = self.rows[g]
+            if len(rows):
+                out[rows] = region.distance(pos[rows], details["xo"][g])
+        return float(out.max())
 
+    def extra_metrics(self, pos, pairs, details) -> dict:
+        return {"inter_group_rate": self.inter_group_rate(pos, pairs, details)}
 
-def local_groups(engine) -> np.ndarray:
-    """Group of each active robot, in the order of the engine's active arrays."""
-    return _layout(engine).gid
+    def inter_group_rate(self, pos, pairs, details) -> float:
+        """The term unequal group velocities add to dV/dt (docs/groups.md):
 
-
-def group_rhs(engine, t, q, v, theta_hat, theta, details=False):
-    """Engine._rhs for a grouped swarm: eqs. 8-20 with each robot's own group's x_o, region and
-    gains, and per-pair r_ij, k_ij (docs/groups.md)."""
-    groups, dim = engine.groups, engine.dim
-    layout = _layout(engine)
-    gid, gains = layout.gid, layout.gains
-    xo, vo, ao = groups.references(t)
-    pos, vel = q[:, :dim], v[:, :dim]
-    f, grad, hess = groups.evaluate(pos, gid, xo, layout)
-    vo_i, ao_i = vo[gid], ao[gid]
-    dxi, dxi_dot = region_terms(f, grad, hess, gains.kl, vel - vo_i)
-    r_pair, k_pair = layout.pair_constants(groups, engine.pairs.i, engine.pairs.j)
-    drho, drho_dot = pair_spacing_terms(pos, vel, engine.pairs.i, engine.pairs.j, r_pair, k_pair, len(q))
-    xr_dot, xr_ddot = reference_velocity(vo_i, ao_i, dxi, dxi_dot, drho, drho_dot, gains.alpha, gains.gamma,
-                                         engine.dof)
-    s, u, theta_hat_dot = control(engine.model, q, v, theta_hat, xr_dot, xr_ddot, dxi, drho, gains)
-    if details:
-        return {"f": f, "s": s, "u": u, "xo": xo, "vo": vo, "gid": gid, "dxi": dxi, "drho": drho,
-                "dxi_dot": dxi_dot, "drho_dot": drho_dot, "xr_dot": xr_dot, "xr_ddot": xr_ddot, "gains": gains,
-                "r_pair": r_pair, "k_pair": k_pair}
-    return v, engine.model.accel(q, v, u, theta), theta_hat_dot
-
-
-def group_lyapunov(engine, q, theta, theta_hat, d) -> float:
-    """V of eq. 22 with per-robot gains and per-pair constants (``d``: group_rhs details):
-
-    V = sum_i 1/2 s_i^T M s_i + sum_i 1/2 dtheta_i^T L_i^-1 dtheta_i
-      + sum_i 1/2 alpha_i kp_i sum_l k_il max(0, f_il)^2
-      + sum_pairs 1/2 gamma kp k_ij max(0, r_ij^2 - |x_i - x_j|^2)^2.
-    """
-    gains = d["gains"]
-    dim = engine.dim
-    dtheta = theta - theta_hat
-    inv_l = 1.0 / gains.adaptation_gain if gains.adapt else np.ones_like(gains.adaptation_gain)
-    kinetic = float(np.sum(engine.model.kinetic(q, d["s"], theta)))
-    estimate = 0.5 * float(np.sum(dtheta * dtheta * inv_l))
-    region = 0.5 * float(np.sum(gains.alpha * gains.kp * gains.kl * np.maximum(d["f"], 0.0) ** 2))
-    pos = q[:, :dim]
-    pi, pj = engine.pairs.i, engine.pairs.j
-    dx = pos[pi] - pos[pj]
-    g = d["r_pair"] ** 2 - np.einsum("pk,pk->p", dx, dx)
-    weight = (gains.gamma * gains.kp)[pi, 0] * d["k_pair"]
-    spacing = 0.5 * float(np.sum(weight * np.maximum(g, 0.0) ** 2))
-    return kinetic + estimate + region + spacing
-
-
-def inter_group_rate(engine, q, d) -> float:
-    """The term unequal group velocities add to dV/dt (docs/groups.md):
-
-    E = -2 gamma kp sum_{pairs of different groups} k_ij max(0, g_ij) (x_i - x_j).(x_o,a' - x_o,b').
-    """
-    gains, gid, vo = d["gains"], d["gid"], d["vo"]
-    pos = q[:, : engine.dim]
-    pi, pj = engine.pairs.i, engine.pairs.j
-    dx = pos[pi] - pos[pj]
-    g = d["r_pair"] ** 2 - np.einsum("pk,pk->p", dx, dx)
-    across = (gid[pi] != gid[pj]) & (g > 0.0)
-    weight = (gains.gamma * gains.kp)[pi, 0] * d["k_pair"]
-    relative = vo[gid[pi]] - vo[gid[pj]]
-    return float(-2.0 * np.sum((weight * g)[across] * np.einsum("pk,pk->p", dx[across], relative[across])))
-
-
-def group_measure(engine, q, v, th, theta) -> dict:
-    """Engine.measure() of a grouped swarm; max_violation and n_inside use each robot's own region."""
-    from .neighbours import nearest_spacing
-
-    d = group_rhs(engine, engine.time, q, v, th, theta, details=True)
-    pos = q[:, : engine.dim]
-    distance = engine.groups.distance(pos, d["gid"], d["xo"])
-    return {
-        "V": group_lyapunov(engine, q, theta, th, d),
-        "max_violation": float(distance.max()),
-        "min_spacing": nearest_spacing(pos, engine.pairs),
-        "n_inside": int(np.count_nonzero(np.all(d["f"] <= 0.0, axis=1))),
-        "n_active": len(q),
-        "inter_group_rate": inter_group_rate(engine, q, d),
-    }
+        E = -2 gamma kp sum_{pairs of different groups} k_ij max(0, g_ij) (x_i - x_j).(x_o,a' - x_o,b').
+        """
+        gid, vo = self.gid, details["vo"]
+        pi, pj = pairs.i, pairs.j
+        dx = pos[pi] - pos[pj]
+        g = details["r_pair"] ** 2 - np.einsum("pk,pk->p", dx, dx)
+        across = (gid[pi] != gid[pj]) & (g > 0.0)
+        weight = self.pair_weight(pi, details["k_pair"])
+        relative = vo[gid[pi]] - vo[gid[pj]]
+        return float(-2.0 * np.sum((weight * g)[across] * np.einsum("pk,pk->p", dx[across], relative[across])))
 
 
 # ----------------------------------------------------------------------------- scenario files

@@ -16,6 +16,7 @@ import numpy as np
 
 from .engine import Engine
 from .errors import DivergenceError, RegionformError
+from .metrics import METRIC_NAMES
 from .results import Result
 
 BACKENDS = ("fmu", "engine")
@@ -117,8 +118,8 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     positions = np.empty((n_out, N, dim))
     velocities = np.empty((n_out, N, dim))
     active_series = np.empty((n_out, N), dtype=bool)
-    headings = np.empty((n_out, N)) if getattr(scenario.model, "kinematic", False) else None
-    metrics = {m: np.empty(n_out) for m in ("V", "max_violation", "min_spacing", "n_inside", "n_active")}
+    headings = np.empty((n_out, N)) if scenario.model.kinematic else None
+    metrics = {m: np.empty(n_out) for m in METRIC_NAMES}
     events = list(scenario.events)
     tol = TIME_TOLERANCE * scenario.output_interval
     active = np.array(scenario.initially_active, dtype=bool)

@@ -1,4 +1,4 @@
-"""Metrics over a run: convergence time and the monotonicity of V (eq. 22)."""
+"""Metrics: the names measured at every output point, convergence time and the monotonicity of V (eq. 22)."""
 
 from __future__ import annotations
 
@@ -49,3 +49,14 @@ def lyapunov_increase(time, V, breaks=()):
     rise = rise[keep]
     scale = np.maximum(np.abs(V[:-1][keep]), 1e-12 * max(float(np.abs(V).max()), 1e-300))
     return max(0.0, float(rise.max())), max(0.0, float((rise / scale).max()))
+
+
+# What Engine.measure() returns at every output point, in the order of CSV columns and FMU outputs.
+METRIC_NAMES = ("V", "max_violation", "min_spacing", "n_inside", "n_active")
+COUNT_METRICS = ("n_inside", "n_active")  # whole numbers (FMU Integer outputs); the others are Real
+REAL_METRICS = tuple(name for name in METRIC_NAMES if name not in COUNT_METRICS)
+
+
+def empty_metrics() -> dict:
+    """The metrics of a swarm with no active robot."""
+    return {"V": 0.0, "max_violation": 0.0, "min_spacing": float("inf"), "n_inside": 0, "n_active": 0}

@@ -12,9 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RegionformError
-from .metrics import convergence_times, converged_mask, lyapunov_increase
+from .metrics import METRIC_NAMES, convergence_times, converged_mask, lyapunov_increase
 
-METRIC_NAMES = ("V", "max_violation", "min_spacing", "n_inside", "n_active")
 AXES = ("x", "y", "z")
 
 
@@ -231,7 +230,7 @@ def load_result(location) -> Result:
     except (ValueError, KeyError, json.JSONDecodeError, OSError) as exc:
         raise RegionformError(f"{folder}: unreadable result ({exc})") from None
     N, dim = scenario.n_robots, scenario.model.dim
-    kinematic = bool(getattr(scenario.model, "kinematic", False))  # unicycles: heading columns at the end
+    kinematic = scenario.model.kinematic  # unicycles: heading columns at the end
     if header != ["time"] + robot_columns(N, dim) + list(METRIC_NAMES) + (heading_columns(N) if kinematic else []):
         raise RegionformError(f"{csv_path}: columns do not match the scenario in {summary_path}")
     per_robot = table[:, 1 : 1 + N * (2 * dim + 1)].reshape(len(table), N, 2 * dim + 1)

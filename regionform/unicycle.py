@@ -32,20 +32,21 @@ term of eq. 22 vanishes and the engine's V is the potential part V_p of eq. 22.
 
 from __future__ import annotations
 
-import math
 from types import MappingProxyType
 
 import numpy as np
 
 from .dynamics import _POSITIVE, DynamicsModel
 from .errors import RegionformError
+from .swarm import swarm_metrics
 
 __all__ = ["UnicycleModel", "point_from_pose", "pose_from_point", "wheel_speeds", "saturation_factor",
-           "commands", "spacing_force", "advance_unicycle", "refresh_point_velocity", "point_details", "potential_rate"]
+           "commands", "spacing_force", "advance_unicycle", "refresh_point_velocity", "point_details", "potential_rate",
+           "UnicycleStepper"]
 
 
 class UnicycleModel(DynamicsModel):
-    """Kinematic unicycle: no mass, no velocity state; the engine runs it on its own branch.
+    """Kinematic unicycle: no mass, no velocity state; :class:`UnicycleStepper` integrates its pose.
 
     theta columns: ``lookahead`` (l, m), ``v_max`` (m/s), ``w_max`` (rad/s), all > 0.
     Defaults: l = 0.1 m, v_max = 1 m/s, w_max = 5 rad/s (enough for the paper's path, whose
@@ -107,30 +108,27 @@ def saturation_factor(speeds, v_max, w_max):
 # ----------------------------------------------------------------------------- controller
 
 
-def commands(engine, t, point, heading, theta):
-    """Commanded and limited inputs at one stage, for the active robots.
+def commands(swarm, pairs, t, point, heading, theta):
+    """Commanded and limited inputs at one stage, for the active robots of a one-group
+    ``swarm`` (regionform.swarm.OneGroup) with the pair list ``pairs``.
 
-    Returns a dict: f (N, M), xo, frame (None for a translating region), carrier (x_o' or
-    w(p, t), N x 2), push = alpha dxi + gamma drho (N, 2), lam (N,), speeds = the limited
-    [v, w] (N, 2) and point_velocity = the limited p' = lambda p'_cmd (N, 2).
+    Returns a dict: f (N, M), xo, frame (None for a translating region), placement (the
+    region's frame for Region.evaluate), carrier (x_o' or w(p, t), N x 2), push = alpha dxi +
+    gamma drho (N, 2), lam (N,), speeds = the limited [v, w] (N, 2) and point_velocity = the
+    limited p' = lambda p'_cmd (N, 2).
     """
-    gains = engine.gains
-    xo, vo, _ = engine.reference(t)
-    frame = None if engine.motion is None else engine.motion.frame(t)
-    if frame is None:
-        f, grad, _ = engine.region.evaluate(point, xo)
-        carrier = np.broadcast_to(vo, point.shape)
-    else:
-        f, grad, _ = engine.region.evaluate(point, xo, frame.rotation, frame.scale)
-        carrier = frame.velocity(point - xo, vo)
+    gains = swarm.gains
+    c = swarm.frames.carriers(t, point)
+    f, grad, _ = swarm.region.evaluate(point, c.xo, *c.placement)
+    carrier = c.velocity if c.frame is not None else np.broadcast_to(c.vo, point.shape)
     dxi = np.einsum("nm,nmk->nk", gains.kl * np.maximum(f, 0.0), grad)  # eq. 8
-    drho = spacing_force(point, engine.pairs.i, engine.pairs.j, gains.r, gains.kij)
+    drho = spacing_force(point, pairs.i, pairs.j, gains.r, gains.kij)
     push = gains.alpha * dxi + gains.gamma * drho
     wanted = carrier - push  # x_r' of eq. 14, commanded to p
     raw = wheel_speeds(wanted, heading, theta[:, 0])
     lam = saturation_factor(raw, theta[:, 1], theta[:, 2])
-    return {"f": f, "xo": xo, "frame": frame, "carrier": carrier, "push": push, "lam": lam,
-            "speeds": lam[:, None] * raw, "point_velocity": lam[:, None] * wanted}
+    return {"f": f, "xo": c.xo, "frame": c.frame, "placement": c.placement, "carrier": carrier, "push": push,
+            "lam": lam, "speeds": lam[:, None] * raw, "point_velocity": lam[:, None] * wanted}
 
 
 def spacing_force(point, pair_i, pair_j, r, kij):
@@ -156,7 +154,7 @@ def spacing_force(point, pair_i, pair_j, r, kij):
 def _pose_rates(engine, t, pose, theta):
     """d/dt (x, y, th) of the unicycle kinematics under the limited commands."""
     point = point_from_pose(pose, theta[:, 0])
-    c = commands(engine, t, point, pose[:, 2], theta)
+    c = commands(engine.swarm, engine.pairs, t, point, pose[:, 2], theta)
     v, w = c["speeds"][:, 0], c["speeds"][:, 1]
     return np.column_stack((v * np.cos(pose[:, 2]), v * np.sin(pose[:, 2]), w)), c
 
@@ -182,13 +180,13 @@ def speed_limit(theta) -> float:
 
 
 def advance_unicycle(engine, t: float, h: float, n: int) -> None:
-    """n RK4 steps of length h of the active unicycles (the engine's kinematic branch).
+    """n RK4 steps of length h of the active unicycles (UnicycleStepper.advance).
 
     Leaves ``engine.wheel_speeds`` (N, 2) = the [v, w] applied in the last step (RK4 weights)
     and ``engine.stage_wheel_speeds`` = the largest |v| and |w| of any stage of the advance,
     per robot (N, 2): what tests check against the limits. The divergence guard applies.
     """
-    q, v, th, theta = engine._active_arrays()
+    q, v, th, theta = engine.active_state()
     if not len(q):
         return
     members = np.arange(len(q))
@@ -207,9 +205,9 @@ def advance_unicycle(engine, t: float, h: float, n: int) -> None:
         v_new = np.empty_like(v)
         v_new[:, :2] = _point_velocity(applied, pose[:, 2], lookahead)
         v_new[:, 2] = applied[:, 1]
-        engine._guard(t + (k + 1) * h, q_new, v_new, th)
+        engine.check_state(t + (k + 1) * h, q_new, v_new, th)
         q, v = q_new, v_new
-        engine._store(q, v, th)
+        engine.store_active(q, v, th)
     _record(engine, "wheel_speeds", applied)
     _record(engine, "stage_wheel_speeds", stage_max)
     refresh_point_velocity(engine, t + n * h)
@@ -224,30 +222,30 @@ def _point_velocity(speeds, heading, lookahead):
 
 def _record(engine, name, active_values) -> None:
     full = np.zeros((engine.n_robots, 2))
-    full[engine._members] = active_values
+    full[engine.members] = active_values
     setattr(engine, name, full)
 
 
 def refresh_point_velocity(engine, t: float) -> None:
     """Set v = (p', th') of the current state at time t (the outputs robot[i].vx, .vy)."""
-    q, v, th, theta = engine._active_arrays()
+    q, v, th, theta = engine.active_state()
     if not len(q):
         return
     engine.pairs.update(q[:, :2], np.arange(len(q)))
-    c = commands(engine, t, q[:, :2], q[:, 2], theta)
+    c = commands(engine.swarm, engine.pairs, t, q[:, :2], q[:, 2], theta)
     v = np.empty_like(q)
     v[:, :2] = c["point_velocity"]
     v[:, 2] = c["speeds"][:, 1]
-    engine._store(q, v, th)
+    engine.store_active(q, v, th)
 
 
 def point_details(engine, t, q, theta) -> dict:
-    """What Engine.measure() reads from _rhs(details=True): f, s (zero: no sliding vector), xo, frame."""
-    c = commands(engine, t, q[:, :2], q[:, 2], theta)
-    details = {"f": c["f"], "s": np.zeros_like(q), "xo": c["xo"]}
-    if c["frame"] is not None:
-        details["frame"] = c["frame"]
-    return details
+    """The closed loop's terms that swarm.swarm_metrics reads: f, s (zero: no sliding vector),
+    x_o, the region's frame, the gains and the pair constants."""
+    c = commands(engine.swarm, engine.pairs, t, q[:, :2], q[:, 2], theta)
+    gains = engine.gains
+    return {"f": c["f"], "s": np.zeros_like(q), "xo": c["xo"], "frame": c["frame"], "placement": c["placement"],
+            "gains": gains, "r_pair": gains.r, "k_pair": gains.kij}
 
 
 def potential_rate(engine) -> dict:
@@ -256,9 +254,9 @@ def potential_rate(engine) -> dict:
     dV_p/dt = -k_p sum_i lambda_i |e_i|^2 - k_p sum_i (1 - lambda_i) e_i . x_o',
     e_i = alpha dxi_i + gamma drho_i. Returns both sums (without -k_p) and their total.
     """
-    q, _, _, theta = engine._active_arrays()
+    q, _, _, theta = engine.active_state()
     engine.pairs.update(q[:, :2], np.arange(len(q)))
-    c = commands(engine, engine.time, q[:, :2], q[:, 2], theta)
+    c = commands(engine.swarm, engine.pairs, engine.time, q[:, :2], q[:, 2], theta)
     e, lam = c["push"], c["lam"]
     descent = float(np.sum(lam * np.einsum("nk,nk->n", e, e)))
     lag = float(np.sum((1.0 - lam) * np.einsum("nk,nk->n", e, c["carrier"])))
@@ -266,51 +264,25 @@ def potential_rate(engine) -> dict:
     return {"descent": descent, "lag": lag, "rate": -kp * (descent + lag)}
 
 
-# ----------------------------------------------------------------------------- figure
+class UnicycleStepper:
+    """The unicycle's own stepper (regionform.steppers): RK4 on the pose, the controlled point
+    stored. Its parameters are known, so the estimates are the true values (nothing adapts)."""
+
+    name = "numpy"
+
+    def runs_now(self, swarm) -> bool:
+        return True
+
+    def start(self, engine) -> None:
+        engine.theta_hat = engine.theta.copy()
+        refresh_point_velocity(engine, engine.time)  # v holds p' of the state, from the start
+
+    def advance(self, engine, t: float, h: float, n: int) -> None:
+        advance_unicycle(engine, t, h, n)
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        details = point_details(engine, engine.time, q, theta)
+        return swarm_metrics(engine.model, engine.swarm_view(), engine.pairs, q, theta, th, details)
 
 
-def limits_figure(path, loose="unicycle_ring", tight="unicycle_tight") -> None:
-    """docs/figures/unicycle_limits.png: the two ring scenarios' V_p, violation and paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .master import simulate
-    from .scenario import load_scenario
-
-    runs = [(name, simulate(load_scenario(name), "engine")) for name in (loose, tight)]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-    for name, result in runs:
-        sc = result.scenario
-        label = f"{name}: v_max {sc.theta[0, 1]:g} m/s, w_max {sc.theta[0, 2]:g} rad/s"
-        axes[0].semilogy(result.time, np.maximum(result.metrics["V"], 1e-12), label=label)
-        axes[1].semilogy(result.time, np.maximum(result.metrics["max_violation"], 1e-6), label=label)
-    for ax, title in zip(axes[:2], ("V_p (potential part of eq. 22)", "largest distance outside the region [m]")):
-        ax.set_xlabel("t [s]")
-        ax.set_title(title)
-        ax.legend(fontsize=8)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[1].axhline(0.02, color="k", lw=0.8, ls=":")
-    result = runs[1][1]
-    pos = result.positions
-    axes[2].plot(pos[:, :, 0], pos[:, :, 1], lw=0.5, color="0.6")
-    axes[2].plot(pos[-1, :, 0], pos[-1, :, 1], "o", ms=3, color="C1")
-    heading = result.headings[-1]
-    axes[2].quiver(pos[-1, :, 0], pos[-1, :, 1], np.cos(heading), np.sin(heading), color="C1", scale=30, width=0.003)
-    angles = np.linspace(0.0, 2.0 * math.pi, 200)
-    region = result.scenario.raw["region"]
-    xo = result.scenario.path(result.time[-1])[0]
-    for radius in (region["r1"], region["r2"]):
-        axes[2].plot(xo[0] + radius * np.cos(angles), xo[1] + radius * np.sin(angles), "k", lw=1)
-    axes[2].set_aspect("equal")
-    axes[2].set_title(f"{runs[1][0]}: paths of p, final headings (t = {result.time[-1]:g} s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-if __name__ == "__main__":
-    import sys
-
-    limits_figure(sys.argv[1] if len(sys.argv) > 1 else "docs/figures/unicycle_limits.png")
+UnicycleModel.stepper = UnicycleStepper

@@ -191,9 +191,9 @@ def test_numba_kernel_is_bypassed_and_external_reference_refused(monkeypatch):
 
 def _exact_rate(engine):
     """dV/dt from docs/groups.md: -sum s^T(Ks + D)s - sum kp_i |alpha_i dxi + gamma_i drho|^2 + E."""
-    q, v, th, theta = engine._active_arrays()
+    q, v, th, theta = engine.active_state()
     engine.pairs.update(q[:, :2], np.arange(len(q)))
-    d = engine._rhs(engine.time, q, v, th, theta, details=True)
+    d = engine.details(engine.time, q, v, th, theta)
     g = d["gains"]
     s = d["s"]
     dissipation = np.sum(g.Ks * s * s) + np.sum(engine.model.dissipation(q, v, s, theta))

@@ -239,9 +239,9 @@ def test_a_motion_at_rest_gives_the_static_numbers_bit_for_bit(monkeypatch):
 
 def _probe(engine):
     """x_r', x_r'', dxi, dxi' and the region frame at the engine's current state."""
-    q, v, th, theta = engine._active_arrays()
+    q, v, th, theta = engine.active_state()
     engine.pairs.update(q[:, :2], np.arange(len(q)))
-    return engine._rhs_moving(engine.time, q, v, th, theta, details=True)
+    return engine.details(engine.time, q, v, th, theta)
 
 
 def _central_errors(scenario, h, centre=0.052):
@@ -308,7 +308,7 @@ def _lattice(spacing, r1, r2):
 def _exact_rate(engine):
     """dV/dt from the derivation: -sum s^T(Ks + D)s - kp sum |alpha dxi + gamma drho|^2 + scaling term."""
     d, g = _probe(engine), engine.gains
-    q, v, th, theta = engine._active_arrays()
+    q, v, th, theta = engine.active_state()
     s = d["s"]
     dissipation = np.sum(g.Ks * s * s) + np.sum(engine.model.dissipation(q, v, s, theta))
     forces = g.kp * np.sum((g.alpha * d["dxi"] + g.gamma * d["drho"]) ** 2)

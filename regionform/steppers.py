@@ -1,0 +1,184 @@
+"""Steppers: what advances a swarm over a communication step and measures it.
+
+A stepper implements
+
+``unsupported_reason(engine)`` (static)
+    None when it can run this engine's swarm, else why not (one sentence);
+``runs_now(swarm)``
+    whether it can run the swarm as it is now (a host may start turning the region);
+``start(engine)``
+    called once when the engine is built;
+``advance(engine, t, h, n)``
+    n RK4 steps of length h from t, through the engine's public state access
+    (``active_state``, ``store_active``, ``check_state``, ``pairs``), leaving the last good
+    step stored when the divergence guard raises;
+``measure(engine, q, v, theta_hat, theta)``
+    the metrics (metrics.METRIC_NAMES) of the active robots, the pair list up to date.
+
+Two steppers live here: :class:`RK4Stepper` (numpy, every swarm) and :class:`CompiledStepper`
+(the numba point-mass kernel of regionform.kernels, a standalone file the FMU loads by path).
+A robot model that is not eq. 1 brings its own (``model.stepper``, e.g. the unicycle's).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import DivergenceError, ParameterError, did_you_mean
+from .swarm import VIOLATION_SCREEN, swarm_metrics
+from .neighbours import nearest_spacing
+
+
+def speed_bound(v, dim: int) -> float:
+    """1.5 max |x_i'|: how far a robot may move per unit time over a coming step (pair-list margin)."""
+    speed2 = np.einsum("ij,ij->i", v[:, :dim], v[:, :dim])
+    return 1.5 * math.sqrt(float(speed2.max())) if len(speed2) else 0.0
+
+
+def rk4_step(rhs, t, h, q, v, th, theta):
+    """One classical RK4 step of (q, v, theta_hat) under ``rhs(t, q, v, th, theta)``."""
+    k1 = rhs(t, q, v, th, theta)
+    half = 0.5 * h
+    k2 = rhs(t + half, q + half * k1[0], v + half * k1[1], th + half * k1[2], theta)
+    k3 = rhs(t + half, q + half * k2[0], v + half * k2[1], th + half * k2[2], theta)
+    k4 = rhs(t + h, q + h * k3[0], v + h * k3[1], th + h * k3[2], theta)
+    sixth = h / 6.0
+    q = q + sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+    v = v + sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+    th = th + sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+    return q, v, th
+
+
+class RK4Stepper:
+    """Fixed-step RK4 in numpy: runs every swarm of eq. 1 robots."""
+
+    name = "numpy"
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        return None
+
+    def runs_now(self, swarm) -> bool:
+        return True
+
+    def start(self, engine) -> None:
+        pass
+
+    def advance(self, engine, t: float, h: float, n: int) -> None:
+        q, v, th, theta = engine.active_state()
+        dim = engine.dim
+        for k in range(n):
+            tk = t + k * h
+            if len(q):
+                engine.pairs.update(q[:, :dim], np.arange(len(q)), margin=speed_bound(v, dim) * h)
+                q_new, v_new, th_new = rk4_step(engine.rhs, tk, h, q, v, th, theta)
+                engine.check_state(t + (k + 1) * h, q_new, v_new, th_new)
+                q, v, th = q_new, v_new, th_new
+                engine.store_active(q, v, th)
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        details = engine.details(engine.time, q, v, th, theta)
+        return swarm_metrics(engine.model, engine.swarm_view(), engine.pairs, q, theta, th, details)
+
+
+class CompiledStepper(RK4Stepper):
+    """Whole RK4 steps of the point-mass swarm in one numba call (regionform.kernels), the
+    same formulas in the same order as :class:`RK4Stepper`: the same numbers."""
+
+    name = "numba"
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        from . import kernels  # imports numba when installed
+
+        reason = kernels.unsupported_reason(engine.model, engine.region)
+        if reason is None and engine.swarm.moving:
+            reason = "the compiled path has no rotating or scaling regions (region.rotation / region.scale)"
+        if reason is None and engine.dim != 2:
+            reason = "the compiled path is planar; 3-D swarms (docs/three_d.md) run on numpy"
+        if reason is None and not engine.swarm.uniform:
+            reason = "the compiled path has one region and one r for all robots, not [[groups]]"
+        return reason
+
+    def __init__(self, engine):
+        from . import kernels
+
+        self._kernels = kernels
+        self._kernel = kernels.PointMassKernel(engine.region, engine.gains, engine.max_speed)
+
+    def runs_now(self, swarm) -> bool:
+        return not swarm.moving  # the kernel knows no rotating or scaling region
+
+    def advance(self, engine, t: float, h: float, n: int) -> None:
+        """The same n RK4 steps as RK4Stepper.advance, in kernel calls between list rebuilds."""
+        kernels = self._kernels
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in engine.active_state())
+        if not len(q):
+            return
+        pairs, dim = engine.pairs, engine.dim
+        tk = t + np.arange(n) * h  # t + k h, as the numpy loop's stage times
+        xo, vo, ao = engine.swarm.frames.reference_samples(np.stack([tk, tk + 0.5 * h, tk + h], axis=1))
+        members = np.arange(len(q))
+        done = 0
+        # The kernel applies VerletPairs.update's rule itself; when it finds the list stale
+        # (or there is none) update() rebuilds it, and the kernel resumes on the fresh list.
+        check = pairs.reference_positions is not None
+        try:
+            while done < n:
+                if not check:
+                    pairs.update(q[:, :dim], members, margin=speed_bound(v, dim) * h)
+                status, steps, robot, speed = self._kernel.advance(
+                    q, v, th, theta, xo[done:], vo[done:], ao[done:], pairs.i, pairs.j,
+                    pairs.reference_positions, 0.5 * pairs.skin, h, check,
+                )
+                done += steps
+                check = status != kernels.STATUS_REBUILD
+                if status == kernels.STATUS_NOT_FINITE:
+                    raise DivergenceError(t + (done + 1) * h, engine.global_robot(robot) + 1, "state is not finite")
+                if status == kernels.STATUS_TOO_FAST:
+                    raise DivergenceError(
+                        t + (done + 1) * h, engine.global_robot(robot) + 1,
+                        f"speed {speed:.3g} m/s exceeds max_speed {engine.max_speed:g} m/s",
+                    )
+        finally:
+            engine.store_active(q, v, th)  # the last good step (the kernel never writes a failed one)
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        """V, counts and the violation screen in one kernel call (the same numbers)."""
+        xo, vo, ao = engine.swarm.reference(engine.time)
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        pairs = engine.pairs
+        value, n_inside, nearest2, near = self._kernel.metrics(
+            q, v, th, theta, xo, vo, ao, pairs.i, pairs.j, VIOLATION_SCREEN)
+        pos = q[:, : engine.dim]
+        nearest = math.sqrt(nearest2)
+        distance = engine.region.distance(pos[near], xo) if near.any() else np.zeros(1)
+        return {
+            "V": value,
+            "max_violation": float(distance.max()),
+            "min_spacing": nearest if nearest < pairs.cutoff else nearest_spacing(pos),
+            "n_inside": n_inside,
+            "n_active": len(q),
+        }
+
+
+def select_stepper(engine):
+    """The stepper of an engine: the model's own, else the compiled path when it can run the
+    swarm, else numpy RK4. ``REGIONFORM_KERNEL=numpy|numba`` forces a path; numba then fails
+    loudly if it cannot run."""
+    from . import kernels
+
+    wanted = kernels.requested_kernel()
+    if wanted not in kernels.KERNEL_CHOICES:
+        hint = did_you_mean(wanted, kernels.KERNEL_CHOICES)
+        raise ParameterError(kernels.KERNEL_ENV, f"must be one of {', '.join(kernels.KERNEL_CHOICES)}, got {wanted!r}{hint}")
+    if wanted == "numpy":
+        return engine.model.stepper() if engine.model.stepper is not None else RK4Stepper()
+    reason = CompiledStepper.unsupported_reason(engine)
+    if reason is not None and wanted == "numba":
+        raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
+    if engine.model.stepper is not None:
+        return engine.model.stepper()
+    return CompiledStepper(engine) if reason is None else RK4Stepper()
