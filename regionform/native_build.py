@@ -246,9 +246,10 @@ def model_description_root(ident: str, guid: str, variables, source_files) -> ET
         sv = ET.SubElement(model_variables, "ScalarVariable", name=v.name, valueReference=str(vr),
                            description=_description(v), causality=v.causality, variability=v.variability)
         typed = ET.SubElement(sv, v.type)
-        if v.causality != "output":
+        if v.causality != "output":  # formatted as pythonfmu writes them (the defaults then replace them)
             start = v.start
-            typed.set("start", ("true" if start else "false") if v.type == "Boolean" else repr(start))
+            typed.set("start", ("true" if start else "false") if v.type == "Boolean"
+                      else f"{start:.16g}" if v.type == "Real" else str(int(start)))
         else:
             outputs.append(vr + 1)
     structure = ET.SubElement(root, "ModelStructure")

@@ -528,11 +528,30 @@ def _run_from(instance, state, start, steps):
     return _run(instance, start, steps)
 
 
-def test_external_reference_inputs_match_the_python_fmu(small_native_fmu, tmp_path):
+@pytest.fixture(scope="session")
+def small_python_fmu(tmp_path_factory):
+    return build_fmu(20, tmp_path_factory.mktemp("python20") / "python20.fmu")
+
+
+def test_same_variables_as_the_python_fmu(small_native_fmu, small_python_fmu):
+    """Names, types, causality, variability, units, descriptions and start values; what the
+    native FMU leaves out is only what its runtime does not cover."""
+    from fmpy import read_model_description
+
+    def table(fmu):
+        md = read_model_description(str(fmu))
+        return {v.name: (v.type, v.causality, v.variability, v.unit, v.description, v.start) for v in md.modelVariables}
+
+    native, python = table(small_native_fmu), table(small_python_fmu)
+    assert native.keys() <= python.keys()
+    assert {name: python[name] for name in native} == native
+    assert all(native_build._NOT_COVERED.match(name) for name in python.keys() - native.keys())
+
+
+def test_external_reference_inputs_match_the_python_fmu(small_native_fmu, small_python_fmu):
     """A host steering the region (reference.* inputs) gets the Python FMU's numbers."""
-    python_fmu = build_fmu(20, tmp_path / "python20.fmu")
     runs = []
-    for fmu in (small_native_fmu, python_fmu):
+    for fmu in (small_native_fmu, small_python_fmu):
         instance = Instance(fmu)
         instance.fmu.exitInitializationMode()
         rows = []
