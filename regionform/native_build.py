@@ -8,7 +8,9 @@ table this module generates ``rf_model_data.c``: one row per value reference wit
 field it maps to (the field codes are read from ``rf_model.h``, never copied), the names and
 the start values. The C sources go into the FMU's ``sources/`` folder and are declared in
 the modelDescription, so any tool can compile them; ``binaries/linux64`` holds them compiled
-with gcc ``-O2 -std=c99 -ffp-contract=off`` (never -ffast-math), linked against libc and libm only.
+with gcc ``-O2 -std=c99 -ffp-contract=off`` (never -ffast-math), linked against libc and libm only,
+and ``binaries/win64`` the same sources cross-compiled with MinGW-w64 (KERNEL32 and msvcrt only)
+when the build machine has it.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ import importlib.util
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime, timezone
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -29,6 +33,9 @@ MODEL_SOURCES = ("rf_engine.c", "rf_pairs.c", "rf_geometry.c", "rf_paths.c", "rf
                  "rf_fmi2.c")
 GENERATED_SOURCE = "rf_model_data.c"
 GENERATION_TOOL_MARK = "(native runtime)"
+WIN64_CC = "x86_64-w64-mingw32-gcc"  # Debian: gcc-mingw-w64-x86-64
+# mingw's own C99 printf for the model's messages (msvcrt's prints exponents with 3 digits)
+WIN64_FLAGS = ("-D__USE_MINGW_ANSI_STDIO=1", "-s")
 FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 COMPILE_FLAGS = ("-O2", "-std=c99", "-ffp-contract=off", "-fno-fast-math", "-fvisibility=hidden",
                  "-Wall", "-Wextra")
@@ -260,7 +267,7 @@ def model_description_root(ident: str, guid: str, variables, source_files) -> ET
 
 
 HOST_NEEDS = """<li>Nothing but the FMU: this is the native runtime, the model in C99 (no Python, no other library;
-<code>binaries/linux64</code> links only libc and libm). The C sources are in <code>sources/</code> (declared in the
+<code>binaries/linux64</code> links only libc and libm, <code>binaries/win64</code> only KERNEL32 and msvcrt). The C sources are in <code>sources/</code> (declared in the
 modelDescription), so a host can compile them for another platform.</li>
 <li>It covers planar point masses, every planar region shape and the paths paper, static, line, circle (and
 waypoints where the table has them), join/leave and entry inputs and the external reference; FMU states are a
@@ -280,6 +287,16 @@ def compile_library(sources_dir: Path, output: Path, cc: str = "gcc", extra: tup
     if done.returncode != 0:
         raise FMUError(f"compiling the native runtime failed ({' '.join(command[:3])} ...):\n{done.stderr.strip()}")
     return output
+
+
+def compile_win64_library(sources_dir: Path, output: Path) -> Path | None:
+    """The win64 DLL of an FMU's sources/ cross-compiled with MinGW-w64; None (and one line
+    on stderr saying what the FMU lacks) when the build machine has no such compiler."""
+    if shutil.which(WIN64_CC) is None:
+        print(f"regionform: no {WIN64_CC} here: the FMU gets no binaries/win64 (linux64 and sources/ only; "
+              "Debian: apt-get install gcc-mingw-w64-x86-64)", file=sys.stderr)
+        return None
+    return compile_library(sources_dir, output, cc=WIN64_CC, extra=WIN64_FLAGS)
 
 
 def build_native_fmu(n_robots: int, output=None) -> Path:
@@ -306,7 +323,10 @@ def build_native_fmu(n_robots: int, output=None) -> Path:
         for name in FMI2_HEADERS:
             shutil.copyfile(fmi2_include_dir() / name, sources / name)
         (sources / GENERATED_SOURCE).write_text(model_data_source(ident, guid, n_robots, variables, defaults))
-        library = compile_library(sources, tmp / f"{ident}.so")
+        with ThreadPoolExecutor(max_workers=2) as pool:  # the two compilers run at once
+            linux64 = pool.submit(compile_library, sources, tmp / f"{ident}.so")
+            win64 = pool.submit(compile_win64_library, sources, tmp / f"{ident}.dll")
+            library, dll = linux64.result(), win64.result()
         root = model_description_root(ident, guid, variables, [*MODEL_SOURCES, GENERATED_SOURCE])
         xml = finish_model_description(root, variables, defaults, ident)
         html = documentation_html(ident, n_robots, variables, defaults, host_needs=HOST_NEEDS)
@@ -315,6 +335,8 @@ def build_native_fmu(n_robots: int, output=None) -> Path:
             fmu.writestr("modelDescription.xml", xml)
             fmu.writestr("documentation/index.html", html)
             fmu.write(library, f"binaries/linux64/{ident}.so")
+            if dll is not None:
+                fmu.write(dll, f"binaries/win64/{ident}.dll")
             for path in sorted(sources.iterdir()):
                 fmu.write(path, f"sources/{path.name}")
         install_fmu_file(final, target)
