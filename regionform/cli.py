@@ -40,10 +40,8 @@ def _parse_set(items) -> dict:
     return overrides
 
 
-def cmd_run(args) -> int:
-    from .master import simulate
-    from .plots import plot_metrics, plot_snapshots
-    from .result_folder import ResultSet
+def _load(args):
+    """The scenario of ``args.scenario`` with --set and --robots applied."""
     from .scenario import load_scenario
 
     overrides = _parse_set(args.set)
@@ -52,12 +50,55 @@ def cmd_run(args) -> int:
     scenario = load_scenario(args.scenario, overrides=overrides or None)
     for w in scenario.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    return scenario
+
+
+def cmd_run(args) -> int:
+    from .master import simulate
+
+    if args.scenario.endswith(".ssp"):
+        return _run_ssp(args)
+    for option in ("stop_time", "step"):
+        if getattr(args, option) is not None:
+            raise RegionformError(f"--{option.replace('_', '-')} applies to SSP archives; for a scenario use "
+                                  f"--set simulation.{'output_interval' if option == 'step' else option}=...")
+    scenario = _load(args)
     out = Path(args.out) if args.out else Path("results") / scenario.name
     if args.runtime == "native" and args.backend == "fmu":
         from .native_build import check_supported
 
         check_supported(scenario)  # before building anything
     result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet, runtime=args.runtime)
+    return _write_result(result, out, args)
+
+
+def _run_ssp(args) -> int:
+    """regionform run X.ssp: the archive's system in the master (regionform.ssp, regionform.cosim)."""
+    import tempfile
+
+    from .master import simulate
+    from .ssp import read_ssp, swarm_component, swarm_scenario
+
+    for option, given in (("--set", args.set), ("--robots", args.robots), ("--fmu", args.fmu),
+                          ("--backend engine", args.backend == "engine"),
+                          ("--runtime native", args.runtime != "python")):
+        if given:
+            raise RegionformError(f"{option} does not apply to an SSP archive: its FMUs and parameter bindings "
+                                  "are the system")
+    with tempfile.TemporaryDirectory(prefix="regionform_ssp_") as folder:
+        system = read_ssp(args.scenario, folder)
+        component, md = swarm_component(system, args.scenario)
+        system.swarm = component.name
+        scenario = swarm_scenario(system, component, md, stop_time=args.stop_time, step=args.step)
+        out = Path(args.out) if args.out else Path("results") / scenario.name
+        result = simulate(scenario, "fmu", system=system, progress=not args.quiet)
+    return _write_result(result, out, args)
+
+
+def _write_result(result, out: Path, args) -> int:
+    from .plots import plot_metrics, plot_snapshots
+    from .result_folder import ResultSet
+
     summary = result.summary()
 
     # The set (CSV, summary, figures) replaces the old one in one step; Ctrl-C meanwhile takes
@@ -101,6 +142,20 @@ def _print_summary(s: dict, out: Path, figures: bool) -> None:
           + f", V {s['V_initial']:.4g} -> {s['V_final']:.4g}, max relative rise of V {s['lyapunov_max_relative_increase']:.2g}")
     print(f"  wrote {out}/result.csv, summary.json" + (", snapshots.png, metrics.png" if figures else "")
           + f" in {s['wall_time']:.1f} s")
+
+
+def cmd_ssp(args) -> int:
+    from .ssp import scenario_system, write_ssp
+
+    if not args.out.endswith(".ssp"):
+        raise RegionformError(f"--out {args.out}: an SSP archive must end in .ssp")
+    scenario = _load(args)
+    if args.runtime == "native":
+        from .native_build import check_supported
+
+        check_supported(scenario)  # before building anything
+    print(write_ssp(scenario_system(scenario, runtime=args.runtime), args.out))
+    return 0
 
 
 def cmd_build(args) -> int:
@@ -198,7 +253,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. controller.kp=20")
     r.add_argument("--no-figures", action="store_true")
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--stop-time", type=float, help="SSP archives: stop time when the DefaultExperiment has none")
+    r.add_argument("--step", type=float, help="SSP archives: communication step when the archive gives none")
     r.set_defaults(func=cmd_run)
+
+    x = sub.add_parser("ssp", help="write a scenario as an SSP 1.0 archive (FMUs, parameter sets, connections)")
+    x.add_argument("scenario", help="scenario file or name")
+    x.add_argument("--out", required=True, help="the archive to write, X.ssp")
+    x.add_argument("--robots", type=int, help="override robots.count")
+    x.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    x.add_argument("--runtime", choices=("python", "native"), default="python",
+                   help="what runs the swarm FMU's model: the Python runtime (default) or the native C one")
+    x.set_defaults(func=cmd_ssp)
 
     b = sub.add_parser("build", help="build the FMU (robot count fixed at build time)")
     b.add_argument("--robots", type=int, default=100)

@@ -286,6 +286,13 @@ def _install_native_wrapper(fmu: Path, ident: str) -> None:
     install_wrapper(fmu, ident)
 
 
+def native_build_tools():
+    """(find_compiler, fmi2_include_dir) of the native build, for other C FMUs (the leader)."""
+    from ._fmu_src.native import build_native
+
+    return build_native._find_compiler, build_native._fmi2_include_dir
+
+
 def documentation_html(ident, n_robots, variables, defaults, host_needs: str | None = None) -> str:
     """The FMU's documentation/index.html; ``host_needs`` is the HTML of its "What the host
     machine needs" list (default: the Python runtime's)."""

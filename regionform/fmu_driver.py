@@ -8,12 +8,22 @@ from ctypes import byref
 
 import numpy as np
 
-from .errors import DivergenceError, FMUError, RegionformError, ScenarioError
+from .errors import DivergenceError, FMUError, RegionformError, ScenarioError, did_you_mean
 from .fmi_variables import NO_PAIR_SPACING, parameters_from_scenario
 from .metrics import COUNT_METRICS, REAL_METRICS
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _ABANDONED: list = []  # instances that returned fmi2Fatal: never freed (see FMUDriver._note_fatal)
+
+
+def read_fmu_description(fmu_path):
+    """fmpy's model description of ``fmu_path``; an unreadable file is an FMUError."""
+    from fmpy import read_model_description
+
+    try:
+        return read_model_description(str(fmu_path))
+    except Exception as exc:  # fmpy raises plain exceptions for unreadable files
+        raise FMUError(f"{fmu_path}: not a readable FMU ({exc})") from None
 
 
 def robot_capacity(model_description) -> int:
@@ -32,65 +42,30 @@ def scenario_fits_fmu(scenario) -> dict:
         raise ScenarioError(str(exc), source=getattr(scenario, "source", None)) from None
 
 
-class FMUDriver:
-    """Instantiates the FMU, sets the scenario as start values, steps it."""
+def start_values_for(scenario, model_description, values=None) -> dict:
+    """The start values that make the FMU of ``model_description`` run ``scenario``."""
+    from .native_build import is_native, native_parameters
 
-    name = "fmu"
+    if is_native(model_description):  # what the native runtime leaves out must be off
+        return native_parameters(scenario, {v.name for v in model_description.modelVariables})
+    return scenario_fits_fmu(scenario) if values is None else values
 
-    def __init__(self, scenario, fmu_path=None, runtime: str = "python"):
-        from fmpy import extract, read_model_description
+
+class FMUInstance:
+    """One FMI 2.0 co-simulation instance through fmpy's FMU2Slave: unpacked, instantiated
+    with ``start_values`` (name -> value) set before initialisation, initialised at
+    ``start_time``; :meth:`get_values` / :meth:`set_values` by variable name."""
+
+    def __init__(self, fmu_path, start_values: dict, start_time: float, instance_name: str = "regionform",
+                 model_description=None):
+        from fmpy import extract
         from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
-        # Whether the scenario fits an FMU at all is known before anything is built or loaded.
-        values = scenario_fits_fmu(scenario)
-        if runtime == "native":
-            from .native_build import check_supported
-
-            check_supported(scenario)
-        if fmu_path is None:
-            from .fmu_build import ensure_fmu
-
-            fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False,
-                                  groups=getattr(scenario, "groups", None) is not None, runtime=runtime)
         self.messages: list[tuple[str, str]] = []
-        try:
-            md = read_model_description(str(fmu_path))
-        except Exception as exc:  # fmpy raises plain exceptions for unreadable files
-            raise FMUError(f"{fmu_path}: not a readable FMU ({exc})") from None
-        capacity = robot_capacity(md)
-        if capacity != scenario.n_robots:
-            # The scenario asks for what this FMU cannot hold: bad input (exit 2), not an FMU failure.
-            raise ScenarioError(
-                f"the scenario has {scenario.n_robots} robots but {fmu_path} holds {capacity}; "
-                f"build one with `regionform build --robots {scenario.n_robots}` or omit --fmu",
-                source=getattr(scenario, "source", None), key="robots.count",
-            )
+        md = model_description if model_description is not None else read_fmu_description(fmu_path)
+        self.model_description = md
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.types = {v.name: v.type for v in md.modelVariables}
-        from .native_build import is_native, native_parameters
-
-        if is_native(md):  # what the native runtime leaves out must be off
-            values = native_parameters(scenario, self.vr)
-        missing = next((name for name in values if name not in self.vr), None)
-        if missing == "groups.count":
-            raise ScenarioError(f"{fmu_path} has no group parameters; build one with `regionform build --groups "
-                                f"--robots {scenario.n_robots}` or omit --fmu", source=getattr(scenario, "source", None),
-                                key="groups")
-        if missing is not None:
-            raise ScenarioError(f"{fmu_path} has no variable '{missing}' for this scenario (built by another "
-                                "regionform version, or for another model?); omit --fmu to build the right one",
-                                source=getattr(scenario, "source", None))
-        n, dim = scenario.n_robots, scenario.model.dim
-        axes = ("x", "y", "z")[:dim]
-        self._pos_vr = [self.vr[f"robot[{i}].{a}"] for i in range(1, n + 1) for a in axes]
-        self._vel_vr = [self.vr[f"robot[{i}].v{a}"] for i in range(1, n + 1) for a in axes]
-        self._real_out = self._pos_vr + self._vel_vr + [self.vr[m] for m in REAL_METRICS]
-        self._int_out = [self.vr[m] for m in COUNT_METRICS]
-        self._active_vr = [self.vr[f"robot[{i}].active"] for i in range(1, n + 1)]
-        self._entry_vr = [self.vr[f"robot[{i}].{a}_entry"] for i in range(1, n + 1) for a in axes]
-        self.n, self.dim = n, dim
-        self._heading_vr = [self.vr[f"robot[{i}].heading"] for i in range(1, n + 1)] if "robot[1].heading" in self.vr else []
-
         self.fmu = None
         self._instantiated = False
         self._fatal = False
@@ -108,13 +83,16 @@ class FMUDriver:
             addLoggerProxy(byref(self._callbacks))  # formats the FMU's printf-style messages
         except ImportError:
             pass
+        if md.coSimulation is None:
+            self.close()
+            raise FMUError(f"{fmu_path}: not a co-simulation FMU")
         cwd = os.getcwd()
         try:
             self.fmu = self._call("load", lambda: FMU2Slave(
                 guid=md.guid,
                 unzipDirectory=self.unzip_dir,
                 modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName="regionform",
+                instanceName=instance_name,
             ))
         except BaseException:
             os.chdir(cwd)  # fmpy changes into the binaries folder to load and stays there when that fails
@@ -125,8 +103,8 @@ class FMUDriver:
             # messages are what names a bad parameter or a divergence.
             self._call("instantiate", lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True))
             self._instantiated = True
-            self._set_values(values)
-            self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=scenario.start_time))
+            self._set_values(start_values)
+            self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time))
             self._call("enterInitializationMode", self.fmu.enterInitializationMode)
             self._call("exitInitializationMode", self.fmu.exitInitializationMode)
         except BaseException:
@@ -165,7 +143,9 @@ class FMUDriver:
         groups: dict[str, tuple[list, list]] = {"Real": ([], []), "Integer": ([], []), "Boolean": ([], [])}
         for name, value in values.items():
             if name not in self.vr:
-                raise FMUError(f"the FMU has no variable '{name}' (built by another regionform version?)")
+                raise FMUError(f"the FMU has no variable '{name}'{did_you_mean(name, self.vr)}")
+            if self.types[name] not in groups:
+                raise FMUError(f"{name}: {self.types[name]} variables cannot be set here (Real, Integer, Boolean only)")
             vrs, vals = groups[self.types[name]]
             vrs.append(self.vr[name])
             vals.append(value)
@@ -176,10 +156,23 @@ class FMUDriver:
         if groups["Boolean"][0]:
             self.fmu.setBoolean(groups["Boolean"][0], [bool(v) for v in groups["Boolean"][1]])
 
-    def set_active(self, active, entry_positions) -> None:
-        self._call("setBoolean", lambda: self.fmu.setBoolean(self._active_vr, [bool(a) for a in active]))
-        entry = np.asarray(entry_positions, dtype=float).ravel().tolist()
-        self._call("setReal", lambda: self.fmu.setReal(self._entry_vr, entry))
+    def set_values(self, values: dict) -> None:
+        """Set variables by name (inputs between steps, or anything FMI allows now)."""
+        self._call("set", lambda: self._set_values(values))
+
+    def get_values(self, names) -> list:
+        """Current values of the named variables, in order."""
+        out: dict[str, object] = {}
+        for type_, getter in (("Real", self.fmu.getReal), ("Integer", self.fmu.getInteger),
+                              ("Boolean", self.fmu.getBoolean)):
+            chosen = [n for n in names if self.types.get(n) == type_]
+            if chosen:
+                values = self._call(f"get{type_}", lambda: getter([self.vr[n] for n in chosen]))
+                out.update(zip(chosen, values))
+        missing = [n for n in names if n not in out]
+        if missing:
+            raise FMUError(f"the FMU has no Real, Integer or Boolean variable '{missing[0]}'")
+        return [out[n] for n in names]
 
     def do_step(self, t: float, h: float) -> None:
         try:
@@ -190,6 +183,85 @@ class FMUDriver:
             if "diverged" in detail:
                 raise DivergenceError(t, None, detail, message=detail) from None
             raise FMUError(f"FMU doStep at t = {t:.6g} failed: {detail or exc}") from None
+
+    def close(self) -> None:
+        fmu = getattr(self, "fmu", None)
+        if fmu is not None and self._instantiated and self._fatal:
+            _ABANDONED.append((fmu, self._callbacks))  # the instance may still hold the logger
+            self._instantiated = False
+        elif fmu is not None and self._instantiated:
+            try:
+                fmu.terminate()
+            except Exception:  # terminating a failed instance may fail again; freeing is what matters
+                pass
+            try:
+                fmu.freeInstance()
+            except Exception:
+                pass
+            self._instantiated = False
+        elif fmu is not None:
+            try:
+                fmu.freeLibrary()
+            except Exception:
+                pass
+        self.fmu = None
+        shutil.rmtree(getattr(self, "unzip_dir", "") or "/nonexistent", ignore_errors=True)
+
+
+class FMUDriver(FMUInstance):
+    """The swarm FMU: the scenario as start values (then ``start_values``, e.g. an SSP's
+    bindings), robots' positions and the metrics read in one call per output point."""
+
+    name = "fmu"
+
+    def __init__(self, scenario, fmu_path=None, runtime: str = "python", start_values: dict | None = None):
+        # Whether the scenario fits an FMU at all is known before anything is built or loaded.
+        values = scenario_fits_fmu(scenario)
+        if runtime == "native":
+            from .native_build import check_supported
+
+            check_supported(scenario)
+        if fmu_path is None:
+            from .fmu_build import ensure_fmu
+
+            fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False,
+                                  groups=getattr(scenario, "groups", None) is not None, runtime=runtime)
+        md = read_fmu_description(fmu_path)
+        capacity = robot_capacity(md)
+        if capacity != scenario.n_robots:
+            # The scenario asks for what this FMU cannot hold: bad input (exit 2), not an FMU failure.
+            raise ScenarioError(
+                f"the scenario has {scenario.n_robots} robots but {fmu_path} holds {capacity}; "
+                f"build one with `regionform build --robots {scenario.n_robots}` or omit --fmu",
+                source=getattr(scenario, "source", None), key="robots.count",
+            )
+        known = {v.name for v in md.modelVariables}
+        values = start_values_for(scenario, md, values)
+        missing = next((name for name in values if name not in known), None)
+        if missing == "groups.count":
+            raise ScenarioError(f"{fmu_path} has no group parameters; build one with `regionform build --groups "
+                                f"--robots {scenario.n_robots}` or omit --fmu", source=getattr(scenario, "source", None),
+                                key="groups")
+        if missing is not None:
+            raise ScenarioError(f"{fmu_path} has no variable '{missing}' for this scenario (built by another "
+                                "regionform version, or for another model?); omit --fmu to build the right one",
+                                source=getattr(scenario, "source", None))
+        super().__init__(fmu_path, {**values, **(start_values or {})}, scenario.start_time, "regionform", md)
+        n, dim = scenario.n_robots, scenario.model.dim
+        axes = ("x", "y", "z")[:dim]
+        self._pos_vr = [self.vr[f"robot[{i}].{a}"] for i in range(1, n + 1) for a in axes]
+        self._vel_vr = [self.vr[f"robot[{i}].v{a}"] for i in range(1, n + 1) for a in axes]
+        self._real_out = self._pos_vr + self._vel_vr + [self.vr[m] for m in REAL_METRICS]
+        self._int_out = [self.vr[m] for m in COUNT_METRICS]
+        self._active_vr = [self.vr[f"robot[{i}].active"] for i in range(1, n + 1)]
+        self._entry_vr = [self.vr[f"robot[{i}].{a}_entry"] for i in range(1, n + 1) for a in axes]
+        self.n, self.dim = n, dim
+        self._heading_vr = [self.vr[f"robot[{i}].heading"] for i in range(1, n + 1)] if "robot[1].heading" in self.vr else []
+
+    def set_active(self, active, entry_positions) -> None:
+        self._call("setBoolean", lambda: self.fmu.setBoolean(self._active_vr, [bool(a) for a in active]))
+        entry = np.asarray(entry_positions, dtype=float).ravel().tolist()
+        self._call("setReal", lambda: self.fmu.setReal(self._entry_vr, entry))
 
     def read_positions(self):
         return np.array(self.fmu.getReal(self._pos_vr)).reshape(self.n, self.dim)
@@ -220,26 +292,3 @@ class FMUDriver:
         if metrics["min_spacing"] >= NO_PAIR_SPACING:
             metrics["min_spacing"] = float("inf")
         return reals[:k].reshape(self.n, self.dim), reals[k : 2 * k].reshape(self.n, self.dim), metrics
-
-    def close(self) -> None:
-        fmu = getattr(self, "fmu", None)
-        if fmu is not None and self._instantiated and self._fatal:
-            _ABANDONED.append((fmu, self._callbacks))  # the instance may still hold the logger
-            self._instantiated = False
-        elif fmu is not None and self._instantiated:
-            try:
-                fmu.terminate()
-            except Exception:  # terminating a failed instance may fail again; freeing is what matters
-                pass
-            try:
-                fmu.freeInstance()
-            except Exception:
-                pass
-            self._instantiated = False
-        elif fmu is not None:
-            try:
-                fmu.freeLibrary()
-            except Exception:
-                pass
-        self.fmu = None
-        shutil.rmtree(getattr(self, "unzip_dir", "") or "/nonexistent", ignore_errors=True)

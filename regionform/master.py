@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time as wallclock
+from pathlib import Path
 
 import numpy as np
 
@@ -98,11 +99,17 @@ def make_driver(scenario, backend: str, fmu_path=None, runtime: str = "python"):
 
 
 def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool = False,
-             runtime: str = "python") -> Result:
+             runtime: str = "python", system=None, start_values=None) -> Result:
     """Run ``scenario`` on ``backend`` ("engine" or "fmu") and return its :class:`Result`.
 
     ``runtime`` picks the FMU the fmu backend builds when ``fmu_path`` is None: "python"
     (pythonfmu) or "native" (self-contained C, regionform.native_build).
+
+    ``system`` (a :class:`regionform.cosim.System` whose component ``system.swarm`` is this
+    scenario's FMU; by default the scenario's own, e.g. with a ``[leader]``) couples other
+    FMUs to the swarm, Jacobi-style with one communication step of delay (regionform.cosim);
+    their outputs become the result's ``signals``. ``start_values`` are set on the swarm FMU
+    after the scenario's.
 
     A run that diverges or is interrupted (Ctrl-C) returns the series up to the last good
     output point with ``status = "incomplete"`` and a message naming time (and robot).
@@ -124,10 +131,28 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     tol = TIME_TOLERANCE * scenario.output_interval
     active = np.array(scenario.initially_active, dtype=bool)
     status, message, recorded = "complete", None, 0
-    driver = make_driver(scenario, backend, fmu_path, runtime)
-    bar = _progress_bar(scenario, progress)  # after the driver: a failed FMU build leaves no bar open
+    if system is None and getattr(scenario, "leader", None) is not None:
+        from .leader import leader_system
+
+        system = leader_system(scenario, fmu_path, runtime=runtime)
+    coupling = _coupling(system, backend)
+    if system is not None:
+        swarm = system.component(system.swarm)
+        fmu_path, start_values = swarm.fmu, {**swarm.start_values, **(start_values or {})}
+    driver = (make_driver(scenario, backend, fmu_path, runtime) if start_values is None
+              else _fmu_driver(scenario, fmu_path, runtime, start_values))
+    signals = np.empty((n_out, len(coupling.signal_names))) if coupling else None
+    reference_inputs = [f"reference.{a}" for a in "xyz"[:dim]]
+    reference_sources = coupling.sources_of(reference_inputs) if coupling else {}
+    bar = None
     try:
+        if coupling:
+            coupling.open(scenario.start_time)
+        bar = _progress_bar(scenario, progress)  # after the FMUs: a failed build or load leaves no bar open
         for k, t in enumerate(points):
+            if coupling:
+                coupling.exchange(driver)  # Jacobi: every input takes its source's value at t
+
             # Outputs first, then the events' inputs (the usual co-simulation order): the FMU
             # applies inputs in its next doStep, so a row at an event time shows the state
             # before the event on both backends.
@@ -139,6 +164,8 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
                     headings[recorded] = driver.read_headings()
                 for name in metrics:
                     metrics[name][recorded] = m[name]
+                if coupling:
+                    signals[recorded] = coupling.record()
                 recorded += 1
                 if bar is not None:
                     bar.update(float(t - scenario.start_time) - bar.n)
@@ -155,17 +182,26 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
             if k + 1 < len(points):
                 # Communication points come from t0 + k h (and event times), never from a running sum.
                 driver.do_step(float(t), float(points[k + 1] - t))
+                if coupling:
+                    coupling.do_step(float(t), float(points[k + 1] - t))
     except DivergenceError as exc:
         status, message = "incomplete", str(exc)
     except KeyboardInterrupt:
         status, message = "incomplete", f"interrupted after t = {points[is_output][max(recorded - 1, 0)]:.6g} s"
     finally:
         driver.close()
+        if coupling:
+            coupling.close()
         if bar is not None:
             bar.close()
     if recorded == 0:
         raise RegionformError(message or "the run produced no output")
     out_times = points[is_output][:recorded]
+    series = {} if not coupling else {name: signals[:recorded, j] for j, name in enumerate(coupling.signal_names)}
+    extra = {} if not coupling else _system_summary(system, reference_sources, reference_inputs)
+    reference = None
+    if len(reference_sources) == dim and extra.get("reference_signals"):
+        reference = np.column_stack([series[reference_sources[name]] for name in reference_inputs])
     return Result(
         scenario=scenario,
         backend=driver.name,
@@ -178,7 +214,46 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
         message=message,
         wall_time=wallclock.perf_counter() - started,
         headings=None if headings is None else headings[:recorded],
+        signals=series,
+        reference=reference,
+        extra=extra,
     )
+
+
+def _coupling(system, backend):
+    if system is None:
+        return None
+    if backend != "fmu":
+        names = ", ".join(c.name for c in system.components if c.name != system.swarm)
+        raise RegionformError(f"this scenario couples the swarm to other FMUs ({names}); the {backend} backend "
+                              "runs the swarm alone: use --backend fmu")
+    from .cosim import Coupling
+
+    return Coupling(system, system.swarm)
+
+
+def _fmu_driver(scenario, fmu_path, runtime, start_values):
+    from .fmu_driver import FMUDriver
+
+    return FMUDriver(scenario, fmu_path, runtime, start_values)
+
+
+def _system_summary(system, reference_sources, reference_inputs) -> dict:
+    """What summary.json says about a coupled run; reference_signals drive the region when the
+    swarm follows its reference.* inputs (reference.use_external)."""
+    swarm = system.component(system.swarm)
+    external = bool(swarm.start_values.get("reference.use_external", False)) or "reference.use_external" in {
+        c.input for c in system.connections if c.target == system.swarm}
+    follows = external and len(reference_sources) == len(reference_inputs)
+    return {
+        "system": {
+            "name": system.name,
+            "components": {c.name: Path(c.fmu).name for c in system.components},
+            "connections": [str(c) for c in system.connections],
+            "master_algorithm": "Jacobi: outputs at t_k copied to inputs, then every FMU steps to t_k+1",
+        },
+        "reference_signals": [reference_sources[name] for name in reference_inputs] if follows else None,
+    }
 
 
 def _progress_bar(scenario, wanted: bool):

@@ -24,9 +24,10 @@ def snapshot_times(result, count: int = 6) -> np.ndarray:
     return idx
 
 
-def region_outline(scenario, t: float, n_points: int = 200) -> list:
-    """Boundary polylines of the scenario's region at time t, rotated and scaled when it moves."""
-    xo = scenario.path(t)[0]
+def region_outline(scenario, t: float, n_points: int = 200, xo=None) -> list:
+    """Boundary polylines of the scenario's region at time t, rotated and scaled when it moves;
+    ``xo`` is the reference point when a host sets it (default: the scenario's path at t)."""
+    xo = scenario.path(t)[0] if xo is None else np.asarray(xo, dtype=float)
     motion = getattr(scenario, "motion", None)
     if motion is None:
         return scenario.region.outline(xo, n_points)
@@ -44,13 +45,20 @@ def plot_snapshots(result, path, count: int = 6) -> Path:
     sc = result.scenario
     fig, ax = plt.subplots(figsize=(10, 5.5), constrained_layout=True)
     t_fine = np.linspace(result.time[0], result.time[-1], 400)
-    ref = sc.path.sample(t_fine)[0]
-    ax.plot(ref[:, 0], ref[:, 1], "--", color="0.6", lw=1, label="region reference x_o(t)")
+    external = getattr(result, "reference", None)
+    if external is None:
+        ref = sc.path.sample(t_fine)[0]
+        ax.plot(ref[:, 0], ref[:, 1], "--", color="0.6", lw=1, label="region reference x_o(t)")
+    else:  # a coupled FMU (the leader) set x_o
+        ax.plot(external[:, 0], external[:, 1], "-", color="0.35", lw=1.2, label="leader (region reference x_o)")
     cmap = plt.get_cmap("viridis")
     idx = snapshot_times(result, count)
     for n, k in enumerate(idx):
         color = cmap(n / max(len(idx) - 1, 1))
-        for line in region_outline(sc, result.time[k]):
+        xo = None if external is None else external[k]
+        if xo is not None:
+            ax.plot(*xo, "^", ms=7, color=color, mec="k", mew=0.5)
+        for line in region_outline(sc, result.time[k], xo=xo):
             ax.plot(line[:, 0], line[:, 1], color=color, lw=1.2)
         act = result.active[k]
         pos = result.positions[k]
@@ -166,13 +174,18 @@ def animate(result, path, fps: int = 20, max_frames: int = 400) -> Path:
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
-    lines = [ax.plot([], [], color="C0", lw=1.2)[0] for _ in region_outline(sc, result.time[0])]
+    external = getattr(result, "reference", None)
+
+    def reference(k):
+        return None if external is None else external[k]
+
+    lines = [ax.plot([], [], color="C0", lw=1.2)[0] for _ in region_outline(sc, result.time[0], xo=reference(0))]
     dots = ax.plot([], [], "o", ms=3, color="C1")[0]
     gone = ax.plot([], [], "x", ms=3, color="0.7")[0]
     title = ax.set_title("")
 
     def draw(k):
-        for line, outline in zip(lines, region_outline(sc, result.time[k])):
+        for line, outline in zip(lines, region_outline(sc, result.time[k], xo=reference(k))):
             line.set_data(outline[:, 0], outline[:, 1])
         act = result.active[k]
         dots.set_data(pos[k, act, 0], pos[k, act, 1])

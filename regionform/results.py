@@ -60,6 +60,9 @@ class Result:
     wall_time: float | None = None
     extra: dict = field(default_factory=dict)
     headings: np.ndarray | None = None  # (T, N) unicycle headings (rad); None for other models
+    # outputs of the other FMUs of a coupled system ("leader.x" -> (T,)), after the swarm's columns
+    signals: dict = field(default_factory=dict)
+    reference: np.ndarray | None = None  # (T, dim) region reference x_o set by a host; None: scenario.path
 
     # -------------------------------------------------------------- views
     @property
@@ -72,7 +75,7 @@ class Result:
 
     def columns(self) -> list[str]:
         headings = [] if self.headings is None else heading_columns(self.n_robots)
-        return ["time"] + robot_columns(self.n_robots, self.dim) + list(METRIC_NAMES) + headings
+        return ["time"] + robot_columns(self.n_robots, self.dim) + list(METRIC_NAMES) + headings + list(self.signals)
 
     def table(self) -> np.ndarray:
         """All columns as one float array (T, 1 + N (2 dim + 1) + 5), in :meth:`columns` order."""
@@ -82,7 +85,9 @@ class Result:
         ).reshape(T, N * (2 * dim + 1))
         metrics = np.column_stack([np.asarray(self.metrics[m], dtype=float) for m in METRIC_NAMES])
         headings = np.zeros((T, 0)) if self.headings is None else self.headings
-        return np.column_stack([self.time, per_robot, metrics, headings])
+        signals = np.column_stack([np.asarray(v, dtype=float) for v in self.signals.values()]) if self.signals \
+            else np.zeros((T, 0))
+        return np.column_stack([self.time, per_robot, metrics, headings, signals])
 
     def to_pandas(self):
         import pandas as pd
@@ -150,7 +155,7 @@ def _finite_or_none(x):
 
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file and a rename: never half a file."""
-    return _atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+    return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 def _default_file_mode() -> int:
@@ -162,7 +167,8 @@ def _default_file_mode() -> int:
 _FILE_MODE = _default_file_mode()
 
 
-def _atomic_write(path, writer) -> Path:
+def atomic_write(path, writer) -> Path:
+    """``writer(binary file)`` into a temporary file beside ``path``, then renamed over it."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     try:
@@ -186,6 +192,9 @@ def _atomic_write(path, writer) -> Path:
     return path
 
 
+_atomic_write = atomic_write  # the name the reliability tests patch around
+
+
 def _remove_quietly(path) -> None:
     try:
         os.unlink(path)
@@ -207,7 +216,7 @@ def write_csv(path, columns, table) -> Path:
     def writer(fh):
         np.savetxt(fh, table, delimiter=",", fmt="%.17g", header=header, comments="")
 
-    return _atomic_write(path, writer)
+    return atomic_write(path, writer)
 
 
 def load_result(location) -> Result:
@@ -231,8 +240,10 @@ def load_result(location) -> Result:
         raise RegionformError(f"{folder}: unreadable result ({exc})") from None
     N, dim = scenario.n_robots, scenario.model.dim
     kinematic = scenario.model.kinematic  # unicycles: heading columns at the end
-    if header != ["time"] + robot_columns(N, dim) + list(METRIC_NAMES) + (heading_columns(N) if kinematic else []):
+    expected = ["time"] + robot_columns(N, dim) + list(METRIC_NAMES) + (heading_columns(N) if kinematic else [])
+    if header[: len(expected)] != expected:
         raise RegionformError(f"{csv_path}: columns do not match the scenario in {summary_path}")
+    signals = {name: table[:, len(expected) + k] for k, name in enumerate(header[len(expected):])}
     per_robot = table[:, 1 : 1 + N * (2 * dim + 1)].reshape(len(table), N, 2 * dim + 1)
     metrics = {m: table[:, 1 + N * (2 * dim + 1) + k] for k, m in enumerate(METRIC_NAMES)}
     return Result(
@@ -246,5 +257,14 @@ def load_result(location) -> Result:
         status=summary.get("status", "complete"),
         message=summary.get("message"),
         wall_time=summary.get("wall_time"),
-        headings=table[:, -N:] if kinematic else None,
+        headings=table[:, len(expected) - N : len(expected)] if kinematic else None,
+        signals=signals,
+        reference=_reference_from(summary.get("reference_signals"), signals),
     )
+
+
+def _reference_from(names, signals):
+    """The region reference trace of a coupled run: the signals that drove reference.x, .y (, .z)."""
+    if not names or not all(n in signals for n in names):
+        return None
+    return np.column_stack([signals[n] for n in names])

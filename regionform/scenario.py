@@ -46,6 +46,8 @@ Keys (default in brackets; "required" has none)::
                   (1-based robots, at least one non-empty), at [none]: one position per
                   joining robot (else it rejoins where it left)
     [metrics]     region_tolerance [0.02], spacing_tolerance [0.02] (>= 0, metres)
+    [leader]      a vehicle FMU whose position, velocity and acceleration are the region's
+                  reference x_o (keys in regionform.leader); such a scenario has no [path]
 
 ``Scenario.raw`` is the validated document with every default filled in (region and path
 keys as the region and path report them), in plain JSON types; parsing it again gives the
@@ -74,6 +76,7 @@ from .paths import PATHS, PATHS_3D, make_path
 from .regions import SHAPES, SHAPES_3D, make_region
 from .motion import make_motion
 from .groups import default_initial, default_sections, parse_groups
+from .leader import LEADER_KEYS, check_leader_fits, parse_leader
 from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list, check_top_level
 from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
 
@@ -92,6 +95,7 @@ _SECTIONS = {
     "metrics": ("region_tolerance", "spacing_tolerance"),
     "events": ("time", "leave", "join", "at"),
     "region": None, "path": None,  # their keys belong to the shape / the path kind
+    "leader": LEADER_KEYS,  # regionform.leader
 }
 _TOP_KEYS = ("name", "description", *_SECTIONS, "groups")  # [[groups]]: regionform.groups
 _ALL_INITIAL_KEYS = tuple(sorted({k for keys in _INITIAL_KEYS.values() for k in keys}))
@@ -154,6 +158,7 @@ class Scenario:
     warnings: tuple[str, ...]
     motion: Any = None              # motion.RegionMotion of a rotating/scaling region; None: static
     groups: Any = None              # groups.SwarmGroups of a scenario with [[groups]]; None: one group
+    leader: Any = None              # leader.Leader of a scenario with a [leader] FMU; None: x_o is the path
 
 
 # ----------------------------------------------------------------------------- finding and reading files
@@ -464,6 +469,7 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
                         ("events", "groups"), source)
     doc, warnings = chk.table(document, "document", _TOP_KEYS), []
     doc = default_sections(doc)  # [[groups]] without top-level [region] / [path]
+    leader, doc = parse_leader(chk, doc)  # a [leader] replaces [path]
     raw: dict[str, Any] = {}
     for key, default in (("name", Path(source).stem if not source.startswith("<") else "unnamed"),
                          ("description", "")):
@@ -496,6 +502,9 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
         start_time=sim["start_time"], seed=raw["robots"]["seed"], base_dir=base_dir, positions=positions)
     if groups is not None:
         raw["groups"] = raw_groups
+    check_leader_fits(chk, leader, dim, groups)
+    if leader is not None:
+        raw["leader"] = leader.raw
     met = chk.table(doc.get("metrics"), "metrics", _SECTIONS["metrics"])
     raw["metrics"] = tol = {k: chk.number(met, k, "metrics", 0.02, nonnegative=True) for k in _SECTIONS["metrics"]}
     warnings += group_warnings if groups is not None else _demand_warnings(
@@ -508,4 +517,4 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     scalars = {k: v for k, v in gains.items() if not isinstance(v, np.ndarray)}
     return Scenario(name=raw["name"], description=raw["description"], source=source, raw=raw, **sim,
                     n_robots=n, model=model, **arrays, **scalars, region=region, path=path, events=events,
-                    warnings=tuple(warnings), **tol, motion=motion, groups=groups)
+                    warnings=tuple(warnings), **tol, motion=motion, groups=groups, leader=leader)
