@@ -45,7 +45,7 @@ class Component:
     """One FMU instance of a system; ``start_values`` are set before initialisation."""
 
     name: str
-    fmu: Path
+    fmu: Path | None  # None: the swarm run in-process by the engine backend
     start_values: dict = field(default_factory=dict)
 
 
@@ -75,11 +75,18 @@ def is_swarm(model_description) -> bool:
     return all(name in outputs for name in SWARM_OUTPUTS)
 
 
-def check_connections(system: System, descriptions: dict) -> None:
+def check_connections(system: System, descriptions: dict, unchecked=()) -> None:
     """Every connection joins an existing output to an existing input of the same type, and
-    no input is driven twice; ``descriptions`` maps component names to model descriptions."""
+    no input is driven twice; ``descriptions`` maps component names to model descriptions
+    (components in ``unchecked`` have none)."""
     driven: dict[tuple[str, str], Connection] = {}
     for c in system.connections:
+        if (c.target, c.input) in driven:
+            raise RegionformError(f"connection {c}: {c.target}.{c.input} is already driven by "
+                                  f"{driven[(c.target, c.input)]}")
+        driven[(c.target, c.input)] = c
+        if c.source in unchecked or c.target in unchecked:
+            continue
         ends = []
         for comp, var, causality in ((c.source, c.output, "output"), (c.target, c.input, "input")):
             if comp not in descriptions:
@@ -93,10 +100,6 @@ def check_connections(system: System, descriptions: dict) -> None:
             ends.append(variables[var])
         if ends[0].type != ends[1].type:
             raise RegionformError(f"connection {c}: connects a {ends[0].type} to a {ends[1].type}")
-        if (c.target, c.input) in driven:
-            raise RegionformError(f"connection {c}: {c.target}.{c.input} is already driven by "
-                                  f"{driven[(c.target, c.input)]}")
-        driven[(c.target, c.input)] = c
 
 
 class Coupling:
@@ -109,8 +112,9 @@ class Coupling:
 
         self.system, self.swarm = system, swarm
         self.others = [c for c in system.components if c.name != swarm]
-        self.descriptions = {c.name: read_fmu_description(c.fmu) for c in system.components}
-        check_connections(system, self.descriptions)
+        # a swarm without an FMU runs in-process (engine backend): its driver checks its own names
+        self.descriptions = {c.name: read_fmu_description(c.fmu) for c in system.components if c.fmu is not None}
+        check_connections(system, self.descriptions, unchecked={c.name for c in system.components if c.fmu is None})
         self.instances: dict = {}
         # the other components' outputs, recorded at every output point as "component.variable"
         self.signal_names = [f"{c.name}.{v.name}" for c in self.others

@@ -85,18 +85,21 @@ def check_leader_fits(chk, leader, dim: int, groups) -> None:
         chk.fail("leader", "a leader steers one region; [[groups]] each follow their own path")
 
 
-def leader_system(scenario, fmu_path=None, *, dist=None, runtime: str = "python"):
+def leader_system(scenario, fmu_path=None, *, dist=None, runtime: str = "python", swarm_fmu: bool = True):
     """The two-FMU system of a scenario with a [leader]: components swarm and leader, and the
-    connections leader.x -> swarm.reference.x, ... (see :mod:`regionform.cosim`)."""
+    connections leader.x -> swarm.reference.x, ... (see :mod:`regionform.cosim`).
+    ``swarm_fmu`` false: the swarm runs in-process (engine backend) and has no FMU."""
     from .cosim import Component, Connection, System
     from .fmu_build import ensure_fmu
     from .fmu_driver import read_fmu_description, start_values_for
     from .leader_fmu import ensure_leader_fmu
 
     leader = scenario.leader
-    swarm_fmu = fmu_path or ensure_fmu(scenario.n_robots, scenario.model.name, dist, quiet=False, runtime=runtime)
-    swarm_values = {**start_values_for(scenario, read_fmu_description(swarm_fmu)), "reference.use_external": True}
-    components = [Component("swarm", swarm_fmu, swarm_values),
+    swarm = Component("swarm", None, {"reference.use_external": True})
+    if swarm_fmu:
+        swarm.fmu = fmu_path or ensure_fmu(scenario.n_robots, scenario.model.name, dist, quiet=False, runtime=runtime)
+        swarm.start_values = {**start_values_for(scenario, read_fmu_description(swarm.fmu)), **swarm.start_values}
+    components = [swarm,
                   Component("leader", ensure_leader_fmu(dist), dict(leader.start_values))]
     connections = [Connection("leader", out, "swarm", inp) for out, inp in REFERENCE_CONNECTIONS]
     return System(scenario.name, components, connections, scenario.start_time, scenario.stop_time,

@@ -10,6 +10,7 @@ FMU through fmpy. Both see the same communication points, so they agree to round
 from __future__ import annotations
 
 import math
+import re
 import time as wallclock
 from pathlib import Path
 
@@ -64,11 +65,40 @@ class EngineDriver:
 
     def __init__(self, scenario):
         self.engine = Engine(scenario)
+        axes = "xyz"[: self.engine.dim]
+        # the swarm FMU's reference.* inputs (fmi_variables), applied at each step as its slave does
+        self._reference = {"reference.use_external": False,
+                           **{f"reference.{p}{a}": 0.0 for p in ("", "v", "a") for a in axes}}
 
     def set_active(self, active, entry_positions) -> None:
         self.engine.apply_inputs(active, entry_positions)
 
+    def set_values(self, values: dict) -> None:
+        """Inputs set by coupled FMUs: the region reference (reference.use_external, .x, .vx, .ax ...)."""
+        unknown = [name for name in values if name not in self._reference]
+        if unknown:
+            raise RegionformError(f"the engine backend takes only the reference inputs ({', '.join(self._reference)}),"
+                                  f" not {unknown[0]}; use --backend fmu")
+        self._reference.update(values)
+
+    def get_values(self, names) -> list:
+        """Outputs by FMU name: the metrics and robot[i].x, .vx, ... (1-based robots)."""
+        pos, vel, metrics = self.read()
+        out = []
+        for name in names:
+            match = re.fullmatch(r"robot\[(\d+)\]\.(v?)([xyz])", name)
+            if name in metrics:
+                out.append(metrics[name])
+            elif match and 1 <= int(match[1]) <= len(pos) and "xyz".index(match[3]) < self.engine.dim:
+                out.append((vel if match[2] else pos)[int(match[1]) - 1, "xyz".index(match[3])])
+            else:
+                raise RegionformError(f"the engine backend has no output '{name}'; use --backend fmu")
+        return out
+
     def do_step(self, t: float, h: float) -> None:
+        ref, axes = self._reference, "xyz"[: self.engine.dim]
+        self.engine.set_external_reference(bool(ref["reference.use_external"]),
+                                           *([ref[f"reference.{p}{a}"] for a in axes] for p in ("", "v", "a")))
         self.engine.advance(t, h)
 
     def read_positions(self):
@@ -134,13 +164,17 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     if system is None and getattr(scenario, "leader", None) is not None:
         from .leader import leader_system
 
-        system = leader_system(scenario, fmu_path, runtime=runtime)
+        system = leader_system(scenario, fmu_path, runtime=runtime, swarm_fmu=backend == "fmu")
     coupling = _coupling(system, backend)
     if system is not None:
         swarm = system.component(system.swarm)
         fmu_path, start_values = swarm.fmu, {**swarm.start_values, **(start_values or {})}
-    driver = (make_driver(scenario, backend, fmu_path, runtime) if start_values is None
-              else _fmu_driver(scenario, fmu_path, runtime, start_values))
+    if backend == "engine" and system is not None:
+        driver = EngineDriver(scenario)  # the swarm in-process, coupled to the other FMUs all the same
+        driver.set_values({k: v for k, v in (start_values or {}).items() if k.startswith("reference.")})
+    else:
+        driver = (make_driver(scenario, backend, fmu_path, runtime) if start_values is None
+                  else _fmu_driver(scenario, fmu_path, runtime, start_values))
     signals = np.empty((n_out, len(coupling.signal_names))) if coupling else None
     reference_inputs = [f"reference.{a}" for a in "xyz"[:dim]]
     reference_sources = coupling.sources_of(reference_inputs) if coupling else {}
@@ -223,10 +257,6 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
 def _coupling(system, backend):
     if system is None:
         return None
-    if backend != "fmu":
-        names = ", ".join(c.name for c in system.components if c.name != system.swarm)
-        raise RegionformError(f"this scenario couples the swarm to other FMUs ({names}); the {backend} backend "
-                              "runs the swarm alone: use --backend fmu")
     from .cosim import Coupling
 
     return Coupling(system, system.swarm)
@@ -248,9 +278,9 @@ def _system_summary(system, reference_sources, reference_inputs) -> dict:
     return {
         "system": {
             "name": system.name,
-            "components": {c.name: Path(c.fmu).name for c in system.components},
+            "components": {c.name: Path(c.fmu).name if c.fmu else "(in-process engine)" for c in system.components},
             "connections": [str(c) for c in system.connections],
-            "master_algorithm": "Jacobi: outputs at t_k copied to inputs, then every FMU steps to t_k+1",
+            "master_algorithm": "Jacobi: outputs at t_k copied to inputs, then every component steps to t_k+1",
         },
         "reference_signals": [reference_sources[name] for name in reference_inputs] if follows else None,
     }

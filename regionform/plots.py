@@ -69,7 +69,10 @@ def plot_snapshots(result, path, count: int = 6) -> Path:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
-    ax.legend(loc="best", fontsize=8, ncols=2)
+    if external is None:
+        ax.legend(loc="best", fontsize=8, ncols=2)
+    else:  # a leader's trace crosses the whole figure: nowhere inside is free
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
 

@@ -269,7 +269,7 @@ def swarm_component(system: System, path) -> tuple:
 def swarm_scenario(system: System, component, md, *, stop_time=None, step=None):
     """The scenario a swarm component of an SSP runs: its FMU's start values, then its bindings."""
     from .dynamics import make_model
-    from .fmi_variables import document_from_parameters
+    from .fmi_variables import document_from_parameters, fmu_variables
     from .fmu_driver import robot_capacity
     from .scenario import parse_scenario
 
@@ -283,8 +283,11 @@ def swarm_scenario(system: System, component, md, *, stop_time=None, step=None):
                               "baseStepSize): give --step")
     names = {v.name for v in md.modelVariables}
     model = "point_mass_3d" if "robot[1].z" in names else "unicycle" if "robot[1].heading" in names else "point_mass"
-    values = {v.name: _typed(v.type, v.start) for v in md.modelVariables
-              if v.causality == "parameter" and v.start is not None}
+    # what an FMU leaves out (the native runtime has no rotating regions, ...) is off: the
+    # variable table's placeholders, then the FMU's own start values, then the bindings
+    values = {v.name: v.start for v in fmu_variables(robot_capacity(md), make_model(model)) if v.causality == "parameter"}
+    values.update({v.name: _typed(v.type, v.start) for v in md.modelVariables
+                   if v.causality == "parameter" and v.start is not None})
     values.update({k: v for k, v in component.start_values.items() if k in values})
     doc = document_from_parameters(values, robot_capacity(md), make_model(model), start_time=start, stop_time=stop)
     doc["name"] = system.name

@@ -109,3 +109,15 @@ def test_leader_scenario_starts_at_the_leader_and_round_trips():
     assert np.allclose(sc.path(0.0)[0], [2.0, 1.0]) and np.allclose(sc.initial_positions.mean(axis=0), [2.0, 1.0])
     again = parse_scenario(sc.raw, source="again")
     assert again.raw == sc.raw and again.leader == sc.leader
+
+
+def test_engine_and_fmu_follow_the_same_leader():
+    """The swarm in-process (engine backend) and in its FMU, both coupled to the leader FMU."""
+    from regionform.master import simulate
+
+    sc = load_scenario("leader_follow", overrides={"robots.count": 9, "simulation.stop_time": 1.0})
+    engine, fmu = simulate(sc, "engine"), simulate(sc, "fmu")
+    assert np.array_equal(engine.signals["leader.x"], fmu.signals["leader.x"])
+    assert engine.signals["leader.x"][-1] > 0.1
+    assert np.abs(engine.positions - fmu.positions).max() < 1e-9
+    assert np.abs(engine.metrics["V"] - fmu.metrics["V"]).max() < 1e-9

@@ -64,10 +64,22 @@ def test_leader_follow_archive_has_two_components_and_the_reference_connections(
     assert swarm_values["reference.use_external"] == "true"
 
 
-@pytest.mark.parametrize("scenario", ["ring", "leader_follow"])
-def test_master_runs_the_archive_exactly_as_the_scenario(workdir, scenario):
-    path = _ssp(scenario, "--robots", "9", "--set", SHORT)
-    assert main(["run", scenario, "--robots", "9", "--set", SHORT, "--out", "direct", "--no-figures", "--quiet"]) == 0
+@pytest.mark.parametrize("scenario, runtime", [("ring", "python"), ("leader_follow", "python"),
+                                               ("leader_follow", "native")])
+def test_master_runs_the_archive_exactly_as_the_scenario(workdir, scenario, runtime):
+    from fmpy.ssp.ssd import read_ssd
+
+    from regionform.native_build import is_native
+
+    path = _ssp(scenario, "--robots", "9", "--set", SHORT, "--runtime", runtime)
+    read_ssd(str(path), validate=True)
+    with zipfile.ZipFile(path) as z:
+        z.extract("resources/swarm.fmu", workdir)
+    from fmpy import read_model_description
+
+    assert is_native(read_model_description(str(workdir / "resources" / "swarm.fmu"))) == (runtime == "native")
+    assert main(["run", scenario, "--robots", "9", "--set", SHORT, "--out", "direct", "--no-figures", "--quiet",
+                 "--runtime", runtime]) == 0
     assert main(["run", str(path), "--out", "from_ssp", "--quiet"]) == 0
     direct, from_ssp = (np.loadtxt(f"{d}/result.csv", delimiter=",", skiprows=1) for d in ("direct", "from_ssp"))
     assert direct.shape == from_ssp.shape == (31, from_ssp.shape[1])
@@ -189,7 +201,7 @@ def test_user_ssp_with_a_foreign_leader_runs_like_a_line_path(workdir, fmu9):
 @pytest.mark.parametrize("argv, text", [
     (["ssp", "ring", "--out", "ring.zip"], "must end in .ssp"),
     (["ssp", "join_leave", "--out", "j.ssp"], "events: robots joining or leaving have no SSP form"),
-    (["ssp", "ring", "--out", "r.ssp", "--runtime", "native"], "--runtime native"),
+    (["run", "x.ssp", "--runtime", "native"], "--runtime native does not apply to an SSP archive"),
     (["ssp", "ring", "--out", "r.ssp", "--set", "leader.waypoints=[[1, 1]]", "--set", "leader.step=-1"],
      "leader.step: expected a positive number"),
     (["run", "missing.ssp"], "missing.ssp: no such file"),
