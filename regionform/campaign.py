@@ -26,9 +26,9 @@ filled in) and the backend; its folder ``DIR/runs/<run_id>/`` holds ``result.csv
 ``summary.json``. A worker writes a run into a temporary folder and renames it into place,
 so a run is either there completely or not at all; a run whose folder exists is never
 computed again (resume), and a task retried after its worker died finds the folder and
-stops. ``DIR/summary.csv`` (one row per finished run: the varied values, the summary
-metrics, ``status`` complete / incomplete / failed and ``error``) is rewritten as runs
-finish and once more at the end, also after Ctrl-C. ``DIR/runs.log`` is a journal of every
+stops. ``DIR/summary.csv`` (one row per run of the sweep: the varied values, the summary
+metrics, ``status`` complete / incomplete / failed / not run and ``error``) is rewritten as
+runs finish and once more at the end, also after Ctrl-C or a lost scheduler. ``DIR/runs.log`` is a journal of every
 attempt (JSON lines: start, finish, skip, duplicate, fail; duplicate: a second attempt
 finished after another one had stored the run, and was discarded). Failed runs leave no folder and are tried
 again by the next campaign in the same folder.
@@ -52,17 +52,17 @@ from pathlib import Path
 import numpy as np
 
 from . import package_data
-from .campaign_plots import METRICS, plot_campaign, failed_row, finished_on_disk, summary_frame, summary_row, write_summary
+from .campaign_dask import SchedulerLost, run_pending
+from .campaign_plots import METRICS, RESULT_STATUSES, plot_campaign, failed_row, finished_on_disk, summary_frame, summary_row, write_summary
 from .errors import ParameterError, RegionformError, ScenarioError, did_you_mean
 from .scenario import read_toml_file
 
-__all__ = ["RunSpec", "Sweep", "load_sweep", "run", "add_parser", "METRICS"]
+__all__ = ["RunSpec", "Sweep", "load_sweep", "run", "add_parser", "METRICS", "SchedulerLost"]
 
 SWEEP_KEYS = ("name", "description", "base", "fixed", "grid", "random", "cases")
 RANDOM_KEYS = ("n", "seed", "ranges")
 RANGE_KEYS = ("low", "high", "log")
 BACKENDS = ("engine", "fmu")
-SUMMARY_REFRESH_SECONDS = 1.0  # summary.csv is rewritten at most this often while runs finish
 MAX_RUNS = 1_000_000
 
 
@@ -371,36 +371,6 @@ def _check_options(options: dict, known) -> None:
         raise ParameterError(key, f"unknown keyword argument{did_you_mean(key, known)}")
 
 
-def _start_client(client, scheduler, workers):
-    """(client, things to close): the given client, one connected to ``scheduler``, or a LocalCluster."""
-    if client is not None:
-        return client, []
-    import logging
-
-    from distributed import Client, LocalCluster
-
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise RegionformError(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
-        return client, [client]
-    n = workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    # Processes with one thread each: the runs are numpy-bound and threads share one GIL.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR)
-    client = Client(cluster)
-    return client, [client, cluster]
-
-
-def _dashboard(client) -> str | None:
-    try:
-        if "dashboard" in client.scheduler_info().get("services", {}):
-            return client.dashboard_link
-    except Exception:  # the address is a nicety: never fail a campaign over it
-        pass
-    return None
-
-
 def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str | None = None,
         workers: int | None = None, fmu_dir=None, progress: bool = False, figures: bool = True, **options):
     """Run a sweep (file or :class:`Sweep`) and return its summary as a pandas DataFrame.
@@ -410,7 +380,8 @@ def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str
     thread each. ``out``: the campaign folder (default ``results/<sweep name>``). ``fmu_dir``:
     where workers build or find FMUs (default ``out/fmu``; a shared folder lets campaigns
     reuse them). Runs already in ``out`` are not run again. Ctrl-C writes the summary of what
-    finished and raises KeyboardInterrupt.
+    finished and raises KeyboardInterrupt; a lost scheduler writes it and raises
+    :class:`SchedulerLost`. The summary marks runs without a result ``not run``.
     """
     _check_options(options, ("client", "out", "backend", "scheduler", "workers", "fmu_dir", "progress", "figures"))
     if backend not in BACKENDS:
@@ -434,86 +405,14 @@ def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str
     todo = [spec for spec in sweep.runs if run_ids[spec.index] not in rows]
     try:
         if todo:
-            _run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, scheduler, workers, progress)
+            run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, scheduler, workers, progress)
     finally:  # also after Ctrl-C: what finished, read back from the run folders
         rows.update(finished_on_disk(out, run_ids.values()))
         frame = summary_frame(sweep, run_ids, rows)
         write_summary(out, frame)
-        if figures and len(frame):
+        if figures and frame["status"].isin(RESULT_STATUSES).any():
             plot_campaign(frame, sweep.varied_keys, out / "figures")
     return frame
-
-
-def _run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, scheduler, workers, progress):
-    import time
-
-    from distributed import wait
-
-    client, to_close = _start_client(client, scheduler, workers)
-    bar = None
-    try:
-        link = _dashboard(client)
-        if progress and link:
-            print(f"dask dashboard: {link}", file=sys.stderr)
-        token = uuid.uuid4().hex[:8]  # keys unique per campaign: a shared scheduler never mixes two up
-        futures = {}
-        for spec in todo:
-            rid = run_ids[spec.index]
-            task = {"run_id": rid, "raw": spec.raw, "source": sweep.base, "base_dir": sweep.base_dir,
-                    "out": str(out.resolve()), "backend": backend, "fmu_dir": str(Path(fmu_dir).resolve()),
-                    "overrides": spec.overrides}
-            futures[client.submit(execute_run, task, key=f"regionform-run-{rid}-{token}", pure=False)] = rid
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run", desc=sweep.name,
-                       file=sys.stderr)
-        pending, failed, last_write, shown = set(futures), 0, time.monotonic(), None
-        while pending:
-            try:
-                done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
-            except TimeoutError:
-                done = set()
-            for future in done:
-                rid = futures[future]
-                try:
-                    rows[rid] = future.result()
-                except Exception as exc:  # e.g. KilledWorker: the run took down workers too often
-                    rows[rid] = failed_row(f"{type(exc).__name__}: {exc}")
-                failed += rows[rid]["status"] == "failed"
-                future.release()
-            if bar is not None:
-                state = {"running": _running(client, pending), "failed": failed}
-                if done or state != shown:
-                    bar.update(len(done))
-                    bar.set_postfix(state, refresh=True)
-                    shown = state
-            if done and time.monotonic() - last_write >= SUMMARY_REFRESH_SECONDS:
-                write_summary(out, summary_frame(sweep, run_ids, rows))
-                last_write = time.monotonic()
-    except KeyboardInterrupt:
-        try:
-            client.cancel(list(futures))  # a task already running still completes its folder: harmless
-        except Exception:
-            pass
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-        for thing in to_close:
-            try:
-                thing.close()
-            except Exception:  # closing a cluster that lost its workers may complain: nothing to save
-                pass
-
-
-def _running(client, pending) -> int:
-    """Runs executing now: a worker holds more tasks than it has threads, the rest wait in its queue."""
-    try:
-        keys, threads = {f.key for f in pending}, client.nthreads()
-        return sum(min(len(keys.intersection(v)), threads.get(w, 1)) for w, v in client.processing().items())
-    except Exception:  # the count is a nicety: a scheduler hiccup must not stop the campaign
-        return 0
 
 
 # ----------------------------------------------------------------------------- command line
@@ -532,7 +431,9 @@ def _positive_int(text: str) -> int:
 
 def add_parser(sub) -> None:
     """Register the ``campaign`` subcommand."""
-    c = sub.add_parser("campaign", help="run a parameter sweep on dask (local processes or a cluster)")
+    c = sub.add_parser("campaign", help="run a parameter sweep on dask (local processes or a cluster)",
+                       epilog="Exit status: 0 every run finished; 3 a run failed, or Ctrl-C; 5 the dask scheduler was "
+                              "lost. In each case the finished runs are kept in OUT and the same command resumes.")
     c.add_argument("sweep", help="sweep file (TOML: base, [fixed], [grid], [random], [[cases]]) or the name of a "
                                  "shipped one (ring_gains)")
     c.add_argument("--out", help="campaign folder (default results/<sweep name>); rerunning resumes")
@@ -546,7 +447,7 @@ def add_parser(sub) -> None:
 
 
 def cmd_campaign(args) -> int:
-    from .cli import EXIT_INCOMPLETE, EXIT_INPUT
+    from .cli import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST
 
     if args.scheduler is not None and args.workers is not None:
         print("regionform: --workers only applies without --scheduler", file=sys.stderr)
@@ -563,6 +464,15 @@ def cmd_campaign(args) -> int:
         print(f"regionform: campaign interrupted: {finished} of {len(sweep.runs)} runs finished, summary in "
               f"{out / 'summary.csv'}; run the same command again to resume", file=sys.stderr)
         return EXIT_INCOMPLETE
+    except SchedulerLost as exc:
+        import shlex
+
+        finished = _count_finished(out, sweep, args.backend)
+        command = shlex.join(["regionform", *getattr(args, "argv", ["campaign", args.sweep])])
+        print(f"regionform: {exc}: {finished} of {len(sweep.runs)} runs finished and are kept in {out} (summary.csv "
+              f"marks the other {len(sweep.runs) - finished} 'not run'); once the scheduler is back, resume with the "
+              f"same command: {command}", file=sys.stderr)
+        return EXIT_SCHEDULER_LOST
     counts = frame["status"].value_counts().to_dict()
     if not args.quiet:
         print(f"{sweep.name}: {len(frame)} runs: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))

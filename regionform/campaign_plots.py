@@ -26,6 +26,10 @@ def summary_row(summary: dict) -> dict:
     return row
 
 
+NOT_RUN = {"status": "not run", **{m: None for m in METRICS}, "error": ""}  # no result yet: the next campaign runs it
+RESULT_STATUSES = ("complete", "incomplete")  # rows with metrics
+
+
 def failed_row(error: str) -> dict:
     return {"status": "failed", **{m: None for m in METRICS}, "error": " ".join(str(error).split())}
 
@@ -36,10 +40,9 @@ def summary_frame(sweep, run_ids: dict, rows: dict):
     records = []
     for spec in sweep.runs:  # sweep order, whatever order the runs finished in
         rid = run_ids[spec.index]
-        if rid in rows:
-            varied = {k: v if v is None or isinstance(v, (str, bool, numbers.Real)) else json.dumps(v, sort_keys=True)
-                      for k, v in spec.varied.items()}
-            records.append({"run_id": rid, **varied, **rows[rid]})
+        varied = {k: v if v is None or isinstance(v, (str, bool, numbers.Real)) else json.dumps(v, sort_keys=True)
+                  for k, v in spec.varied.items()}
+        records.append({"run_id": rid, **varied, **rows.get(rid, NOT_RUN)})
     columns = ["run_id", *sweep.varied_keys, "status", *METRICS, "error"]
     return pd.DataFrame.from_records(records, columns=columns)
 
@@ -84,13 +87,13 @@ def _positions(values):
 
 
 def plot_campaign(frame, varied_keys, folder) -> list[Path]:
-    """One PNG per varied parameter in ``folder``, one panel per metric; failed runs are left out."""
+    """One PNG per varied parameter in ``folder``, one panel per metric; runs without a result are left out."""
     from .plots import _pyplot
 
     plt = _pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    ok = frame[frame["status"] != "failed"]
+    ok = frame[frame["status"].isin(RESULT_STATUSES)]
     written = []
     for key in varied_keys:
         x, labels = _positions(list(ok[key]))

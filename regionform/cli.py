@@ -2,7 +2,8 @@
 
 Exit status: 0 success; 1 a comparison found differences; 2 bad input (the message names
 the file and key); 3 the run diverged or was interrupted (what was computed is kept and
-marked incomplete); 4 an FMU could not be built or run; 141 the output pipe was closed
+marked incomplete); 4 an FMU could not be built or run; 5 a campaign lost its dask scheduler
+(the finished runs are kept; the same command resumes); 141 the output pipe was closed
 (``| head``).
 """
 
@@ -15,7 +16,7 @@ from pathlib import Path
 
 from .errors import DivergenceError, FMUError, RegionformError, ScenarioError
 
-EXIT_MISMATCH, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_FMU = 1, 2, 3, 4
+EXIT_MISMATCH, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_FMU, EXIT_SCHEDULER_LOST = 1, 2, 3, 4, 5
 EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # what a shell reports for a program killed by SIGPIPE
 
 
@@ -238,7 +239,8 @@ def cmd_scenarios(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = _ArgumentParser(prog="regionform", description="Region following formation control: FMU, master, results.")
+    p = _ArgumentParser(prog="regionform", description="Region following formation control: FMU, master, results.",
+                        epilog=__doc__.split("\n\n")[1].replace("``", ""))  # this module's exit statuses
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
 
@@ -340,7 +342,9 @@ def _terminate(signum, frame):
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # a campaign that stops early tells the command that resumes it
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         status = args.func(args)

@@ -220,3 +220,55 @@ from hypothesis import settings as _hypothesis_settings  # noqa: E402
 _hypothesis_settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     _hypothesis_settings.load_profile("ci")
+
+
+# ---------------------------------------------------------------------------------------
+# dask processes (campaign tests): a real `dask scheduler` and `dask worker`, each in its own
+# session so that stopping one stops its children (the worker's nannies) too.
+
+import json as _json
+import signal as _signal
+import subprocess as _subprocess
+import time as _time
+
+BOUNDED = 90  # seconds: the longest any wait for a dask process may take on a loaded machine
+
+
+def dask_environment() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def start_scheduler(folder, port: int = 0):
+    """``dask scheduler`` on 127.0.0.1 (``port`` 0: a free one): (process, its tcp:// address)."""
+    address_file = Path(folder) / f"scheduler-{_time.monotonic_ns()}.json"
+    process = _subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+         "--no-dashboard", "--scheduler-file", str(address_file)], env=dask_environment(), cwd=folder,
+        start_new_session=True, stdout=_subprocess.DEVNULL, stderr=open(Path(folder) / "scheduler.log", "a"))
+    deadline = _time.monotonic() + BOUNDED
+    while not address_file.exists() or not address_file.read_text().strip():
+        if _time.monotonic() > deadline or process.poll() is not None:
+            stop_process(process)
+            raise AssertionError(f"the scheduler did not start: {(Path(folder) / 'scheduler.log').read_text()}")
+        _time.sleep(0.1)
+    return process, _json.loads(address_file.read_text())["address"]
+
+
+def start_workers(address: str, folder, n: int = 2):
+    """``dask worker`` with ``n`` processes of one thread each."""
+    return _subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", str(n), "--nthreads", "1",
+         "--no-dashboard"], env=dask_environment(), cwd=folder, start_new_session=True,
+        stdout=_subprocess.DEVNULL, stderr=open(Path(folder) / "worker.log", "a"))
+
+
+def stop_process(process) -> None:
+    if process.poll() is None:
+        os.killpg(process.pid, _signal.SIGTERM)
+        try:
+            process.wait(timeout=20)
+        except _subprocess.TimeoutExpired:
+            os.killpg(process.pid, _signal.SIGKILL)
+            process.wait(timeout=20)

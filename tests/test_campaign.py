@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from conftest import BOUNDED, dask_environment, start_scheduler, start_workers, stop_process
 from regionform import campaign
 from regionform.cli import main
 from regionform.errors import ParameterError, ScenarioError
@@ -31,7 +32,6 @@ base = "{RING}"
 "controller.kp" = [5.0, 10.0]
 "robots.count" = [9, 16]
 """
-BOUNDED = 90  # seconds: the longest any wait below may take on a loaded machine
 
 
 def write(tmp_path, text, name="sweep.toml") -> Path:
@@ -216,56 +216,24 @@ def test_summary_matches_each_run_folder_and_a_direct_simulation(tmp_path):
 
 # ----------------------------------------------------------------------------- a real scheduler and workers
 
-def _environment():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    return env
-
-
-def _dask_command():
-    return [sys.executable, "-m", "distributed.cli.dask_scheduler"], [sys.executable, "-m", "distributed.cli.dask_worker"]
-
-
-def _stop(process):
-    if process.poll() is None:
-        os.killpg(process.pid, signal.SIGTERM)  # its own session: the worker's nanny children go too
-        try:
-            process.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait(timeout=20)
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """``dask scheduler`` on a free port of 127.0.0.1 and ``dask worker`` with 2 processes of 1 thread."""
     from distributed import Client
 
     folder = tmp_path_factory.mktemp("dask")
-    scheduler_cmd, worker_cmd = _dask_command()
-    address_file = folder / "scheduler.json"
     processes = []
     try:
-        processes.append(subprocess.Popen(
-            scheduler_cmd + ["--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file",
-                             str(address_file)], env=_environment(), cwd=folder, start_new_session=True,
-            stdout=subprocess.DEVNULL, stderr=open(folder / "scheduler.log", "w")))
-        deadline = time.monotonic() + BOUNDED
-        while not address_file.exists() or not address_file.read_text().strip():
-            assert time.monotonic() < deadline and processes[0].poll() is None, "the scheduler did not start"
-            time.sleep(0.1)
-        address = json.loads(address_file.read_text())["address"]
+        scheduler, address = start_scheduler(folder)
+        processes.append(scheduler)
         assert address.startswith("tcp://127.0.0.1:")
-        processes.append(subprocess.Popen(
-            worker_cmd + [address, "--nworkers", "2", "--nthreads", "1", "--no-dashboard"], env=_environment(),
-            cwd=folder, start_new_session=True, stdout=subprocess.DEVNULL,
-            stderr=open(folder / "worker.log", "w")))
+        processes.append(start_workers(address, folder))
         with Client(address, timeout=BOUNDED) as client:
             client.wait_for_workers(2, timeout=BOUNDED)
             yield client
     finally:
         for process in reversed(processes):
-            _stop(process)
+            stop_process(process)
 
 
 def test_a_cluster_gives_the_summary_of_a_local_run(tmp_path, cluster):
@@ -294,7 +262,7 @@ def test_an_interrupted_campaign_resumes_without_recomputing(tmp_path):
     out = tmp_path / "out"
     command = [sys.executable, "-m", "regionform.cli", "campaign", str(sweep), "--out", str(out), "--workers", "2",
                "--quiet", "--no-figures"]
-    process = subprocess.Popen(command, env=_environment(), cwd=tmp_path, start_new_session=True,
+    process = subprocess.Popen(command, env=dask_environment(), cwd=tmp_path, start_new_session=True,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + BOUNDED
@@ -304,12 +272,13 @@ def test_an_interrupted_campaign_resumes_without_recomputing(tmp_path):
         process.send_signal(signal.SIGINT)
         _, err = process.communicate(timeout=BOUNDED)
     finally:
-        _stop(process)
+        stop_process(process)
     finished = {e["run_id"] for e in journal(out) if e["event"] == "finish"}
     assert process.returncode == 3 and "interrupted" in err, err
     summary = pd.read_csv(out / "summary.csv")
     folders = {p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")}
-    assert 1 <= len(summary) < 6 and set(summary["run_id"]) == folders  # consistent with what is on disk
+    kept = summary[summary["status"] != "not run"]
+    assert len(summary) == 6 and 1 <= len(kept) < 6 and set(kept["run_id"]) == folders  # consistent with the disk
     mtimes = {rid: (out / "runs" / rid / "summary.json").stat().st_mtime_ns for rid in folders}
     events_before = len(journal(out))
 

@@ -10,14 +10,17 @@ import hashlib
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
+from conftest import BOUNDED, start_scheduler, start_workers, stop_process
 from regionform.result_folder import RUN_FILES, ResultSet
 from test_reliability import cli_env, edit
 
@@ -231,3 +234,132 @@ def test_a_read_only_parent_stages_inside_the_folder(tmp_path, monkeypatch):
         files.commit()
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "result.csv", "summary.json"]
     assert (out / "result.csv").read_text() == "new\n" and leftovers(tmp_path, out) == []
+
+
+# ----------------------------------------------------------------------------- campaigns
+
+SWEEP = f"""\
+name = "sw"
+base = "{REPO / 'scenarios' / 'ring.toml'}"
+[fixed]
+"simulation.stop_time" = 0.5
+"simulation.step" = 5e-3
+[grid]
+"controller.kp" = [5.0, 10.0, 20.0]
+"robots.count" = [9, 16]
+"""
+
+
+def journal(out: Path) -> list[dict]:
+    path = out / "runs.log"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_a_lost_scheduler_is_one_line_exit_5_and_the_same_command_resumes(tmp_path):
+    """A real ``dask scheduler`` SIGKILLed once a run has finished; then a new one at the same address."""
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    out = tmp_path / "out"
+    port = free_port()
+    scheduler, address = start_scheduler(tmp_path, port)
+    workers = start_workers(address, tmp_path)
+    arguments = ["campaign", "sweep.toml", "--out", "out", "--scheduler", address, "--no-figures", "--quiet"]
+    try:
+        proc = subprocess.Popen(regionform(*arguments), cwd=tmp_path, env=environment(), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + BOUNDED
+        while not any(e["event"] == "finish" for e in journal(out)):
+            assert time.monotonic() < deadline and proc.poll() is None, "no run finished"
+            time.sleep(0.05)
+        os.killpg(scheduler.pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=BOUNDED)
+    finally:
+        stop_process(scheduler)
+        stop_process(workers)  # a run still going on a worker is cut short: it has no folder
+    lines = err.splitlines()
+    assert proc.returncode == 5 and len(lines) == 1 and "Traceback" not in err, err
+    found = re.fullmatch(r"regionform: lost the dask scheduler at (\S+): (\d+) of 6 runs finished and are kept in "
+                         r"out \(summary.csv marks the other (\d+) 'not run'\); once the scheduler is back, resume "
+                         r"with the same command: regionform (.*)", lines[0])
+    assert found, lines[0]
+    assert found.group(1) == address and int(found.group(2)) + int(found.group(3)) == 6
+    assert found.group(4) == " ".join(arguments)
+    folders = {p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")}
+    summary = pd.read_csv(out / "summary.csv")
+    kept = summary[summary["status"] != "not run"]
+    assert len(summary) == 6 and set(kept["status"]) == {"complete"}
+    assert set(kept["run_id"]) <= folders and len(kept) <= int(found.group(2)) <= len(folders) < 6
+    assert summary.loc[summary["status"] == "not run", "V_final"].isna().all()
+    before = len(journal(out))
+
+    scheduler, again = start_scheduler(tmp_path, port)  # the scheduler is back, at the same address
+    workers = start_workers(again, tmp_path)
+    try:
+        assert again == address
+        resumed = subprocess.run(regionform(*arguments), cwd=tmp_path, env=environment(), capture_output=True,
+                                 text=True, timeout=4 * BOUNDED)
+    finally:
+        stop_process(scheduler)
+        stop_process(workers)
+    assert resumed.returncode == 0, resumed.stderr
+    summary = pd.read_csv(out / "summary.csv")
+    assert len(summary) == 6 and set(summary["status"]) == {"complete"} and summary["run_id"].is_unique
+    events = journal(out)
+    assert not {e["run_id"] for e in events[before:] if e["event"] == "start"} & folders  # kept runs not redone
+    finishes = [e["run_id"] for e in events if e["event"] == "finish"]
+    assert sorted(finishes) == sorted(summary["run_id"])  # every run computed to the end exactly once
+    assert {p.name for p in (out / "runs").iterdir()} == set(summary["run_id"])
+
+
+def test_progress_in_a_log_file_is_one_line_per_run_and_a_bar_in_a_terminal(tmp_path):
+    import pty
+
+    (tmp_path / "sweep.toml").write_text(SWEEP.replace("[5.0, 10.0, 20.0]", "[5.0]"))
+    with open(tmp_path / "log", "w") as log:
+        subprocess.run(regionform("campaign", "sweep.toml", "--out", "out", "--workers", "2", "--no-figures"),
+                       cwd=tmp_path, env=environment(), stdout=log, stderr=log, check=True, timeout=4 * BOUNDED)
+    text = (tmp_path / "log").read_bytes().decode()
+    assert "\r" not in text and "\x1b" not in text
+    run_ids = list(pd.read_csv(tmp_path / "out" / "summary.csv")["run_id"])
+    lines = [line for line in text.splitlines() if not line.startswith("dask dashboard: ")]
+    assert lines[0] == "sw: 2 runs, 0 already done, 2 to run"
+    progress = [re.fullmatch(r"sw: (\d)/2 done \(0 failed\): ([0-9a-f]{16}) complete in [0-9.]+ s", line)
+                for line in lines[1:3]]
+    assert all(progress), lines
+    assert [m.group(1) for m in progress] == ["1", "2"] and {m.group(2) for m in progress} == set(run_ids)
+    assert lines[3:] == [f"sw: 2 runs: 2 complete; wrote {Path('out') / 'summary.csv'}"]
+
+    # The same sweep in a terminal (80 columns) draws a bar, redrawn in place with carriage returns.
+    import fcntl
+    import struct
+    import termios
+
+    controller, terminal = pty.openpty()
+    fcntl.ioctl(terminal, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    try:
+        subprocess.run(regionform("campaign", "sweep.toml", "--out", "more", "--workers", "1", "--no-figures"),
+                       cwd=tmp_path, env=environment(), stdout=terminal, stderr=terminal, check=True,
+                       timeout=4 * BOUNDED)
+        os.close(terminal)
+        terminal = None
+        shown = b""
+        while True:
+            try:
+                chunk = os.read(controller, 65536)
+            except OSError:  # EIO: the terminal's other side is closed and everything was read
+                break
+            if not chunk:
+                break
+            shown += chunk
+    finally:
+        if terminal is not None:
+            os.close(terminal)
+        os.close(controller)
+    assert re.search(rb"\r(?!\n)", shown) and re.search(rb"sw: 100%\|.*\| 2/2 \[", shown), shown
