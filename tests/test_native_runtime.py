@@ -297,6 +297,24 @@ def test_runs_where_python_never_was(native_fmu, tmp_path):
     np.testing.assert_array_equal(rows[1], rows[0][26:])  # the host's replay from a serialised state
 
 
+def test_two_instances_in_two_host_threads(small_native_fmu, tmp_path):
+    """As a parallel co-simulation master runs them: each thread gets one instance alone's numbers."""
+    host = hostlib.build_host(tmp_path / "host")
+    folder = hostlib.extract_fmu(small_native_fmu, tmp_path / "fmu")
+    names = ["robot[1].x", "robot[20].vy", "V", "min_spacing"]
+
+    def rows(options):
+        done = subprocess.run(hostlib.host_command(folder, 0.3, 0.01, names, options=options, host=host),
+                              capture_output=True, text=True, env=hostlib.clean_environment(), timeout=120)
+        assert done.returncode == 0, done.stderr
+        return hostlib.parse_rows(done.stdout)
+
+    alone = rows([])[0]
+    both = rows(["--instances", "2", "--threads"])
+    np.testing.assert_array_equal(both[0], alone)
+    np.testing.assert_array_equal(both[1], alone)
+
+
 def test_valgrind_finds_no_memory_error(small_native_fmu, tmp_path):
     """Two instances, a state saved, serialised, restored, replayed: no invalid access, no leak."""
     host = hostlib.build_host(tmp_path / "host")

@@ -54,6 +54,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn, s
                                const fmi2String categories[]) {
     rf_instance *c = component;
     if (c == NULL) return fmi2Error;
+    if (nCategories > 0 && categories == NULL) return error(c, "fmi2SetDebugLogging: %lu categories but no list", (unsigned long)nCategories);
     for (size_t k = 0; k < nCategories; ++k) {
         int known = 0;
         for (size_t j = 0; j < sizeof CATEGORIES / sizeof *CATEGORIES; ++j)
@@ -211,7 +212,7 @@ static fmi2Status get_values(rf_instance *c, const fmi2ValueReference vr[], size
                              double *out, const char *call) {
     const rf_model *md = &rf_model_data;
     if (c == NULL) return fmi2Error;
-    if (nvr > 0 && vr == NULL) return error(c, "%s: no value references", call);
+    if (nvr > 0 && (vr == NULL || out == NULL)) return error(c, "%s: no value references or no value array", call);
     for (size_t k = 0; k < nvr; ++k) {
         if (check_reference(c, vr[k], type, call) != fmi2OK) return fmi2Error;
         if (md->variables[vr[k]].causality == RF_OUTPUT) {
@@ -257,6 +258,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
     double buffer[CHUNK];
+    if (nvr > 0 && value == NULL) return error(c, "fmi2GetInteger: no value array");
     for (size_t done = 0; done < nvr; done += CHUNK) {
         size_t count = nvr - done < CHUNK ? nvr - done : CHUNK;
         if (get_values(c, vr + done, count, RF_INTEGER, buffer, "fmi2GetInteger") != fmi2OK) return fmi2Error;
@@ -267,6 +269,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
     double buffer[CHUNK];
+    if (nvr > 0 && value == NULL) return error(c, "fmi2SetInteger: no value array");
     for (size_t done = 0; done < nvr; done += CHUNK) {
         size_t count = nvr - done < CHUNK ? nvr - done : CHUNK;
         for (size_t k = 0; k < count; ++k) buffer[k] = (double)value[done + k];
@@ -277,6 +280,7 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
     double buffer[CHUNK];
+    if (nvr > 0 && value == NULL) return error(c, "fmi2GetBoolean: no value array");
     for (size_t done = 0; done < nvr; done += CHUNK) {
         size_t count = nvr - done < CHUNK ? nvr - done : CHUNK;
         if (get_values(c, vr + done, count, RF_BOOLEAN, buffer, "fmi2GetBoolean") != fmi2OK) return fmi2Error;
@@ -287,6 +291,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
     double buffer[CHUNK];
+    if (nvr > 0 && value == NULL) return error(c, "fmi2SetBoolean: no value array");
     for (size_t done = 0; done < nvr; done += CHUNK) {
         size_t count = nvr - done < CHUNK ? nvr - done : CHUNK;
         for (size_t k = 0; k < count; ++k) buffer[k] = value[done + k] ? 1.0 : 0.0;
@@ -320,6 +325,8 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     if (c->failed) return error(c, "the simulation already failed: %s", c->failed_message);
     if (!(communicationStepSize > 0))
         return error(c, "communication step size must be positive, got %.17g", communicationStepSize);
+    if (!isfinite(currentCommunicationPoint))
+        return error(c, "communication point must be finite, got %.17g", currentCommunicationPoint);
     if (c->dirty && rf_configure_from_values(c, err, sizeof err) != 0)  /* a tunable parameter changed */
         return error(c, "invalid parameters: %s", err);
     if (rf_apply_inputs_from_values(c, err, sizeof err) != 0) return error(c, "%s", err);
@@ -345,7 +352,7 @@ fmi2Status fmi2CancelStep(fmi2Component c) {
 fmi2Status fmi2GetStatus(fmi2Component component, const fmi2StatusKind s, fmi2Status *value) {
     rf_instance *c = component;
     if (c == NULL) return fmi2Error;
-    if (s != fmi2DoStepStatus) return error(c, "fmi2GetStatus: only fmi2DoStepStatus is available");
+    if (s != fmi2DoStepStatus || value == NULL) return error(c, "fmi2GetStatus: only fmi2DoStepStatus is available");
     *value = c->failed ? fmi2Discard : fmi2OK;
     return fmi2OK;
 }
@@ -353,7 +360,8 @@ fmi2Status fmi2GetStatus(fmi2Component component, const fmi2StatusKind s, fmi2St
 fmi2Status fmi2GetRealStatus(fmi2Component component, const fmi2StatusKind s, fmi2Real *value) {
     rf_instance *c = component;
     if (c == NULL) return fmi2Error;
-    if (s != fmi2LastSuccessfulTime) return error(c, "fmi2GetRealStatus: only fmi2LastSuccessfulTime is available");
+    if (s != fmi2LastSuccessfulTime || value == NULL)
+        return error(c, "fmi2GetRealStatus: only fmi2LastSuccessfulTime is available");
     *value = c->last_good_time;
     return fmi2OK;
 }
@@ -366,7 +374,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
 fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind s, fmi2Boolean *value) {
     rf_instance *c = component;
     if (c == NULL) return fmi2Error;
-    if (s != fmi2Terminated) return error(c, "fmi2GetBooleanStatus: only fmi2Terminated is available");
+    if (s != fmi2Terminated || value == NULL) return error(c, "fmi2GetBooleanStatus: only fmi2Terminated is available");
     *value = c->failed ? fmi2True : fmi2False;  /* a diverged run cannot go on */
     return fmi2OK;
 }
