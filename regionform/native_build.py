@@ -267,7 +267,7 @@ def model_description_root(ident: str, guid: str, variables, source_files) -> ET
 
 
 HOST_NEEDS = """<li>Nothing but the FMU: this is the native runtime, the model in C99 (no Python, no other library;
-<code>binaries/linux64</code> links only libc and libm, <code>binaries/win64</code> only KERNEL32 and msvcrt). The C sources are in <code>sources/</code> (declared in the
+<code>binaries/linux64</code> links only libc and libm{win64}). The C sources are in <code>sources/</code> (declared in the
 modelDescription), so a host can compile them for another platform.</li>
 <li>It covers planar point masses, every planar region shape and the paths paper, static, line, circle (and
 waypoints where the table has them), join/leave and entry inputs and the external reference; FMU states are a
@@ -329,7 +329,9 @@ def build_native_fmu(n_robots: int, output=None) -> Path:
             library, dll = linux64.result(), win64.result()
         root = model_description_root(ident, guid, variables, [*MODEL_SOURCES, GENERATED_SOURCE])
         xml = finish_model_description(root, variables, defaults, ident)
-        html = documentation_html(ident, n_robots, variables, defaults, host_needs=HOST_NEEDS)
+        win64 = (", <code>binaries/win64</code> only KERNEL32 and msvcrt" if dll is not None
+                 else "; this build has no win64 binary")
+        html = documentation_html(ident, n_robots, variables, defaults, host_needs=HOST_NEEDS.format(win64=win64))
         final = tmp / "final.fmu"
         with zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as fmu:
             fmu.writestr("modelDescription.xml", xml)

@@ -149,6 +149,7 @@ def test_native_win64_dll_needs_only_windows_system_libraries(native_fmu9_dir):
     assert imported and imported <= {"KERNEL32.dll", "msvcrt.dll"}, imported  # no libgcc or winpthread DLL
     exported = set(re.findall(r"^\s+\[\s*\d+\] (\w+)$", dump, flags=re.M))
     assert "fmi2DoStep" in exported and all(name.startswith("fmi2") for name in exported), exported
+    assert "<code>binaries/win64</code> only KERNEL32" in (native_fmu9_dir / "documentation" / "index.html").read_text()
 
 
 @pytest.mark.parametrize("name, value", [("region.r2", 0.5), ("simulation.step", -1e-7)])
@@ -176,6 +177,7 @@ def test_build_without_the_cross_compiler_gives_linux64_and_says_what_it_left_ou
     assert len(said) == 1 and "no-such-x86_64-w64-mingw32-gcc" in said[0] and "binaries/win64" in said[0], said
     with zipfile.ZipFile(fmu) as archive:
         names = archive.namelist()
+        assert "this build has no win64 binary" in archive.read("documentation/index.html").decode()
     binaries = [n for n in names if n.startswith("binaries/")]
     assert len(binaries) == 1 and re.fullmatch(r"binaries/linux64/\w+\.so", binaries[0]), binaries
     assert any(n.startswith("sources/") for n in names)
