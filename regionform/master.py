@@ -120,6 +120,8 @@ def make_driver(scenario, backend: str, fmu_path=None, runtime: str = "python"):
     if backend == "engine":
         if fmu_path is not None:
             raise RegionformError("--fmu only applies to the fmu backend")
+        if runtime != "python":
+            raise RegionformError("--runtime only applies to the fmu backend")
         return EngineDriver(scenario)
     if backend == "fmu":
         from .fmu_driver import FMUDriver

@@ -201,6 +201,11 @@ def test_unsupported_scenario_refused_before_building(tmp_path, monkeypatch, cap
     assert not (tmp_path / "dist").exists() and not (tmp_path / "out").exists()
 
 
+def test_runtime_is_an_option_of_the_fmu_backend(tmp_path, capsys):
+    status = main(["run", "ring", "--backend", "engine", "--runtime", "native", "--out", str(tmp_path), "--quiet"])
+    assert status == 2 and "--runtime only applies to the fmu backend" in capsys.readouterr().err
+
+
 def test_build_command_and_run_command(tmp_path, monkeypatch, capsys):
     target = tmp_path / "x.fmu"
     done = subprocess.run([sys.executable, str(HERE.parent / "build_fmu.py"), "--robots", "3", "--runtime", "native",
@@ -479,6 +484,15 @@ def test_divergence_is_discard_with_the_engines_message(native_fmu):
             instance.fmu.doStep(k * 0.01, 0.01)
     assert status.value.status == 2  # fmi2Discard
     assert (2, str(caught.value)) in instance.messages
+    # fmi2LastSuccessfulTime is the time of the state the outputs hold: the last good RK4 step
+    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+
+    good = instance.fmu.getRealStatus(fmi2LastSuccessfulTime)
+    assert caught.value.time - scenario.step * (1 + 1e-9) <= good < caught.value.time
+    assert instance.fmu.getBooleanStatus(fmi2Terminated)
+    with pytest.raises(FMICallException):  # no step after a divergence
+        instance.fmu.doStep(good, 0.01)
+    assert "the simulation already failed" in instance.messages[-1][1]
     # the master reports it as the engine does
     result = simulate(scenario, "fmu", fmu_path=native_fmu)
     assert result.status == "incomplete" and result.message == str(caught.value)
