@@ -3,7 +3,10 @@ libcosim give the numbers ``regionform run`` gives (the master's run of the arch
 
 from __future__ import annotations
 
+import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +18,7 @@ from regionform.fmu_build import default_fmu_path
 from regionform.results import load_result
 
 STEP = 0.01
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "libcosim_ssp.py"
 
 
 def _names(n_robots: int, leader: bool) -> list[str]:
@@ -68,5 +72,11 @@ def test_ecos_libcosim_and_the_master_give_regionform_runs_numbers(ring_folder, 
     assert np.allclose(cosim.time, direct.time[1:], rtol=0, atol=1e-9)  # its observer starts after step 1
     for name in names:
         assert np.abs(cosim[name] - _series(direct, name)[1:]).max() < 1e-9, name
+    # the README's libcosim example prints the same final V
+    done = subprocess.run([sys.executable, str(EXAMPLE), "system.ssp", str(stop)], capture_output=True, text=True,
+                          timeout=600, check=True)
+    printed = re.fullmatch(r"t = (\S+) s: V = (\S+)\n", done.stdout)
+    assert printed and float(printed[1]) == pytest.approx(stop)
+    assert abs(float(printed[2]) - direct.metrics["V"][-1]) < 1e-9
     if scenario == "leader_follow":  # the leader moved, and the region with it
         assert direct.signals["leader.x"][-1] > 0.0 and direct.reference is not None
