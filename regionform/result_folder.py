@@ -38,6 +38,8 @@ _AT_FDCWD = -100
 
 
 def _process_alive(pid: int) -> bool:
+    if os.name == "nt":  # signal 0 is CTRL_C_EVENT there: never probe, never call a folder stale
+        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -81,7 +83,12 @@ class ResultSet:
         if not self.folder.exists():
             aside = self._stale("replaced")
             if aside:
-                os.rename(max(aside, key=lambda p: p.stat().st_mtime), self.folder)
+                latest = max(aside, key=lambda p: p.stat().st_mtime)
+                try:
+                    os.rename(latest, self.folder)
+                except OSError as exc:
+                    raise RegionformError(f"cannot put the previous results back from {latest} into "
+                                          f"{self.folder}: {exc.strerror or exc}") from None
         for stale in self._stale("staging") + self._stale("replaced"):
             shutil.rmtree(stale, ignore_errors=True)
 

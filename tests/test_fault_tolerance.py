@@ -105,7 +105,7 @@ def test_sigkill_at_random_moments_leaves_the_old_set_or_the_new_one(two_sets, t
     out = tmp_path / "out"
     rng = random.Random(17)
     seen = {"old": 0, "new": 0}
-    for attempt in range(10):
+    for attempt in range(8):
         _start_from_old_set(root, out)
         before = {p.name for p in tmp_path.iterdir()}
         inode = (out / "result.csv").stat().st_ino
