@@ -95,11 +95,11 @@ def check_connections(system: System, descriptions: dict, unchecked=()) -> None:
             if var not in variables:
                 raise RegionformError(f"connection {c}: {comp} has no variable '{var}'{did_you_mean(var, variables)}")
             if variables[var].causality != causality:
-                raise RegionformError(f"connection {c}: {comp}.{var} is a {variables[var].causality}, "
-                                      f"not an {causality}")
+                raise RegionformError(f"connection {c}: {comp}.{var} has causality {variables[var].causality}, "
+                                      f"not {causality}")
             ends.append(variables[var])
         if ends[0].type != ends[1].type:
-            raise RegionformError(f"connection {c}: connects a {ends[0].type} to a {ends[1].type}")
+            raise RegionformError(f"connection {c}: connects {ends[0].type} to {ends[1].type}")
 
 
 class Coupling:

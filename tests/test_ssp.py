@@ -4,6 +4,7 @@ same numbers as ``regionform run``; a user's SSP with an FMU we did not build ru
 from __future__ import annotations
 
 import json
+import re
 import zipfile
 from pathlib import Path
 
@@ -222,3 +223,23 @@ def test_an_archive_that_is_not_ssp_is_refused(workdir, capsys):
     assert "not an SSP archive" in capsys.readouterr().err
     assert main(["run", "empty.ssp"]) == EXIT_INPUT
     assert "no SystemStructure.ssd" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("connection, text", [
+    (("leader", "xx", "swarm", "reference.x"), "leader has no variable 'xx'; did you mean 'x'?"),
+    (("leader", "x", "swarm", "V"), "swarm.V has causality output, not input"),
+    (("leader", "waypoint", "swarm", "reference.x"), "connects Integer to Real"),
+    (("leader", "y", "swarm", "reference.y"), "swarm.reference.y is already driven by leader.y -> swarm.reference.y"),
+    (("lead", "x", "swarm", "reference.x"), "no component 'lead'; did you mean 'leader'?"),
+])
+def test_bad_connections_are_refused_naming_them(tmp_path, fmu9, connection, text):
+    from regionform.cosim import Component, Connection, System
+    from regionform.errors import RegionformError
+    from regionform.leader_fmu import build_leader_fmu
+    from regionform.ssp import write_ssp
+
+    links = [Connection("leader", "y", "swarm", "reference.y"), Connection(*connection)]
+    system = System("bad", [Component("swarm", fmu9, {}), Component("leader", build_leader_fmu(tmp_path), {})], links)
+    with pytest.raises(RegionformError, match=re.escape(text)):
+        write_ssp(system, tmp_path / "bad.ssp")
+    assert not (tmp_path / "bad.ssp").exists()

@@ -201,8 +201,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation,
                               const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                               fmi2Boolean loggingOn) {
-    (void)fmuResourceLocation;
-    (void)visible;
+    (void)fmuResourceLocation, (void)visible;
     Leader probe = {0};
     if (functions != NULL) probe.callbacks = *functions;
     probe.instance_name = (char *)(instanceName ? instanceName : "leader");
@@ -238,8 +237,7 @@ void fmi2FreeInstance(fmi2Component component) {
 
 fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn, size_t n,
                                const fmi2String categories[]) {
-    (void)n;
-    (void)categories;
+    (void)n, (void)categories;
     ((Leader *)component)->logging_on = loggingOn;
     return fmi2OK;
 }
@@ -247,10 +245,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn, s
 fmi2Status fmi2SetupExperiment(fmi2Component component, fmi2Boolean toleranceDefined,
                                fmi2Real tolerance, fmi2Real startTime, fmi2Boolean stopTimeDefined,
                                fmi2Real stopTime) {
-    (void)toleranceDefined;
-    (void)tolerance;
-    (void)stopTimeDefined;
-    (void)stopTime;
+    (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
     ((Leader *)component)->s.time = startTime;
     return fmi2OK;
 }
@@ -409,46 +404,32 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     return fmi2OK;
 }
 
-fmi2Status fmi2CancelStep(fmi2Component component) {
-    (void)component;
-    return fmi2Error;
-}
+/* No asynchronous steps: the status queries have nothing to report but the last time. */
+fmi2Status fmi2CancelStep(fmi2Component component) { (void)component; return fmi2Error; }
 
 fmi2Status fmi2GetStatus(fmi2Component component, const fmi2StatusKind kind, fmi2Status *value) {
-    (void)component;
-    (void)kind;
-    (void)value;
+    (void)component, (void)kind, (void)value;
     return fmi2Discard;
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component component, const fmi2StatusKind kind, fmi2Real *value) {
-    Leader *c = component;
     if (kind != fmi2LastSuccessfulTime) return fmi2Discard;
-    *value = c->s.time;
+    *value = ((Leader *)component)->s.time;
     return fmi2OK;
 }
 
-fmi2Status fmi2GetIntegerStatus(fmi2Component component, const fmi2StatusKind kind,
-                                fmi2Integer *value) {
-    (void)component;
-    (void)kind;
-    (void)value;
+fmi2Status fmi2GetIntegerStatus(fmi2Component component, const fmi2StatusKind kind, fmi2Integer *value) {
+    (void)component, (void)kind, (void)value;
     return fmi2Discard;
 }
 
-fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind kind,
-                                fmi2Boolean *value) {
-    (void)component;
-    (void)kind;
-    (void)value;
+fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind kind, fmi2Boolean *value) {
+    (void)component, (void)kind, (void)value;
     return fmi2Discard;
 }
 
-fmi2Status fmi2GetStringStatus(fmi2Component component, const fmi2StatusKind kind,
-                               fmi2String *value) {
-    (void)component;
-    (void)kind;
-    (void)value;
+fmi2Status fmi2GetStringStatus(fmi2Component component, const fmi2StatusKind kind, fmi2String *value) {
+    (void)component, (void)kind, (void)value;
     return fmi2Discard;
 }
 
@@ -513,7 +494,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component component, const fmi2Value
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component component, const fmi2ValueReference vr[],
                                        size_t nvr, const fmi2Integer order[], const fmi2Real value[]) {
-    (void)vr, (void)order, (void)value;
+    (void)component, (void)vr, (void)order, (void)value;
     return nvr == 0 ? fmi2OK : fmi2Error; /* the leader has no inputs */
 }
 
