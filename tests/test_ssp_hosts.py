@@ -7,14 +7,17 @@ import re
 import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy import read_model_description
 from fmi_hosts import ecos_available, host_unavailable, libcosim_available, run_ecos, run_libcosim
 
 from regionform.cli import main
 from regionform.fmu_build import default_fmu_path
+from regionform.native_build import is_native
 from regionform.results import load_result
 
 STEP = 0.01
@@ -45,16 +48,21 @@ def ring_folder(tmp_path, monkeypatch, fmu100):
     return tmp_path
 
 
-@pytest.mark.parametrize("scenario, n_robots, stop", [("ring", 100, 0.2), ("leader_follow", 100, 0.2)])
-def test_ecos_libcosim_and_the_master_give_regionform_runs_numbers(ring_folder, scenario, n_robots, stop):
+@pytest.mark.parametrize("scenario, n_robots, stop, runtime", [("ring", 100, 0.2, "python"),
+                                                             ("leader_follow", 100, 0.2, "python"),
+                                                             ("leader_follow", 100, 0.2, "native")])
+def test_ecos_libcosim_and_the_master_give_regionform_runs_numbers(ring_folder, scenario, n_robots, stop, runtime):
     if ecos_available() is not None:
         host_unavailable(f"ecos: {ecos_available()}")
     if not libcosim_available():
         host_unavailable("libcosimpy is not installed")
-    overrides = ["--set", f"simulation.stop_time={stop}"]
+    overrides = ["--set", f"simulation.stop_time={stop}", "--runtime", runtime]
     assert main(["ssp", scenario, "--out", "system.ssp", *overrides]) == 0
     assert main(["run", scenario, *overrides, "--out", "direct", "--no-figures", "--quiet"]) == 0
     assert main(["run", "system.ssp", "--out", "master", "--no-figures", "--quiet"]) == 0
+    with zipfile.ZipFile("system.ssp") as archive:
+        archive.extract("resources/swarm.fmu")
+    assert is_native(read_model_description("resources/swarm.fmu")) == (runtime == "native")
     direct, master = load_result("direct"), load_result("master")
     assert direct.n_robots == n_robots and len(direct.time) == round(stop / STEP) + 1
     assert np.array_equal(direct.table(), master.table())
