@@ -59,7 +59,8 @@ _SCALARS = {
     "controller.rN": "RN", "controller.adapt": "ADAPT", "region.shape": "REGION_SHAPE",
     "region.n_vertices": "REGION_N_VERTICES", "path.kind": "PATH_KIND", "path.radius": "PATH_RADIUS",
     "path.period": "PATH_PERIOD", "path.phase": "PATH_PHASE", "path.clockwise": "PATH_CLOCKWISE",
-    "path.n_waypoints": "PATH_N_WAYPOINTS", "reference.use_external": "USE_EXTERNAL", "V": "OUT_V",
+    "path.n_waypoints": "PATH_N_WAYPOINTS", "reference.use_external": "USE_EXTERNAL",
+    "reference.derivatives": "REFERENCE_DERIVATIVES", "V": "OUT_V",
     "max_violation": "OUT_MAX_VIOLATION", "min_spacing": "OUT_MIN_SPACING", "n_inside": "OUT_N_INSIDE",
     "n_active": "OUT_N_ACTIVE",
     **{f"region.{key}": f"REGION_{key.upper()}"

@@ -597,3 +597,60 @@ def test_external_reference_inputs_match_the_python_fmu(small_native_fmu, small_
         runs.append(np.array(rows))
         instance.close()
     assert _relative_deviation(runs[0], runs[1]) <= 1e-9
+
+
+def _differenced(samples):
+    """x_o', x_o'' at the newest of (t, x) samples: the quadratic through the last three."""
+    (t2, x2) = samples[-1]
+    if len(samples) == 1:
+        return np.zeros(2), np.zeros(2)
+    t1, x1 = samples[-2]
+    d2 = (x2 - x1) / (t2 - t1)
+    if len(samples) == 2:
+        return d2, np.zeros(2)
+    t0, x0 = samples[-3]
+    d1 = (x1 - x0) / (t1 - t0)
+    dd = (d2 - d1) / (t2 - t0)
+    return d2 + dd * (t2 - t1), 2.0 * dd
+
+
+def test_reference_from_differenced_positions(tmp_path, monkeypatch):
+    """reference.derivatives = 1: a host gives positions only; x_o' and x_o'' come from the
+    quadratic through the last three - as an engine fed with those derivatives computes."""
+    import dataclasses
+
+    from regionform.engine import Engine
+
+    table = native_build.native_variables
+    if "reference.derivatives" in {v.name for v in table(1)}:
+        monkeypatch.setattr(native_build, "native_variables", table)
+    else:  # the Python FMU's table without the parameter yet: add it as that table declares it
+        def with_derivatives(n_robots):
+            variables = table(n_robots)
+            at = next(k for k, v in enumerate(variables) if v.causality == "input")
+            template = variables[0]
+            return [*variables[:at], dataclasses.replace(template, name="reference.derivatives", type="Integer",
+                                                         start=0, unit="", description="1: differenced"),
+                    *variables[at:]]
+
+        monkeypatch.setattr(native_build, "native_variables", with_derivatives)
+    fmu = native_build.build_native_fmu(20, tmp_path / "differenced.fmu")
+    instance = Instance(fmu, {"reference.derivatives": 1})
+    instance.fmu.exitInitializationMode()
+    engine = Engine(load_scenario("ring", overrides={"robots.count": 20}))
+    samples = []
+    for k in range(30):
+        t = k * 0.02
+        position = np.array([np.cos(t), 0.5 * t])
+        instance.set({"reference.use_external": True, "reference.x": position[0], "reference.y": position[1]})
+        instance.fmu.doStep(t, 0.02)
+        samples = [*samples[-2:], (t, position)]
+        engine.set_external_reference(True, position, *_differenced(samples))
+        engine.advance(t, 0.02)
+    got = instance.real(*[f"robot[{i}].{a}" for i in range(1, 21) for a in ("x", "y")]).reshape(20, 2)
+    np.testing.assert_allclose(got, engine.q[:, :2], rtol=1e-12, atol=0)
+    state = instance.fmu.getFMUstate()  # the samples are part of the state
+    first = _run(instance, 30, 5, h=0.02)
+    instance.fmu.setFMUstate(state)
+    np.testing.assert_array_equal(_run(instance, 30, 5, h=0.02), first)
+    instance.close()

@@ -329,7 +329,7 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
         return error(c, "communication point must be finite, got %.17g", currentCommunicationPoint);
     if (c->dirty && rf_configure_from_values(c, err, sizeof err) != 0)  /* a tunable parameter changed */
         return error(c, "invalid parameters: %s", err);
-    if (rf_apply_inputs_from_values(c, err, sizeof err) != 0) return error(c, "%s", err);
+    if (rf_apply_inputs_from_values(c, currentCommunicationPoint, err, sizeof err) != 0) return error(c, "%s", err);
     int status = rf_engine_advance(c->engine, currentCommunicationPoint, communicationStepSize, err,
                                    sizeof err, &c->last_good_time);
     c->stale = 1;

@@ -6,6 +6,8 @@
 #include "rf_engine.h"
 #include "rf_model.h"
 
+#define RF_REFERENCE_SAMPLES 3  /* the quadratic through the last three positions */
+
 enum { RF_INSTANTIATED = 0, RF_INITIALIZATION = 1, RF_STEPPING = 2, RF_TERMINATED = 3 };
 
 typedef struct {
@@ -29,6 +31,11 @@ typedef struct {
     /* value references of the inputs read at every step */
     int *active_vr, *entry_vr;        /* (n), (n, 2) */
     int reference_vr[6], use_external_vr;
+    int derivatives_vr;               /* reference.derivatives, -1 when the table has none */
+    /* reference.derivatives = 1: the host's reference positions at the last communication
+       points (oldest first), differenced into x_o' and x_o'' */
+    int n_samples;
+    double sample_time[RF_REFERENCE_SAMPLES], sample_position[RF_REFERENCE_SAMPLES][2];
     unsigned char *active_scratch;
     double *entry_scratch;
 } rf_instance;
@@ -40,7 +47,7 @@ void rf_logf(rf_instance *c, fmi2Status status, const char *category, const char
 /* rf_values.c: the parameters into the engine (0, or -1 with a message naming the variable) */
 int rf_configure_from_values(rf_instance *c, char *err, size_t err_len);
 int rf_start_from_values(rf_instance *c, char *err, size_t err_len);
-int rf_apply_inputs_from_values(rf_instance *c, char *err, size_t err_len);
+int rf_apply_inputs_from_values(rf_instance *c, double time, char *err, size_t err_len);
 void rf_reset_values(rf_instance *c);
 int rf_find_input_references(rf_instance *c);
 double rf_output_value(rf_instance *c, int vr);

@@ -6,6 +6,7 @@
  *   u32 robots, u32 dim, u32 variables
  *   u32 phase, started, dirty, failed, external
  *   f64 start_time, time, last_good_time, ext_time, ext_p[2], ext_v[2], ext_a[2]
+ *   u32 s, f64 (t, x, y)[RF_REFERENCE_SAMPLES]   differenced reference samples, s in use
  *   u32 m, m bytes          the divergence message (m < RF_MESSAGE_LEN)
  *   f64 values[variables]   every parameter and input, by value reference
  *   f64 q[2 robots], v[2 robots], theta_hat[2 robots]
@@ -20,7 +21,7 @@
 
 #include "rf_instance.h"
 
-#define RF_STATE_VERSION 1u
+#define RF_STATE_VERSION 2u
 static const unsigned char MAGIC[8] = {'R', 'F', 'S', 'T', 'A', 'T', 'E', 0};
 
 static uint32_t crc32(const unsigned char *data, size_t size) {
@@ -73,7 +74,7 @@ static double get_f64(cursor *r) {
 static size_t fixed_size(size_t guid_len, size_t message_len) {
     const rf_model *md = &rf_model_data;
     size_t n = (size_t)md->n_robots;
-    return 8 + 4 + 4 + guid_len + 3 * 4 + 5 * 4 + 10 * 8 + 4 + message_len +
+    return 8 + 4 + 4 + guid_len + 3 * 4 + 5 * 4 + 10 * 8 + 4 + 3 * 8 * RF_REFERENCE_SAMPLES + 4 + message_len +
            8 * (size_t)md->n_variables + 3 * 2 * n * 8 + n + 4;
 }
 
@@ -101,6 +102,12 @@ void rf_state_write(const rf_instance *c, unsigned char *out) {
     double scalars[10] = {c->start_time, e->time, c->last_good_time, e->ext_time, e->ext_p[0], e->ext_p[1],
                           e->ext_v[0], e->ext_v[1], e->ext_a[0], e->ext_a[1]};
     for (int k = 0; k < 10; ++k) put_f64(&w, scalars[k]);
+    put_u32(&w, (uint32_t)c->n_samples);
+    for (int k = 0; k < RF_REFERENCE_SAMPLES; ++k) {
+        put_f64(&w, c->sample_time[k]);
+        put_f64(&w, c->sample_position[k][0]);
+        put_f64(&w, c->sample_position[k][1]);
+    }
     put_u32(&w, (uint32_t)message_len);
     put_bytes(&w, c->failed_message, message_len);
     for (int vr = 0; vr < md->n_variables; ++vr) put_f64(&w, c->values[vr]);
@@ -139,9 +146,11 @@ int rf_state_read(rf_instance *c, const unsigned char *data, size_t size, char *
     if (dim != 2u) REFUSE("state of dimension %u, this FMU is planar (2)", (unsigned)dim);
     if (variables != (uint32_t)md->n_variables)
         REFUSE("state with %u variables, this FMU has %d", (unsigned)variables, md->n_variables);
-    size_t message_at = r.pos + 5 * 4 + 10 * 8;
+    size_t samples_at = r.pos + 5 * 4 + 10 * 8, message_at = samples_at + 4 + 3 * 8 * RF_REFERENCE_SAMPLES;
     if (message_at + 4 > size) REFUSE("truncated state: %lu bytes, expected at least %lu", (unsigned long)size, (unsigned long)(message_at + 4));
-    cursor peek = {NULL, data, message_at, size};
+    cursor peek = {NULL, data, samples_at, size};
+    uint32_t n_samples = get_u32(&peek);
+    peek.pos = message_at;
     uint32_t message_len = get_u32(&peek);
     if (message_len >= RF_MESSAGE_LEN) REFUSE("state message length %u exceeds %d", (unsigned)message_len, RF_MESSAGE_LEN - 1);
     size_t expected = fixed_size(guid_len, message_len);
@@ -151,13 +160,21 @@ int rf_state_read(rf_instance *c, const unsigned char *data, size_t size, char *
     if (stored_crc != computed)
         REFUSE("checksum mismatch (stored %08x, computed %08x): the state is corrupted", (unsigned)stored_crc, (unsigned)computed);
     uint32_t phase = get_u32(&r), started = get_u32(&r), dirty = get_u32(&r), failed = get_u32(&r), external = get_u32(&r);
-    if (phase > RF_TERMINATED || started > 1 || dirty > 1 || failed > 1 || external > 1)
+    if (phase > RF_TERMINATED || started > 1 || dirty > 1 || failed > 1 || external > 1 ||
+        n_samples > RF_REFERENCE_SAMPLES)
         REFUSE("state flags out of range (phase %u)", (unsigned)phase);
     if (c == NULL) return 0;
 
     rf_engine *e = c->engine;
     double scalars[10];
     for (int k = 0; k < 10; ++k) scalars[k] = get_f64(&r);
+    r.pos += 4;  /* number of samples, read above */
+    c->n_samples = (int)n_samples;
+    for (int k = 0; k < RF_REFERENCE_SAMPLES; ++k) {
+        c->sample_time[k] = get_f64(&r);
+        c->sample_position[k][0] = get_f64(&r);
+        c->sample_position[k][1] = get_f64(&r);
+    }
     r.pos += 4;  /* message length, read above */
     memcpy(c->failed_message, data + r.pos, message_len);
     c->failed_message[message_len] = '\0';

@@ -23,12 +23,14 @@ int rf_find_input_references(rf_instance *c) {
     for (int i = 0; i < n; ++i) c->active_vr[i] = c->entry_vr[2 * i] = c->entry_vr[2 * i + 1] = -1;
     for (int k = 0; k < 6; ++k) c->reference_vr[k] = -1;
     c->use_external_vr = -1;
+    c->derivatives_vr = -1;
     for (int vr = 0; vr < md->n_variables; ++vr) {
         const rf_variable *v = &md->variables[vr];
         if (v->field == RF_F_ACTIVE) c->active_vr[v->index] = vr, ++found;
         else if (v->field == RF_F_ENTRY) c->entry_vr[v->index] = vr, ++found;
         else if (v->field == RF_F_REFERENCE) c->reference_vr[v->index] = vr, ++found;
         else if (v->field == RF_F_USE_EXTERNAL) c->use_external_vr = vr, ++found;
+        else if (v->field == RF_F_REFERENCE_DERIVATIVES) c->derivatives_vr = vr;
     }
     return found == 3 * n + 7 ? 0 : -1;
 }
@@ -92,6 +94,11 @@ int rf_configure_from_values(rf_instance *c, char *err, size_t err_len) {
         case RF_F_PATH_WAYPOINT_T: path.waypoint_t[i] = x; break;
         case RF_F_PATH_WAYPOINT_X: path.waypoint_x[i] = x; break;
         case RF_F_PATH_WAYPOINT_Y: path.waypoint_y[i] = x; break;
+        case RF_F_REFERENCE_DERIVATIVES:
+            if (x != 0.0 && x != 1.0)
+                return fail(err, err_len, name, "must be 0 (the velocity and acceleration inputs) or 1 "
+                            "(differenced from the position inputs)", x);
+            break;
         case RF_F_ROBOT_MASS:
             if (!(x > 0.0)) return fail(err, err_len, name, "expected a positive number", x);
             theta[2 * i] = x;
@@ -148,12 +155,51 @@ int rf_start_from_values(rf_instance *c, char *err, size_t err_len) {
     c->stale = 1;
     c->failed = 0;
     c->last_good_time = c->start_time;
-    return rf_apply_inputs_from_values(c, err, err_len);
+    c->n_samples = 0;
+    return rf_apply_inputs_from_values(c, c->start_time, err, err_len);
 }
 
-/* robot[i].active, robot[i].x_entry / y_entry and the external reference, as the Python FMU
- * applies them at the start of a step. */
-int rf_apply_inputs_from_values(rf_instance *c, char *err, size_t err_len) {
+/* Velocity and acceleration at the newest of the samples from the polynomial through them
+ * (regionform.motion.differenced_hold): the quadratic through three, x' = d_2 + dd (t_2 - t_1),
+ * x'' = 2 dd with d_k = (x_k - x_{k-1}) / (t_k - t_{k-1}), dd = (d_2 - d_1) / (t_2 - t_0);
+ * the line through two; nothing from one. */
+static void differenced_hold(const rf_instance *c, double v[2], double a[2]) {
+    int n = c->n_samples;
+    const double *t = c->sample_time;
+    for (int k = 0; k < 2; ++k) {
+        const double *x2 = c->sample_position[n - 1], *x1 = n > 1 ? c->sample_position[n - 2] : x2;
+        v[k] = a[k] = 0.0;
+        if (n < 2) continue;
+        double d2 = (x2[k] - x1[k]) / (t[n - 1] - t[n - 2]);
+        v[k] = d2;
+        if (n < 3) continue;
+        double d1 = (x1[k] - c->sample_position[n - 3][k]) / (t[n - 2] - t[n - 3]);
+        double dd = (d2 - d1) / (t[n - 1] - t[n - 3]);
+        v[k] = d2 + dd * (t[n - 1] - t[n - 2]);
+        a[k] = 2.0 * dd;
+    }
+}
+
+/* Keep the samples before `time` (the last RF_REFERENCE_SAMPLES - 1 of them), add (time, p). */
+static void add_sample(rf_instance *c, double time, const double p[2]) {
+    int kept = 0;
+    for (int k = 0; k < c->n_samples; ++k) kept += c->sample_time[k] < time;  /* times increase */
+    int first = kept > RF_REFERENCE_SAMPLES - 1 ? kept - (RF_REFERENCE_SAMPLES - 1) : 0;
+    int n = 0;
+    for (int k = first; k < kept; ++k, ++n) {
+        c->sample_time[n] = c->sample_time[k];
+        c->sample_position[n][0] = c->sample_position[k][0];
+        c->sample_position[n][1] = c->sample_position[k][1];
+    }
+    c->sample_time[n] = time;
+    c->sample_position[n][0] = p[0];
+    c->sample_position[n][1] = p[1];
+    c->n_samples = n + 1;
+}
+
+/* robot[i].active, robot[i].x_entry / y_entry and the external reference at communication
+ * point `time`, as the Python FMU applies them at the start of a step. */
+int rf_apply_inputs_from_values(rf_instance *c, double time, char *err, size_t err_len) {
     int n = rf_model_data.n_robots;
     for (int i = 0; i < n; ++i) {
         c->active_scratch[i] = c->values[c->active_vr[i]] != 0.0;
@@ -164,6 +210,12 @@ int rf_apply_inputs_from_values(rf_instance *c, char *err, size_t err_len) {
     double ref[6];
     for (int k = 0; k < 6; ++k) ref[k] = c->values[c->reference_vr[k]];
     int use = c->values[c->use_external_vr] != 0.0;
+    if (!use) {
+        c->n_samples = 0;
+    } else if (c->derivatives_vr >= 0 && c->values[c->derivatives_vr] == 1.0) {
+        add_sample(c, time, ref);
+        differenced_hold(c, ref + 2, ref + 4);
+    }
     if (rf_engine_set_external(c->engine, use, ref, ref + 2, ref + 4, err, err_len) != 0) return -1;
     c->stale = 1;
     return 0;
