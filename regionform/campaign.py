@@ -246,7 +246,7 @@ def load_sweep(source) -> Sweep:
             return f"cases[{case}].{key}"
         return f"grid.{key}" if key in grid else f"random.ranges.{key}"
 
-    runs, seen, warnings = [], {}, []
+    runs, seen, warnings, scenario_warnings = [], {}, [], {}
     for number, (varied, case) in enumerate(plans, start=1):
         overrides = {**fixed, **varied}
         try:
@@ -262,6 +262,8 @@ def load_sweep(source) -> Sweep:
                                     key=label(exc.key, case)) from None
             raise ScenarioError(f"run {number} ({what}) of {base}: {exc.key}: {exc.message}", source=where,
                                 key=f"cases[{case}]" if case else None) from None
+        for w in scenario.warnings:
+            scenario_warnings.setdefault(w, []).append(number)
         raw = json.loads(_canonical(scenario.raw))
         digest = hashlib.sha256(_canonical(raw).encode()).hexdigest()
         if digest in seen:
@@ -270,6 +272,9 @@ def load_sweep(source) -> Sweep:
         seen[digest] = number
         values = {k: varied[k] if k in varied else _lookup(raw, k) for k in varied_keys}
         runs.append(RunSpec(len(runs) + 1, overrides, values, raw, digest))
+    for w, numbers in scenario_warnings.items():  # one line per message, not one per run
+        warnings.append(f"{w} (" + ("every run" if len(numbers) == len(plans) else
+                                   "runs " + ", ".join(map(str, numbers))) + ")")
     return Sweep(name=doc.get("name") or path.stem, description=doc.get("description", ""), source=where,
                  base=str(base), base_dir=str(base.parent), varied_keys=tuple(varied_keys), runs=tuple(runs),
                  warnings=tuple(warnings))

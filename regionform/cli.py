@@ -69,6 +69,12 @@ def cmd_run(args) -> int:
         from .native_build import check_supported
 
         check_supported(scenario)  # before building anything
+    if not args.quiet:
+        from .engine import kernels_compile_first
+
+        if kernels_compile_first(scenario, args.backend, args.runtime):
+            print("compiling the numba kernels (first run after installing, ~15 s; cached afterwards) ...",
+                  file=sys.stderr, flush=True)
     result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet, runtime=args.runtime)
     return _write_result(result, out, args)
 
@@ -135,12 +141,20 @@ class _signals_deferred:
 def _print_summary(s: dict, out: Path, figures: bool) -> None:
     tc = s["convergence_time"]
     spacing = s["final_min_spacing"]
+    test = s["convergence_test"]
     print(f"{s['scenario_name']} ({s['backend']}, {s['n_robots']} robots): "
           + (f"converged at {tc:.2f} s" if tc is not None else "not converged")
-          + (f" (first at {s['first_convergence_time']:.2f} s)" if s["first_convergence_time"] is not None else ""))
-    print(f"  final max violation {s['final_max_violation']:.3g} m, min spacing "
-          + (f"{spacing:.3f} m" if spacing is not None else "n/a")
-          + f", V {s['V_initial']:.4g} -> {s['V_final']:.4g}, max relative rise of V {s['lyapunov_max_relative_increase']:.2g}")
+          + (f" (first at {s['first_convergence_time']:.2f} s)" if s["first_convergence_time"] is not None else "")
+          + f"; converged = every robot within {test['region_tolerance']:g} m of the region and every pair at least "
+          + f"{test['min_spacing_required']:g} m apart")
+    print(f"  at the end: {s['final_n_inside']} of {s['final_n_active']} active robots strictly inside the region, "
+          + f"max violation {s['final_max_violation']:.3g} m, min spacing "
+          + (f"{spacing:.3f} m" if spacing is not None else "n/a"))
+    events = s.get("lyapunov_event_changes") or []
+    print(f"  V {s['V_initial']:.4g} -> {s['V_final']:.4g}; largest relative rise between events "
+          + f"{s['lyapunov_max_relative_increase']:.2g}"
+          + (("; at events (robots join or leave): " + ", ".join(
+              f"t = {e['time']:g} s {e['change']:+.4g}" for e in events)) if events else ""))
     print(f"  wrote {out}/result.csv, summary.json" + (", snapshots.png, metrics.png" if figures else "")
           + f" in {s['wall_time']:.1f} s")
 

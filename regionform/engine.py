@@ -15,8 +15,9 @@ One engine, two drivers: the in-process backend and the FMU slave both create an
 with the master's communication points, so both produce the same numbers by construction.
 
 Robots are never renumbered. An inactive robot (it left, or has not joined yet) is frozen
-where it is and takes no part in anyone's neighbour set, region metric or V; when it joins
-it starts at rest at its entry position (by default where it left).
+where it is, at rest (its velocity reads zero), and takes no part in anyone's neighbour set,
+region metric or V; when it joins it starts at rest where it left (or, for a robot that
+starts inactive, at its start position), unless an entry position is given.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from .controller import Gains
 from .errors import DivergenceError, RegionformError
 from .metrics import empty_metrics
 from .neighbours import VerletPairs
-from .steppers import RK4Stepper, select_stepper
+from .steppers import CompiledStepper, RK4Stepper, select_stepper
 from .swarm import closed_loop, swarm_structure
 
 # Relative tolerance when counting internal steps in a communication step: fmpy passes
@@ -40,6 +41,18 @@ SUBSTEP_TOLERANCE = 1e-9
 def substep_count(interval: float, step: float) -> int:
     """Number of RK4 steps of at most ``step`` covering ``interval`` (with a tolerance)."""
     return max(1, math.ceil(interval / step * (1.0 - SUBSTEP_TOLERANCE)))
+
+
+def kernels_compile_first(scenario, backend: str, runtime: str = "python") -> bool:
+    """True when running ``scenario`` on ``backend`` will first compile the numba kernels
+    (never for the native FMU runtime, which is C)."""
+    from . import kernels
+
+    if (backend == "fmu" and runtime == "native") or not kernels.AVAILABLE or kernels.requested_kernel() == "numpy":
+        return False
+    if not isinstance(Engine(scenario)._stepper, CompiledStepper):  # the same choice the run makes
+        return False
+    return kernels.compile_pending(stable_copy=backend == "fmu")
 
 
 class Engine:
@@ -110,8 +123,10 @@ class Engine:
     def apply_inputs(self, active: np.ndarray, entry_positions: np.ndarray | None = None) -> None:
         """Switch robots on and off (joining and leaving) at the current time.
 
-        A robot switched on starts at rest at ``entry_positions[i]`` (when given) and keeps
-        its parameter estimate; a robot switched off is frozen and ignored by everyone.
+        A robot switched on starts at rest at ``entry_positions[i]``, or where it left when
+        no entry is given (``entry_positions`` None, or a row of NaN: the FMU's default), and
+        keeps its parameter estimate; a robot switched off is frozen at rest and ignored by
+        everyone.
         """
         active = np.asarray(active, dtype=bool)
         if active.shape != (self.n_robots,):
@@ -120,12 +135,14 @@ class Engine:
             return
         joining = active & ~self.active
         if entry_positions is not None and joining.any():
-            entry = np.asarray(entry_positions, dtype=float)
-            if not np.all(np.isfinite(entry[joining])):
-                bad = int(np.flatnonzero(joining & ~np.all(np.isfinite(entry), axis=1))[0]) + 1
-                raise RegionformError(f"entry position of joining robot {bad} is not finite")
-            self.q[joining, : self.dim] = entry[joining]
-        self.v[joining] = 0.0
+            entry = np.asarray(entry_positions, dtype=float).reshape(self.n_robots, self.dim)
+            given = joining & ~np.all(np.isnan(entry), axis=1)
+            if not np.all(np.isfinite(entry[given])):
+                bad = int(np.flatnonzero(given & ~np.all(np.isfinite(entry), axis=1))[0]) + 1
+                raise RegionformError(f"entry position of joining robot {bad} is not finite (NaN in every "
+                                      "coordinate: where it left)")
+            self.q[given, : self.dim] = entry[given]
+        self.v[joining | ~active] = 0.0  # joiners start at rest; robots that left read zero velocity
         self.active = active.copy()
         self._refresh_members()
 

@@ -11,6 +11,8 @@ validation then checks - so a bad FMU parameter gets the same message as a bad s
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,7 +166,8 @@ def fmu_variables(n_robots: int, model, *, groups: bool = False) -> list[Variabl
     for i in range(1, n_robots + 1):
         inp(f"robot[{i}].active", "", f"robot {i} takes part (false: left / not joined yet)", "Boolean", True)
         for axis in axes:
-            inp(f"robot[{i}].{axis}_entry", "m", f"{axis} where robot {i} appears when it joins")
+            inp(f"robot[{i}].{axis}_entry", "m", f"{axis} where robot {i} appears when it joins; NaN (the start "
+                "value): where it left", start=math.nan)
 
     def out(name, unit, desc, type_="Real"):
         V.append(Variable(name, type_, "output", "continuous" if type_ == "Real" else "discrete", None, unit, desc))
@@ -385,7 +388,7 @@ def parameters_from_scenario(scenario) -> dict:
     for i in range(scenario.n_robots):
         n = i + 1
         values.update({f"robot[{n}].{axis}0": float(pos[i, k]) for k, axis in enumerate(axes)})
-        values.update({f"robot[{n}].{axis}_entry": float(pos[i, k]) for k, axis in enumerate(axes)})
+        values.update({f"robot[{n}].{axis}_entry": math.nan for axis in axes})  # no entry: rejoin where it left
         values[f"robot[{n}].active"] = bool(scenario.initially_active[i])
         if getattr(model, "kinematic", False):
             values[f"robot[{n}].heading0"] = float(np.degrees(pos[i, model.dim]))

@@ -10,6 +10,8 @@ different sizes (or versions) never share a Python module in one process, and an
 
 from __future__ import annotations
 
+import math
+
 import hashlib
 import html
 import json
@@ -236,6 +238,16 @@ def _run_pythonfmu(script, dest, project_files, doc_dir, package_name, ident) ->
                 del sys.modules[name]
 
 
+def _xml_double(value) -> str:
+    """A start value in XML Schema's xs:double spelling (NaN, INF, -INF; repr for numbers)."""
+    value = float(value)
+    if math.isnan(value):
+        return "NaN"
+    if math.isinf(value):
+        return "INF" if value > 0 else "-INF"
+    return repr(value)
+
+
 def _postprocess(raw: Path, final: Path, variables, defaults, ident) -> None:
     """pythonfmu's modelDescription finished by :func:`finish_model_description`."""
     with zipfile.ZipFile(raw) as zin:
@@ -270,7 +282,8 @@ def finish_model_description(root, variables, defaults, ident) -> bytes:
             typed.set("unit", var.unit)
         if var.name in defaults and "start" in typed.attrib:
             value = defaults[var.name]
-            typed.set("start", ("true" if value else "false") if var.type == "Boolean" else repr(value))
+            typed.set("start", ("true" if value else "false") if var.type == "Boolean"
+                      else _xml_double(value) if var.type == "Real" else repr(value))
     structure = root.find("ModelStructure")
     initial = ET.SubElement(structure, "InitialUnknowns")
     for vr, var in enumerate(variables, start=1):
@@ -332,6 +345,20 @@ with a message naming the parameter when one is out of range. Each communication
 ceil(h / simulation.step) equal RK4 steps. A diverging run returns fmi2Discard from fmi2DoStep with a message naming
 time and robot; outputs then hold the last finite state. The FMU supports fmi2GetFMUstate/SetFMUstate and
 serialisation (replays are bit-identical), fmi2Reset and variable communication step sizes.</p>
+<h2>Robots leaving and joining</h2>
+<p>Set <code>robot[i].active</code> false and robot i is frozen where it is, at rest: its <code>vx</code>,
+<code>vy</code> outputs read 0 and nobody sees it. Set it true again and the robot starts at rest where it left,
+unless <code>robot[i].x_entry</code>/<code>y_entry</code> hold a position (their start value NaN means "where it
+left"). Inputs are applied at the next fmi2DoStep.</p>
+<p>Driving one input from fmpy: fmpy prints <code>Warning: missing input for variable ...</code> for every input
+missing from the signal table it is given, so give it every input, the undriven ones at their start values:</p>
+<pre>inputs = [v for v in read_model_description(fmu).modelVariables if v.causality == "input"]
+signals = np.zeros(3, dtype=[("time", float)] + [(v.name, bool if v.type == "Boolean" else float) for v in inputs])
+signals["time"] = [0.0, 2.0, 4.0]
+for v in inputs:
+    signals[v.name] = v.start in ("true", "1") if v.type == "Boolean" else float(v.start)
+signals["robot[7].active"] = [True, False, True]   # robot 7 leaves at 2 s, rejoins where it left at 4 s
+simulate_fmu(fmu, stop_time=6.0, input=signals)</pre>
 <h2>Variables</h2>
 <table><tr><th>vr</th><th>name</th><th>type</th><th>causality</th><th>unit</th><th>start</th><th>meaning</th></tr>
 {chr(10).join(rows)}

@@ -355,6 +355,24 @@ class PointMassKernel:
 
 # ----------------------------------------------------------------------------- FMU cache
 
+def compile_pending(stable_copy: bool = False) -> bool:
+    """True when the next run's first kernel call compiles (no usable on-disk cache; ~15 s, once).
+
+    ``stable_copy``: the copy an FMU loads (:func:`use_stable_copy`), whose cache lives beside
+    it; otherwise this module's own. Reads numba's cache index only; never compiles.
+    """
+    if not AVAILABLE:
+        return False
+    try:
+        files = [f._cache._cache_file for f in (_advance, _metrics)]
+        if stable_copy:
+            folder = stable_source_path().parent / "__pycache__"
+            return not all((folder / Path(f._index_name).name).is_file() for f in files)
+        return not all(f._load_index() for f in files)  # empty when missing or stale
+    except (AttributeError, OSError):  # numba's internals moved: say nothing rather than something wrong
+        return False
+
+
 def cache_root() -> Path:
     """Where stable copies live: $REGIONFORM_CACHE_DIR, else ~/.cache/regionform."""
     configured = os.environ.get(CACHE_ENV)

@@ -60,3 +60,20 @@ REAL_METRICS = tuple(name for name in METRIC_NAMES if name not in COUNT_METRICS)
 def empty_metrics() -> dict:
     """The metrics of a swarm with no active robot."""
     return {"V": 0.0, "max_violation": 0.0, "min_spacing": float("inf"), "n_inside": 0, "n_active": 0}
+
+
+def lyapunov_event_changes(time, V, breaks=()) -> list[dict]:
+    """The change of V across each event (robots joining add their terms to V, eq. 22; leaving
+    removes them): one ``{"time", "change", "relative"}`` per distinct event time in the run."""
+    time = np.asarray(time, dtype=float)
+    V = np.asarray(V, dtype=float)
+    changes = []
+    for tb in sorted(set(float(t) for t in breaks)):
+        # The row at an event time shows the state before it: its effect lies in the interval
+        # that row opens (or, for an event between rows, in the interval around it).
+        k = int(np.searchsorted(time, tb + 1e-12, side="right")) - 1
+        if k < 0 or k + 1 >= len(time):
+            continue
+        change = float(V[k + 1] - V[k])
+        changes.append({"time": tb, "change": change, "relative": change / max(abs(float(V[k])), 1e-300)})
+    return changes

@@ -148,11 +148,27 @@ def plot_metrics(result, path, summary: dict | None = None) -> Path:
             ax.axvline(tc, color="C3", lw=1, alpha=0.7, label="converged for good" if ax is axes[0] else None)
         if first is not None and first != tc:
             ax.axvline(first, color="C3", lw=1, ls="--", alpha=0.5, label="first within tolerance" if ax is axes[0] else None)
-    if tc is not None or first is not None:
+    _mark_events(axes, sc, summary)
+    if tc is not None or first is not None or sc.events:
         axes[0].legend(fontsize=8)
     title = f"{sc.name}: converged at {tc:.2f} s" if tc is not None else f"{sc.name}: not converged"
     axes[0].set_title(title + ("" if result.status == "complete" else f" ({result.status})"))
     return _save(fig, path)
+
+
+def _mark_events(axes, scenario, summary) -> None:
+    """A vertical line at every join/leave event, and V's change across it: robots joining add
+    their terms to V (eq. 22), so its rises there are not the controller's doing."""
+    changes = {round(e["time"], 12): e["change"] for e in summary.get("lyapunov_event_changes") or []}
+    for n, event in enumerate(scenario.events):
+        what = " + ".join(w for w, robots in (("join", event.join), ("leave", event.leave)) if robots)
+        for ax in axes:
+            ax.axvline(event.time, color="0.35", ls="-.", lw=1,
+                       label="join / leave event (V change)" if ax is axes[0] and n == 0 else None)
+        change = changes.get(round(event.time, 12))
+        axes[0].annotate(f"{what}\n{'' if change is None else f'V {change:+.3g}'}", (event.time, 1.0),
+                         xycoords=("data", "axes fraction"), xytext=(3, -3), textcoords="offset points",
+                         va="top", fontsize=7, color="0.25")
 
 
 def animate(result, path, fps: int = 20, max_frames: int = 400) -> Path:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RegionformError
-from .metrics import METRIC_NAMES, convergence_times, converged_mask, lyapunov_increase
+from .metrics import METRIC_NAMES, convergence_times, converged_mask, lyapunov_event_changes, lyapunov_increase
 
 AXES = ("x", "y", "z")
 
@@ -127,8 +127,10 @@ class Result:
             "final_n_active": int(self.metrics["n_active"][last]),
             "V_initial": float(self.metrics["V"][0]),
             "V_final": float(self.metrics["V"][last]),
-            "lyapunov_max_increase": rise,
+            "lyapunov_max_increase": rise,  # between events (eq. 22 says V never rises there)
             "lyapunov_max_relative_increase": rel_rise,
+            # at events robots join or leave, adding or removing their terms of V: reported apart
+            "lyapunov_event_changes": lyapunov_event_changes(self.time, self.metrics["V"], breaks),
             "n_robots": self.n_robots,
             "n_output_points": int(len(self.time)),
             "wall_time": self.wall_time,

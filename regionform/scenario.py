@@ -42,9 +42,10 @@ Keys (default in brackets; "required" has none)::
                   rotation [none], scale [none]: tables of a rotating / scaling region,
                   handed to motion.make_motion (Scenario.motion; None when neither is given)
     [path]        kind ["static"] plus that path's keys, handed to make_path
-    [[events]]    time (start_time <= time <= stop_time), leave [[]], join [[]]
-                  (1-based robots, at least one non-empty), at [none]: one position per
-                  joining robot (else it rejoins where it left)
+    [[events]]    time (>= start_time; an event after stop_time is not reached, with a
+                  warning), leave [[]], join [[]] (1-based robots, at least one non-empty),
+                  at [none]: one position per joining robot (else it rejoins where it left;
+                  a robot that starts inactive joins at its start position)
     [metrics]     region_tolerance [0.02], spacing_tolerance [0.02] (>= 0, metres)
     [leader]      a vehicle FMU whose position, velocity and acceleration are the region's
                   reference x_o (keys in regionform.leader); such a scenario has no [path]
@@ -386,8 +387,8 @@ def _events(chk, doc, n, start, stop, dim, active, region, kl, alpha, path, warn
         key = f"events[{i + 1}]"
         ev = chk.table(ev, key, _SECTIONS["events"], required=True)
         t = chk.number(ev, "time", key)
-        if not start <= t <= stop:
-            chk.fail(f"{key}.time", f"must lie within the run, {start:g} <= time <= {stop:g}, got {t:g}")
+        if t < start:
+            chk.fail(f"{key}.time", f"must not lie before the run's start_time = {start:g}, got {t:g}")
         leave = chk.robots(ev.get("leave", []), f"{key}.leave", n)
         join = chk.robots(ev.get("join", []), f"{key}.join", n)
         if not leave and not join:
@@ -399,6 +400,12 @@ def _events(chk, doc, n, start, stop, dim, active, region, kl, alpha, path, warn
             at.setflags(write=False)
         events.append((t, i, Event(t, leave, join, at)))
     events.sort(key=lambda e: e[0])  # stable: file order within one time
+    late = [(t, i) for t, i, _ in events if t > stop]
+    if late:  # a shortened run (--set simulation.stop_time=...) never reaches them: not an error
+        listed = ", ".join(f"events[{i + 1}] (t = {t:g} s)" for t, i in late)
+        what = "1 event" if len(late) == 1 else f"{len(late)} events"
+        warnings.append(f"{what} after stop_time = {stop:g} s not reached: {listed}")
+        events = [e for e in events if e[0] <= stop]
     state = active.copy()
     for t, i, ev in events:
         key, gone, there = f"events[{i + 1}]", ~state[list(ev.leave)], state[list(ev.join)]

@@ -275,7 +275,9 @@ def test_joining_robot_starts_at_rest_at_its_entry_position_and_leaving_robot_fr
     engine.apply_inputs(active, entry)
     np.testing.assert_array_equal(engine.q[21], [0.1, 1.9])
     np.testing.assert_array_equal(engine.v[21], [0.0, 0.0])
-    np.testing.assert_array_equal(engine.v[:20], moving)  # nobody else is touched
+    np.testing.assert_array_equal(engine.v[4], [0.0, 0.0])  # the leaver is at rest ...
+    stayed = np.arange(20) != 4
+    np.testing.assert_array_equal(engine.v[:20][stayed], moving[stayed])  # ... nobody else is touched
     left = engine.q[4].copy(), engine.v[4].copy()
     assert engine.measure()["n_active"] == 20
     engine.advance(engine.time, 0.1)

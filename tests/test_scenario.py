@@ -330,7 +330,6 @@ BAD = [  # (id, changes, csv text or None, key expected in the message)
     ("unknown path", {"path.kind": "sine"}, None, "path.kind"),
     ("bad path key", {"path.start": [0.0]}, None, "path.start"),
     ("event before start", {"events": [{"time": -1.0, "leave": [1]}]}, None, "events[1].time"),
-    ("event after stop", {"events": [{"time": 21.0, "leave": [1]}]}, None, "events[1].time"),
     ("event robot missing", {"events": [{"time": 1.0, "leave": [101]}]}, None, "events[1].leave"),
     ("event empty", {"events": [{"time": 1.0}]}, None, "events[1].leave"),
     ("event at wrong length", {"robots.inactive": [1, 2],

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import re
+from pathlib import Path
+
+import numpy as np
 import pytest
+from conftest import ring_scenario
 
 from regionform.cli import main
+from regionform.errors import ScenarioError
+from regionform.scenario import load_scenario
 
 
 def _write(tmp_path, name, text):
@@ -31,3 +39,235 @@ def test_a_misspelled_sweep_section_is_named_as_a_section(tmp_path, capsys):
     path = _write(tmp_path, "sweep.toml", 'base = "ring"\n[gird]\n"controller.kp" = [1.0, 2.0]\n')
     assert main(["campaign", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "unknown section [gird]; did you mean [grid]?" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ shortened scenarios
+
+def test_a_shipped_scenario_shortened_before_its_events_runs_and_says_so_once(tmp_path, capsys):
+    out = tmp_path / "short"
+    assert main(["run", "join_leave", "--set", "simulation.stop_time=1", "--backend", "engine", "--out", str(out),
+                 "--no-figures", "--quiet"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["warning: 2 events after stop_time = 1 s not reached: events[1] (t = 4 s), events[2] (t = 8 s)"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["final_n_active"] == 90  # robots 91-100 never joined
+    assert summary["final_time"] == pytest.approx(1.0)
+
+
+def test_shortened_between_events_keeps_the_reached_ones():
+    from regionform.scenario import load_scenario
+
+    sc = load_scenario("join_leave", overrides={"simulation.stop_time": 5.0})
+    assert [e.time for e in sc.events] == [4.0]
+    assert sc.warnings == ("1 event after stop_time = 5 s not reached: events[2] (t = 8 s)",)
+    with pytest.raises(ScenarioError, match=r"events\[1\]\.time: must not lie before the run's start_time = 4"):
+        load_scenario("join_leave", overrides={"simulation.start_time": 4.5, "simulation.stop_time": 9.0})
+
+
+def test_a_sweep_of_a_shortened_scenario_warns_once_and_runs(tmp_path, capsys):
+    sweep = _write(tmp_path, "sweep.toml", 'base = "join_leave"\n[fixed]\n"simulation.stop_time" = 0.5\n'
+                                             '"robots.count" = 100\n[grid]\n"controller.kp" = [10.0, 12.0]\n')
+    out = tmp_path / "out"
+    assert main(["campaign", str(sweep), "--out", str(out), "--backend", "engine", "--workers", "1", "--quiet",
+                 "--no-figures"]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
+    assert warnings == ["warning: 2 events after stop_time = 0.5 s not reached: events[1] (t = 4 s), events[2] "
+                        "(t = 8 s) (every run)"]
+    assert (out / "summary.csv").read_text().count("complete") == 2
+
+
+# --------------------------------------------------- leaving and rejoining, on every backend
+
+REJOIN = [{"time": 0.3, "leave": [3, 5]}, {"time": 0.6, "join": [3]}, {"time": 0.8, "join": [5], "at": [[0.5, 0.5]]}]
+
+
+def _rejoin_scenario():
+    return ring_scenario(9, **{"simulation.stop_time": 1.0, "events": REJOIN})
+
+
+def _check_rejoin(result):
+    t, x, v = result.time, result.positions, result.velocities
+    left, back3, back5 = (int(np.argmin(np.abs(t - s))) for s in (0.3, 0.6, 0.8))
+    # rows at an event time show the state before it; robot 3 is frozen and at rest from 0.31 s ...
+    assert np.abs(v[left, 2]).max() > 1e-3
+    np.testing.assert_array_equal(x[left + 1:back3 + 1, 2], np.broadcast_to(x[left, 2], x[left + 1:back3 + 1, 2].shape))
+    assert not v[left + 1:back3 + 1, 2].any() and not v[left + 1:back5 + 1, 4].any()
+    assert not result.active[left + 1:back3 + 1, 2].any()
+    # ... and comes back where it left and moves on; robot 5 comes back at its entry position
+    assert np.abs(x[back3 + 1, 2] - x[back3, 2]).max() < 0.05 and np.abs(v[back3 + 1, 2]).max() > 0
+    assert np.abs(x[back5 + 1, 4] - [0.5, 0.5]).max() < 0.05
+
+
+def test_a_robot_that_left_reads_zero_velocity_and_rejoins_where_it_left_on_both_backends(fmu9, tmp_path):
+    from regionform.compare import compare_results, read_result_csv
+    from regionform.master import simulate
+
+    engine = simulate(_rejoin_scenario(), "engine")
+    fmu = simulate(_rejoin_scenario(), "fmu", fmu_path=fmu9)
+    for result in (engine, fmu):
+        _check_rejoin(result)
+    a, b = (read_result_csv(r.write_csv(tmp_path / f"{r.backend}.csv")) for r in (engine, fmu))
+    assert all(r.passed for r in compare_results(a, b, atol=1e-9, rtol=1e-9))
+
+
+def test_the_fmu_driven_from_plain_fmpy_agrees_rejoin_where_it_left(fmu9):
+    """fmpy's own Input: robot[3].active as the one driven input, every other input at its start
+    value (x_entry NaN: where it left), so fmpy prints no 'missing input' warning."""
+    import subprocess
+    import sys
+
+    script = f"""
+import numpy as np
+from fmpy import read_model_description, simulate_fmu
+inputs = [v for v in read_model_description({str(fmu9)!r}).modelVariables if v.causality == "input"]
+signals = np.zeros(3, dtype=[("time", float)] + [(v.name, bool if v.type == "Boolean" else float) for v in inputs])
+signals["time"] = [0.0, 0.3, 0.6]
+for v in inputs:
+    signals[v.name] = v.start in ("true", "1") if v.type == "Boolean" else float(v.start)
+signals["robot[3].active"] = [True, False, True]
+r = simulate_fmu({str(fmu9)!r}, stop_time=1.0, input=signals, output_interval=0.01,
+                 output=["robot[3].x", "robot[3].y", "robot[3].vx", "robot[3].vy"])
+np.save("out.npy", np.column_stack([r[n] for n in r.dtype.names]))
+"""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        done = subprocess.run([sys.executable, "-c", script], cwd=folder, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert "missing input" not in done.stdout + done.stderr
+        table = np.load(Path(folder) / "out.npy")
+    from regionform.master import simulate
+
+    expected = simulate(ring_scenario(9, **{"simulation.stop_time": 1.0, "events": REJOIN[:2]}), "engine")
+    np.testing.assert_allclose(table[:, 1:3], expected.positions[:, 2], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(table[:, 3:5], expected.velocities[:, 2], rtol=0, atol=1e-9)
+
+
+def test_the_one_input_example_runs_without_missing_input_warnings(fmu100, tmp_path):
+    import re
+    import shutil
+    import subprocess
+    import sys
+    import zipfile
+
+    from regionform.fmu_build import default_fmu_path
+
+    repo = Path(__file__).resolve().parent.parent
+    target = default_fmu_path(100, dist=tmp_path / "dist")
+    target.parent.mkdir(parents=True)
+    shutil.copyfile(fmu100, target)
+    done = subprocess.run([sys.executable, str(repo / "examples" / "fmpy_one_input.py")], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "Warning" not in done.stdout + done.stderr
+    rows = {float(m[1]): (float(m[2]), float(m[3]), int(m[4])) for m in
+            re.finditer(r"t = +(\S+) s: robot 7 at x = (\S+) m, vx = (\S+) m/s, (\d+) active", done.stdout)}
+    assert len(rows) == 13
+    assert all(rows[t][1] == 0 and rows[t][2] == 99 for t in (2.5, 3.0, 3.5, 4.0))  # gone: frozen, at rest
+    assert rows[2.0][0] == rows[4.0][0] and rows[4.5][2] == 100 and rows[4.5][1] != 0  # back where it left
+    with zipfile.ZipFile(fmu100) as z:
+        page = z.read("documentation/index.html").decode()
+    assert "missing input for variable" in page and "where it left" in page
+
+
+# ------------------------------------------------------------------------ what a run says
+
+@pytest.fixture(scope="module")
+def join_leave_run(tmp_path_factory):
+    """``regionform run join_leave`` to 9 s (both events) on the engine: its printout and files."""
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("jl") / "out"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        assert main(["run", "join_leave", "--set", "simulation.stop_time=9", "--backend", "engine", "--out",
+                     str(out)]) == 0
+    return stdout.getvalue(), out
+
+
+def test_the_summary_says_how_many_robots_are_inside(join_leave_run):
+    from regionform.results import load_result
+
+    text, out = join_leave_run
+    summary = json.loads((out / "summary.json").read_text())
+    result = load_result(out)
+    assert f"at the end: {summary['final_n_inside']} of {summary['final_n_active']} active robots strictly inside" \
+        in text
+    assert summary["final_n_inside"] == int(result.metrics["n_inside"][-1]) and summary["final_n_active"] == 85
+    assert "converged = every robot within 0.02 m of the region and every pair at least 0.28 m apart" in text
+
+
+def test_v_changes_at_events_are_reported_apart_from_rises_between_them(join_leave_run):
+    from regionform.results import load_result
+
+    text, out = join_leave_run
+    summary = json.loads((out / "summary.json").read_text())
+    result = load_result(out)
+    t, V = result.time, result.metrics["V"]
+    changes = summary["lyapunov_event_changes"]
+    assert [c["time"] for c in changes] == [4.0, 8.0]
+    for c in changes:  # the row at an event time is the state before it: the change is the next interval's
+        k = int(np.argmin(np.abs(t - c["time"])))
+        assert c["change"] == pytest.approx(V[k + 1] - V[k], rel=1e-12)
+    assert changes[0]["change"] > 50  # ten robots appear outside the ring: V jumps up
+    assert summary["lyapunov_max_relative_increase"] == 0  # and never rises between events (eq. 22)
+    assert np.diff(V).max() > 50  # which a single "max rise" over the whole run would hide
+    assert re.search(r"largest relative rise between events 0; at events \(robots join or leave\): "
+                     r"t = 4 s \+\d+\.?\d*, t = 8 s -\d", text)
+
+
+def test_the_metrics_figure_marks_every_event(join_leave_run, monkeypatch, tmp_path):
+    from regionform import plots
+    from regionform.results import load_result
+
+    _, out = join_leave_run
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or Path(path))
+    plots.plot_metrics(load_result(out), tmp_path / "m.png")
+    (fig,) = figures
+    for ax in fig.axes:
+        vertical = {round(float(line.get_xdata()[0]), 9) for line in ax.get_lines()
+                    if len(set(np.atleast_1d(line.get_xdata()))) == 1 and line.get_linestyle() == "-."}
+        assert vertical == {4.0, 8.0}
+    notes = [a.get_text() for a in fig.axes[0].texts]
+    assert any(n.startswith("join\nV +") for n in notes) and any(n.startswith("leave\nV -") for n in notes)
+    assert "join / leave event (V change)" in [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+
+
+def test_the_first_run_that_compiles_the_kernels_says_so_once(tmp_path):
+    """A fresh numba cache: one line before the silent compilation; the next run says nothing."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), REGIONFORM_CACHE_DIR=str(tmp_path / "rf"))
+    env.pop("REGIONFORM_KERNEL", None)
+    notice = "compiling the numba kernels (first run after installing, ~15 s; cached afterwards) ..."
+    runs = []
+    for n in range(2):
+        done = subprocess.run([sys.executable, "-m", "regionform.cli", "run", "ring", "--robots", "9", "--set",
+                               "simulation.stop_time=0.05", "--backend", "engine", "--out", str(tmp_path / f"r{n}"),
+                               "--no-figures"], env=env, capture_output=True, text=True, timeout=600,
+                              cwd=Path(__file__).resolve().parent.parent)
+        assert done.returncode == 0, done.stderr
+        runs.append(done.stderr.splitlines())
+    assert runs[0] == [notice] and runs[1] == []
+
+
+def test_an_fmu_run_checks_the_kernel_cache_the_fmu_uses(tmp_path, monkeypatch):
+    from regionform import kernels
+    from regionform.engine import kernels_compile_first
+
+    sc = ring_scenario(9)
+    monkeypatch.setenv("REGIONFORM_CACHE_DIR", str(tmp_path))
+    assert kernels_compile_first(sc, "fmu")  # nothing cached here yet
+    folder = kernels.stable_source_path().parent / "__pycache__"
+    folder.mkdir(parents=True)
+    for f in (kernels._advance, kernels._metrics):
+        (folder / Path(f._cache._cache_file._index_name).name).write_bytes(b"")
+    assert not kernels_compile_first(sc, "fmu")
+    assert not kernels_compile_first(load_scenario("rotating_ellipse"), "fmu")  # numpy path: nothing to compile
+    monkeypatch.setenv("REGIONFORM_KERNEL", "numpy")
+    monkeypatch.setenv("REGIONFORM_CACHE_DIR", str(tmp_path / "empty"))
+    assert not kernels_compile_first(sc, "fmu")
