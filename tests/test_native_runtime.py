@@ -505,7 +505,7 @@ def test_join_with_a_bad_entry_position_is_an_error(native_fmu):
     instance = Instance(native_fmu, {"robot[5].active": False})
     instance.fmu.exitInitializationMode()
     assert instance.fmu.getInteger([instance.vr["n_active"]]) == [N - 1]
-    instance.set({"robot[5].active": True, "robot[5].x_entry": float("nan")})
+    instance.set({"robot[5].active": True, "robot[5].x_entry": float("inf")})
     with pytest.raises(FMICallException):
         instance.fmu.doStep(0.0, 0.01)
     assert any("entry position of joining robot 5 is not finite" in m for _, m in instance.messages)

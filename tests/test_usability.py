@@ -98,23 +98,36 @@ def _check_rejoin(result):
     assert np.abs(x[back5 + 1, 4] - [0.5, 0.5]).max() < 0.05
 
 
-def test_a_robot_that_left_reads_zero_velocity_and_rejoins_where_it_left_on_both_backends(fmu9, tmp_path):
+def test_a_robot_that_left_reads_zero_velocity_and_rejoins_where_it_left_on_every_backend(fmu9, native9, tmp_path):
     from regionform.compare import compare_results, read_result_csv
     from regionform.master import simulate
 
     engine = simulate(_rejoin_scenario(), "engine")
-    fmu = simulate(_rejoin_scenario(), "fmu", fmu_path=fmu9)
-    for result in (engine, fmu):
+    fmus = [simulate(_rejoin_scenario(), "fmu", fmu_path=path) for path in (fmu9, native9)]
+    for result in (engine, *fmus):
         _check_rejoin(result)
-    a, b = (read_result_csv(r.write_csv(tmp_path / f"{r.backend}.csv")) for r in (engine, fmu))
-    assert all(r.passed for r in compare_results(a, b, atol=1e-9, rtol=1e-9))
+    a = read_result_csv(engine.write_csv(tmp_path / "engine.csv"))
+    for n, fmu in enumerate(fmus):
+        b = read_result_csv(fmu.write_csv(tmp_path / f"fmu{n}.csv"))
+        assert all(r.passed for r in compare_results(a, b, atol=1e-9, rtol=1e-9)), n
 
 
-def test_the_fmu_driven_from_plain_fmpy_agrees_rejoin_where_it_left(fmu9):
+@pytest.fixture(scope="module")
+def native9(tmp_path_factory):
+    from regionform.fmu_build import build_fmu
+
+    return build_fmu(9, tmp_path_factory.mktemp("native9") / "n9.fmu", runtime="native")
+
+
+@pytest.mark.parametrize("runtime", ["python", "native"])
+def test_the_fmu_driven_from_plain_fmpy_agrees_rejoin_where_it_left(request, runtime):
     """fmpy's own Input: robot[3].active as the one driven input, every other input at its start
-    value (x_entry NaN: where it left), so fmpy prints no 'missing input' warning."""
+    value (x_entry NaN: where it left), so fmpy prints no 'missing input' warning; the Python and
+    the native FMU both match the engine."""
     import subprocess
     import sys
+
+    fmu9 = request.getfixturevalue("fmu9" if runtime == "python" else "native9")
 
     script = f"""
 import numpy as np

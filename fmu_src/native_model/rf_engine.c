@@ -102,19 +102,27 @@ void rf_engine_start(rf_engine *e, double t0, const double *x0, const double *th
 
 int rf_engine_apply_inputs(rf_engine *e, const unsigned char *active, const double *entry,
                            char *err, size_t err_len) {
+    /* As Engine.apply_inputs: a joining robot starts at rest at its entry position, or where it
+       left when the entry is NaN in both coordinates (the inputs' start value); a robot that
+       leaves is frozen at rest. */
     int changed = 0;
     for (int i = 0; i < e->n && !changed; ++i) changed = (active[i] != 0) != (e->active[i] != 0);
     if (!changed) return 0;
     for (int i = 0; i < e->n; ++i) {
-        if (active[i] && !e->active[i] && !(isfinite(entry[2 * i]) && isfinite(entry[2 * i + 1]))) {
-            snprintf(err, err_len, "entry position of joining robot %d is not finite", i + 1);
+        int no_entry = isnan(entry[2 * i]) && isnan(entry[2 * i + 1]);
+        if (active[i] && !e->active[i] && !no_entry && !(isfinite(entry[2 * i]) && isfinite(entry[2 * i + 1]))) {
+            snprintf(err, err_len, "entry position of joining robot %d is not finite (NaN in every coordinate: "
+                     "where it left)", i + 1);
             return -1;
         }
     }
     for (int i = 0; i < e->n; ++i) {
-        if (active[i] && !e->active[i]) {
+        int joining = active[i] && !e->active[i];
+        if (joining && !(isnan(entry[2 * i]) && isnan(entry[2 * i + 1]))) {
             e->q[2 * i] = entry[2 * i];
             e->q[2 * i + 1] = entry[2 * i + 1];
+        }
+        if (joining || !active[i]) {
             e->v[2 * i] = 0.0;
             e->v[2 * i + 1] = 0.0;
         }
