@@ -92,3 +92,23 @@ print(json.dumps({"module": regionform.__file__, "scenarios": list_scenarios(),
     assert found["ring"] == load_scenario(REPO / "scenarios" / "ring.toml").n_robots
     assert found["sweep"] == len(load_sweep(REPO / "sweeps" / "ring_gains.toml").runs)
     assert Path(found["fmu_src"]).is_relative_to(target) and found["template"]
+
+
+def test_the_version_has_one_source(wheel, capsys):
+    """regionform.__version__ is what --version prints, what the installed metadata and the wheel say."""
+    from importlib import metadata
+
+    import regionform
+    from regionform.cli import main
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out == f"regionform {regionform.__version__}\n"
+    assert metadata.version("regionform") == regionform.__version__
+    assert wheel.name.startswith(f"regionform-{regionform.__version__}-")
+    with zipfile.ZipFile(wheel) as archive:
+        info = archive.read(f"regionform-{regionform.__version__}.dist-info/METADATA").decode()
+    assert f"\nVersion: {regionform.__version__}\n" in info
+    for field in ("License-Expression: MIT", "Requires-Python: >=3.11",
+                  "Classifier: Programming Language :: Python :: 3.11"):
+        assert f"\n{field}\n" in info, field
