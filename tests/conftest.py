@@ -256,11 +256,11 @@ def start_scheduler(folder, port: int = 0):
     return process, _json.loads(address_file.read_text())["address"]
 
 
-def start_workers(address: str, folder, n: int = 2):
-    """``dask worker`` with ``n`` processes of one thread each."""
+def start_workers(address: str, folder, n: int = 2, **environment):
+    """``dask worker`` with ``n`` processes of one thread each (``environment``: extra variables)."""
     return _subprocess.Popen(
         [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", str(n), "--nthreads", "1",
-         "--no-dashboard"], env=dask_environment(), cwd=folder, start_new_session=True,
+         "--no-dashboard"], env={**dask_environment(), **environment}, cwd=folder, start_new_session=True,
         stdout=_subprocess.DEVNULL, stderr=open(Path(folder) / "worker.log", "a"))
 
 

@@ -269,7 +269,7 @@ def test_a_lost_scheduler_is_one_line_exit_5_and_the_same_command_resumes(tmp_pa
     out = tmp_path / "out"
     port = free_port()
     scheduler, address = start_scheduler(tmp_path, port)
-    workers = start_workers(address, tmp_path)
+    workers = start_workers(address, tmp_path, REGIONFORM_KERNEL="numpy")
     arguments = ["campaign", "sweep.toml", "--out", "out", "--scheduler", address, "--no-figures", "--quiet"]
     try:
         proc = subprocess.Popen(regionform(*arguments), cwd=tmp_path, env=environment(), stdout=subprocess.PIPE,
@@ -300,7 +300,7 @@ def test_a_lost_scheduler_is_one_line_exit_5_and_the_same_command_resumes(tmp_pa
     before = len(journal(out))
 
     scheduler, again = start_scheduler(tmp_path, port)  # the scheduler is back, at the same address
-    workers = start_workers(again, tmp_path)
+    workers = start_workers(again, tmp_path, REGIONFORM_KERNEL="numpy")
     try:
         assert again == address
         resumed = subprocess.run(regionform(*arguments), cwd=tmp_path, env=environment(), capture_output=True,
