@@ -121,3 +121,49 @@ def test_engine_and_fmu_follow_the_same_leader():
     assert engine.signals["leader.x"][-1] > 0.1
     assert np.abs(engine.positions - fmu.positions).max() < 1e-9
     assert np.abs(engine.metrics["V"] - fmu.metrics["V"]).max() < 1e-9
+
+
+def test_leader_in_a_c_host_two_instances_threads_replay_and_valgrind(leader_fmu, tmp_path):
+    """The leader FMU dlopen-ed by a plain C host (RTLD_LOCAL, no Python anywhere): the same
+    numbers as through fmpy, two instances in two threads, a state replay, and valgrind clean."""
+    import os
+    import subprocess
+
+    from native_host import hostlib
+
+    from regionform.fmu_driver import FMUInstance
+    from regionform.leader_fmu import value_references
+
+    names = ["x", "y", "vx", "vy", "ax", "ay"]
+    settings = ["--set", f"{value_references()['x0']}=2.0", "--set", f"{value_references()['heading0']}=90"]
+    host = hostlib.build_host(tmp_path / "host")
+    threaded = hostlib.parse_rows(_host_ok(hostlib.run_host_process(
+        leader_fmu, 4.0, 0.05, names, options=["--instances", "2", "--threads", *settings], host=host)).stdout)
+    reference = FMUInstance(leader_fmu, {"x0": 2.0, "heading0": 90.0}, 0.0, "leader")
+    try:
+        expected = [reference.get_values(names)]
+        for k in range(80):
+            reference.do_step(k * 0.05, 0.05)
+            expected.append(reference.get_values(names))
+    finally:
+        reference.close()
+    for instance in (0, 1):
+        assert np.array_equal(threaded[instance][:, 1:], np.array(expected))
+    replayed = hostlib.parse_rows(_host_ok(hostlib.run_host_process(
+        leader_fmu, 4.0, 0.05, names, options=["--replay", *settings], host=host)).stdout)
+    half = len(replayed[1])
+    assert half > 10 and np.array_equal(replayed[1], replayed[0][-half:])
+    valgrind = "/usr/bin/valgrind"
+    if not os.access(valgrind, os.X_OK):
+        from fmi_hosts import host_unavailable
+
+        host_unavailable("valgrind is not installed")
+    done = hostlib.run_host_process(leader_fmu, 1.0, 0.05, names, options=["--replay", "--instances", "2", *settings],
+                                    host=host, prefix=[valgrind, "--error-exitcode=99", "--leak-check=full",
+                                                       "--errors-for-leak-kinds=definite,indirect"])
+    assert done.returncode == 0, done.stderr[-3000:]
+
+
+def _host_ok(done):
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done
