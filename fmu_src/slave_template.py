@@ -25,7 +25,7 @@ rf = importlib.import_module("__PACKAGE__")
 # numba keys its compilation cache by source path, and this package copy sits in a fresh
 # temporary folder per extraction: the engine's kernels load from a stable copy instead
 # (REGIONFORM_CACHE_DIR, default ~/.cache/regionform), so a warm start skips compilation.
-importlib.import_module("__PACKAGE__.kernels").use_stable_copy("__PACKAGE__")
+_KERNELS = importlib.import_module("__PACKAGE__.kernels").use_stable_copy("__PACKAGE__")
 from __PACKAGE__ import fmi_variables as fv  # noqa: E402
 from __PACKAGE__.engine import Engine  # noqa: E402
 from __PACKAGE__.metrics import COUNT_METRICS, METRIC_NAMES, REAL_METRICS  # noqa: E402
@@ -81,6 +81,21 @@ _STATE_LAYOUT = fmu_state.StateLayout(
 )
 
 
+def _kernel_notice():
+    """(message, status) on the compiled kernel, logged by every new instance: a missing numba
+    is a warning (the same numbers, several times slower), its presence debug information."""
+    if not _KERNELS.AVAILABLE:
+        return ("numba is not importable in this Python: every step runs on numpy (the same numbers, "
+                "several times slower); install numba>=0.60 into the Python the FMU uses", Fmi2Status.warning)
+    if _KERNELS.requested_kernel() == "numpy":
+        return (f"{_KERNELS.KERNEL_ENV}=numpy: every step runs on numpy", Fmi2Status.warning)
+    return (f"kernel: numba {_KERNELS.numba.__version__} ({_KERNELS.__file__}) steps planar point-mass swarms "
+            "in one static region; other swarms step on numpy", Fmi2Status.ok)
+
+
+_KERNEL_NOTICE = _kernel_notice()
+
+
 class __CLASS_NAME__(Fmi2Slave):
 
     author = "regionform"
@@ -89,6 +104,7 @@ class __CLASS_NAME__(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.guid = GUID
+        self.log(*_KERNEL_NOTICE)
         self._values = [np.zeros(int(np.count_nonzero(_KIND == k)), dtype=t) for k, t in enumerate((float, np.int32, bool))]
         self._get_cache = [None, None, None]  # (value references, slots) of the last get per type
         defaults = _read_defaults(kwargs.get("resources"))
@@ -152,7 +168,9 @@ class __CLASS_NAME__(Fmi2Slave):
         self._check_refs(vrs, kind)
         if _OUTPUT[vrs].any():
             raise RegionformError(f"{_VARIABLES[vrs[_OUTPUT[vrs]][0]].name} is an output and cannot be set")
-        if self._phase in ("stepping", "terminated") and _PARAMETER[vrs].any():
+        if self._phase == "terminated":  # FMI 2.0: after fmi2Terminate only gets, states and reset
+            raise RegionformError(f"{_VARIABLES[vrs[0]].name}: no variable can be set after fmi2Terminate")
+        if self._phase == "stepping" and _PARAMETER[vrs].any():
             name = _VARIABLES[vrs[_PARAMETER[vrs]][0]].name
             raise RegionformError(f"{name} is a fixed parameter and cannot be set after initialisation")
         self._values[kind][_SLOT[vrs]] = values
@@ -206,6 +224,7 @@ class __CLASS_NAME__(Fmi2Slave):
             doc["robots"]["inactive"] = [int(i) + 1 for i in np.flatnonzero(~active)]
             scenario = parse_scenario(doc, source="FMU parameters")
             self._engine = Engine(scenario)
+            self.log(f"the swarm steps on the {self._engine.kernel_name} path", Fmi2Status.ok)
         except RegionformError as exc:
             self.log(f"invalid parameters: {exc}", Fmi2Status.error)
             raise
@@ -247,6 +266,8 @@ class __CLASS_NAME__(Fmi2Slave):
         return True
 
     def terminate(self):
+        if self._phase != "stepping":
+            raise RegionformError(f"fmi2Terminate called in state '{self._phase}' (only after initialisation)")
         self._phase = "terminated"
 
     def _parameter_values(self):

@@ -36,6 +36,9 @@ from .swarm import closed_loop, swarm_structure
 # Relative tolerance when counting internal steps in a communication step: fmpy passes
 # step sizes such as 0.010000000000000009, which must still mean 10 steps of 1e-3.
 SUBSTEP_TOLERANCE = 1e-9
+# advance(): a communication step needing more RK4 steps is refused (a host's 1e300 s step would
+# otherwise never return).
+MAX_SUBSTEPS = 10**7
 
 
 def substep_count(interval: float, step: float) -> int:
@@ -229,10 +232,14 @@ class Engine:
         """
         if not (interval > 0 and math.isfinite(interval)):
             raise RegionformError(f"communication step must be a positive number, got {interval!r}")
-        if abs(t - self.time) > 1e-9 * max(1.0, abs(t)):
+        if not math.isfinite(t) or abs(t - self.time) > 1e-9 * max(1.0, abs(t)):
             raise RegionformError(f"communication point t = {t!r} does not continue from t = {self.time!r}")
         self.swarm.check_step(t, interval)
         n = substep_count(interval, self.step)
+        if n > MAX_SUBSTEPS:
+            raise RegionformError(
+                f"communication step {interval!r} s needs {n} RK4 steps of simulation.step = {self.step!r} s; "
+                f"at most {MAX_SUBSTEPS} per step")
         self.stepper.advance(self, t, interval / n, n)
         self.time = t + interval
 

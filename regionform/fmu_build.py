@@ -198,14 +198,30 @@ def default_values(n_robots: int, model: str = "point_mass") -> dict:
 
 
 def _requirements() -> str:
+    """resources/requirements.txt: the ranges regionform itself declares (pyproject.toml), not
+    this machine's versions, bounded above by the next major release of the installed one."""
+    import re
     from importlib import metadata
 
-    lines = []
-    for name in ("numpy", "scipy"):
+    declared = {}
+    try:
+        for requirement in metadata.requires("regionform") or ():
+            match = re.match(r"\s*([A-Za-z0-9_.-]+)\s*([^;]*)", requirement)
+            if match and ";" not in requirement:
+                declared[match.group(1).lower()] = match.group(2).strip()
+    except metadata.PackageNotFoundError:
+        pass
+    lines = [f"# CPython {sys.version_info[0]}.{sys.version_info[1]} (the minor version this FMU's "
+             "wrapper was built for); pythonfmu and regionform travel inside the FMU"]
+    for name, why in (("numpy", ""), ("scipy", ""), ("numba", "  # optional: the compiled point-mass kernel")):
+        lower = declared.get(name, "")
         try:
-            lines.append(f"{name}>={metadata.version(name).split('+')[0]}")
-        except metadata.PackageNotFoundError:
-            lines.append(name)
+            major = int(metadata.version(name).split(".")[0])
+            upper = f"<{major + 1}"
+        except (metadata.PackageNotFoundError, ValueError):
+            upper = ""
+        spec = ",".join(part for part in (lower, upper) if part)
+        lines.append(f"{name}{spec}{why}")
     return "\n".join(lines) + "\n"
 
 

@@ -214,12 +214,14 @@ def test_install_wrapper_replaces_only_the_binary_and_environment(tmp_path_facto
         patched = {name: archive.read(name) for name in archive.namelist()}
         mode = archive.getinfo("binaries/linux64/Model.so").external_attr >> 16
     assert len(patched) == len(set(patched))
-    assert patched.keys() == original.keys()
+    # pythonfmu's win64 DLL is not the wrapper: the FMU keeps only the platform built here
+    assert patched.keys() == original.keys() - {"binaries/win64/Model.dll"}
     for name, data in original.items():
-        if name not in ("binaries/linux64/Model.so", "resources/python_env.json"):
+        if name not in ("binaries/linux64/Model.so", "resources/python_env.json", "binaries/win64/Model.dll"):
             assert patched[name] == data, name
     assert patched["binaries/linux64/Model.so"] == new_binary.read_bytes()
-    assert json.loads(patched["resources/python_env.json"])["home"] == sys.base_prefix
+    recorded = json.loads(patched["resources/python_env.json"])
+    assert recorded["home"] == sys.base_prefix and recorded["guid"] == "g"
     assert mode & 0o111
     assert list(folder.glob("*.partial")) == []
 
@@ -491,3 +493,23 @@ def test_valgrind_finds_no_invalid_access_in_the_wrapper(valgrind_run, info, ref
     replayed = hostlib.parse_rows(stdout)
     np.testing.assert_array_equal(replayed[0], reference[:3])
     np.testing.assert_array_equal(replayed[1], reference[2:3])  # middle = step 1 of 2
+
+
+@pytest.mark.parametrize("own_interpreter", [True, False])
+def test_recorded_site_folders_go_first_only_in_the_fmus_own_interpreter(own_interpreter, tmp_path):
+    resources, recorded_site = tmp_path / "resources", tmp_path / "venv" / "site-packages"
+    resources.mkdir()
+    recorded_site.mkdir(parents=True)
+    version = f"{sys.version_info[0]}.{sys.version_info[1]}"
+    (resources / "python_env.json").write_text(json.dumps({"version": version, "paths": [str(recorded_site)]}))
+    before = ["/std/lib", "/std/lib-dynload", "/base/lib/site-packages"]
+    saved = sys.path[:]
+    try:
+        sys.path[:] = before
+        report = bootstrap.prepare_sys_path(str(resources), "", own_interpreter)
+        result = sys.path[:]
+    finally:
+        sys.path[:] = saved
+    middle = [str(recorded_site), "/base/lib/site-packages"] if own_interpreter else ["/base/lib/site-packages", str(recorded_site)]
+    assert result == [str(resources), "/std/lib", "/std/lib-dynload", *middle]
+    assert not any(line.startswith(bootstrap.WARNING) for line in report)

@@ -20,6 +20,7 @@ import traceback
 # The same rule pythonfmu's own wrapper uses to find the slave class in its module.
 SLAVE_CLASS_PATTERN = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:")
 ENVIRONMENT_FILE = "python_env.json"
+WARNING = "warning: "  # report lines that are fallbacks: the C side logs them as warnings
 
 
 def read_environment(resources):
@@ -60,25 +61,39 @@ def prepare_sys_path(resources, override_paths, own_interpreter):
     recorded_paths = [p for p in recorded.get("paths", []) if isinstance(p, str)]
     version_now = f"{sys.version_info[0]}.{sys.version_info[1]}"
     if not recorded:
-        report.append(f"no {ENVIRONMENT_FILE} in {resources}: recorded site directories not used")
+        report.append(f"{WARNING}no {ENVIRONMENT_FILE} in {resources}: recorded site directories not used")
     elif not own_interpreter and recorded.get("version") != version_now:
         report.append(
-            f"host interpreter is Python {version_now}, the FMU was built with "
+            f"{WARNING}host interpreter is Python {version_now}, the FMU was built with "
             f"{recorded.get('version')}: recorded site directories not used"
         )
     else:
         added = []
+        before = list(sys.path)
         for entry in recorded_paths:
             if entry in sys.path:
                 continue
             if not os.path.isdir(entry):
-                report.append(f"recorded site directory missing: {entry}")
+                report.append(f"{WARNING}recorded site directory missing: {entry} (the packages "
+                              "come from whatever else is on sys.path)")
                 continue
             site.addsitedir(entry)
             added.append(entry)
+        if own_interpreter:
+            # Ahead of the interpreter's own site-packages, as in the (virtual) environment that
+            # built the FMU: its packages are the ones the build recorded. A host's interpreter
+            # keeps its own packages first.
+            new = [p for p in sys.path if p not in before]
+            rest = [p for p in sys.path if p in before]
+            at = next((i for i, p in enumerate(rest) if _is_site_folder(p)), len(rest))
+            sys.path[:] = rest[:at] + new + rest[at:]
         report.append(f"site directories added from {ENVIRONMENT_FILE}: {added}")
     add_resources(resources)
     return report
+
+
+def _is_site_folder(path):
+    return os.path.basename(os.path.normpath(path)) in ("site-packages", "dist-packages")
 
 
 def add_resources(resources):
@@ -93,6 +108,50 @@ def describe_interpreter():
         f"Python {sys.version.split()[0]} sys.prefix={sys.prefix} sys.base_prefix={sys.base_prefix}",
         f"sys.path={sys.path}",
     ]
+
+
+def expected_guid(resources):
+    """(GUID, where it was read) of this FMU: python_env.json, else ../modelDescription.xml."""
+    guid = read_environment(resources).get("guid")
+    if isinstance(guid, str) and guid:
+        return guid, os.path.join(resources, ENVIRONMENT_FILE)
+    description = os.path.join(os.path.dirname(os.path.abspath(resources)), "modelDescription.xml")
+    try:
+        from xml.etree import ElementTree
+
+        return ElementTree.parse(description).getroot().get("guid"), description
+    except (OSError, ElementTree.ParseError):
+        return None, description
+
+
+def check_guid(resources, guid):
+    """None when ``guid`` is this FMU's, else the message fmi2Instantiate logs (or a warning)."""
+    expected, source = expected_guid(resources)
+    if expected is None:
+        return f"{WARNING}cannot check the GUID: neither {ENVIRONMENT_FILE} nor {source} names it"
+    if guid != expected:
+        return (f"GUID {guid!r} is not this FMU's ({expected!r} in {source}): the host read the "
+                "modelDescription.xml of another FMU or another build of it")
+    return None
+
+
+def module_report(resources):
+    """Lines naming where the slave's packages were imported from; a warning for each one
+    that comes from outside the recorded environment while that environment was meant."""
+    recorded = read_environment(resources)
+    paths = [os.path.realpath(p) for p in recorded.get("paths", []) if isinstance(p, str)]
+    lines = [f"Python {sys.version.split()[0]}, home (sys.base_prefix) {sys.base_prefix}",
+             f"site folders on sys.path: {[p for p in sys.path if _is_site_folder(p)]}"]
+    for name in recorded.get("modules", ("numpy", "scipy")):
+        module = sys.modules.get(name)
+        location = getattr(module, "__file__", None)
+        if module is None or location is None:
+            continue
+        folder = os.path.dirname(os.path.dirname(os.path.realpath(location)))
+        line = f"{name} {getattr(module, '__version__', '(no version)')} from {folder}"
+        outside = paths and not any(folder == p or folder.startswith(p + os.sep) for p in paths)
+        lines.append(f"{WARNING}{line}, not from the recorded environment {paths}" if outside else line)
+    return lines
 
 
 def find_slave_class(resources):

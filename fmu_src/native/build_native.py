@@ -264,6 +264,7 @@ def python_environment(*, required_modules: Sequence[str] = ("numpy", "scipy"),
         "home": sys.base_prefix,
         "paths": paths,
         "missing_modules": missing,
+        "modules": list(required_modules),
         "overrides": ENVIRONMENT_VARIABLES,
     }
 
@@ -272,13 +273,14 @@ def python_environment(*, required_modules: Sequence[str] = ("numpy", "scipy"),
 # Patching the FMU
 
 
-def _declared_model_identifier(fmu: zipfile.ZipFile) -> str | None:
+def _declared(fmu: zipfile.ZipFile) -> tuple[str | None, str | None]:
+    """(modelIdentifier, guid) of the FMU's modelDescription.xml (None for what it lacks)."""
     try:
         root = ElementTree.fromstring(fmu.read("modelDescription.xml"))
     except (KeyError, ElementTree.ParseError):
-        return None
+        return None, None
     node = root.find("CoSimulation")
-    return None if node is None else node.get("modelIdentifier")
+    return (None if node is None else node.get("modelIdentifier")), root.get("guid")
 
 
 def install_wrapper(fmu_path: Path, model_identifier: str, so_path: Path | None = None,
@@ -286,8 +288,9 @@ def install_wrapper(fmu_path: Path, model_identifier: str, so_path: Path | None 
     """Rewrite the FMU at ``fmu_path`` in place with the native wrapper.
 
     ``binaries/linux64/<model_identifier>.so`` becomes the wrapper (``so_path``, or the
-    cached build of the current sources) and ``resources/python_env.json`` records this
-    interpreter; every other entry is copied unchanged. The new zip is written next to the
+    cached build of the current sources), binaries of other platforms are dropped (the
+    wrapper is built for linux64 only) and ``resources/python_env.json`` records this
+    interpreter and the FMU's GUID; every other entry is copied unchanged. The new zip is written next to the
     old one and renamed over it, so a failure leaves the original intact.
     """
     _reject_unknown("install_wrapper", unknown, ["fmu_path", "model_identifier", "so_path"])
@@ -301,13 +304,14 @@ def install_wrapper(fmu_path: Path, model_identifier: str, so_path: Path | None 
         raise ParameterError("so_path", f"{so_path} does not exist")
     binary_entry = f"binaries/linux64/{model_identifier}.so"
     with zipfile.ZipFile(fmu_path) as original:
-        declared = _declared_model_identifier(original)
+        declared, guid = _declared(original)
         if declared is not None and declared != model_identifier:
             raise ParameterError(
                 "model_identifier",
                 f"{model_identifier!r} differs from the FMU's modelIdentifier {declared!r}",
             )
     environment = python_environment()
+    environment["guid"] = guid  # fmi2Instantiate refuses a host that passes another one
     if environment["libpython"] is None:
         warnings.warn(f"native FMI wrapper: {environment['libpython_note']}", stacklevel=2)
     library = Path(so_path) if so_path is not None else cached_wrapper()
@@ -320,7 +324,10 @@ def install_wrapper(fmu_path: Path, model_identifier: str, so_path: Path | None 
         with zipfile.ZipFile(fmu_path) as original, \
                 zipfile.ZipFile(staging, "w", zipfile.ZIP_DEFLATED) as patched:
             for info in original.infolist():
-                if info.filename not in replaced:
+                # pythonfmu's binaries for other platforms (its stock win64 DLL) are not this
+                # wrapper and were never built or tested here: the FMU claims linux64 only.
+                foreign_binary = info.filename.startswith("binaries/") and not info.filename.startswith("binaries/linux64/")
+                if info.filename not in replaced and not foreign_binary:
                     patched.writestr(info, original.read(info), compress_type=info.compress_type)
             binary_info = zipfile.ZipInfo(binary_entry, date_time=_zip_now())
             binary_info.external_attr = (0o755 & 0xFFFF) << 16

@@ -2,6 +2,8 @@
 #ifndef REGIONFORM_COMPONENT_H
 #define REGIONFORM_COMPONENT_H
 
+#include <stdarg.h>
+
 #include "python_runtime.h"
 
 #include "fmi2Functions.h"
@@ -31,6 +33,8 @@ void log_format(Component *c, fmi2Status status, const char *category, const cha
     __attribute__((format(printf, 4, 5)));
 int debug_category_enabled(const Component *c, const char *category);
 fmi2Status worst(fmi2Status a, fmi2Status b);
+char *format_text(const char *format, va_list args);
+void *allocate_memory(const fmi2CallbackFunctions *callbacks, size_t count, size_t size);
 char *copy_string(const fmi2CallbackFunctions *callbacks, const char *text);
 void release_memory(const fmi2CallbackFunctions *callbacks, void *pointer);
 

@@ -56,14 +56,25 @@ void log_text(Component *c, fmi2Status status, const char *category, const char 
     emit(&c->callbacks, c->instance_name, status, category, text);
 }
 
+/* printf into a buffer of the exact size: no message is ever cut. */
+char *format_text(const char *format, va_list args) {
+    va_list again;
+    va_copy(again, args);
+    int length = vsnprintf(NULL, 0, format, again);
+    va_end(again);
+    char *text = length < 0 ? NULL : malloc((size_t)length + 1);
+    if (text != NULL) vsnprintf(text, (size_t)length + 1, format, args);
+    return text;
+}
+
 void log_format(Component *c, fmi2Status status, const char *category,
                        const char *format, ...) {
-    char text[2048];
     va_list args;
     va_start(args, format);
-    vsnprintf(text, sizeof text, format, args);
+    char *text = format_text(format, args);
     va_end(args);
-    log_text(c, status, category, text);
+    log_text(c, status, category, text ? text : format);
+    free(text);
 }
 
 int debug_category_enabled(const Component *c, const char *category) {
@@ -77,10 +88,15 @@ int debug_category_enabled(const Component *c, const char *category) {
 
 fmi2Status worst(fmi2Status a, fmi2Status b) { return a > b ? a : b; }
 
+/* The host's allocateMemory, or calloc for a host that passes none (FMI 2.0.x, 2.1.5: with
+   canNotUseMemoryManagementFunctions="true" both memory callbacks may be NULL). */
+void *allocate_memory(const fmi2CallbackFunctions *callbacks, size_t count, size_t size) {
+    return callbacks->allocateMemory ? callbacks->allocateMemory(count, size) : calloc(count, size);
+}
+
 char *copy_string(const fmi2CallbackFunctions *callbacks, const char *text) {
     size_t length = strlen(text) + 1;
-    char *copy = callbacks->allocateMemory ? callbacks->allocateMemory(length, 1)
-                                           : calloc(length, 1);
+    char *copy = allocate_memory(callbacks, length, 1);
     if (copy) memcpy(copy, text, length);
     return copy;
 }
@@ -118,7 +134,8 @@ fmi2Status drain_log_queue(Component *c) {
             long level = PY(PyLong_AsLong)(status);
             const char *category_text = PY(PyUnicode_AsUTF8)(category);
             const char *message = PY(PyUnicode_AsUTF8)(text);
-            int is_debug = PY(PyObject_IsTrue)(debug) == 1;
+            /* fmi2OK messages are information: forwarded only when debug logging is on */
+            int is_debug = PY(PyObject_IsTrue)(debug) == 1 || level == fmi2OK;
             if (category_text && message && (!is_debug || debug_category_enabled(c, category_text)))
                 log_text(c, (fmi2Status)level, category_text, message);
         }
@@ -223,15 +240,78 @@ static void release_component(Component *c) {
     release_memory(&callbacks, c);
 }
 
+/* Lines marked "warning: " as logStatusWarning (always); the others as fmi2OK under logAll,
+   only when debug logging is on. */
+static void log_lines(Component *c, const char *text) {
+    const size_t marker = strlen("warning: ");
+    while (text && *text) {
+        const char *end = strchr(text, '\n');
+        size_t length = end ? (size_t)(end - text) : strlen(text);
+        int warning = length >= marker && strncmp(text, "warning: ", marker) == 0;
+        if (warning || debug_category_enabled(c, "logAll")) {
+            char *line = strndup(text + (warning ? marker : 0), length - (warning ? marker : 0));
+            if (line) log_text(c, warning ? fmi2Warning : fmi2OK,
+                               warning ? "logStatusWarning" : "logAll", line);
+            free(line);
+        }
+        text = end ? end + 1 : NULL;
+    }
+}
+
+/* What this instance runs on: libpython, home, site folders, where the packages came from,
+   and every fallback taken (as warnings). Caller holds the GIL. */
+static void log_environment(Component *c) {
+    if (debug_category_enabled(c, "logAll"))
+        log_format(c, fmi2OK, "logAll", "%s: how Python was started:\n%s", WRAPPER_NAME,
+                   python_report_text());
+    log_lines(c, python_warnings_text());
+    PyObject *lines = call_method(bootstrap, "module_report",
+                                  tuple_of(1, PY(PyUnicode_FromString)(c->resources)));
+    Py_ssize_t count = lines ? PY(PySequence_Size)(lines) : 0;
+    for (Py_ssize_t i = 0; i < count; ++i) {
+        PyObject *item = PY(PySequence_GetItem)(lines, i);
+        const char *text = item ? PY(PyUnicode_AsUTF8)(item) : NULL;
+        if (text) log_lines(c, text);
+        PY(Py_DecRef)(item);
+    }
+    PY(Py_DecRef)(lines);
+    PY(PyErr_Clear)(); /* a report that cannot be made must not fail the instantiation */
+}
+
+/* fmuGUID must be this FMU's (FMI 2.0: the host passes the guid of the modelDescription.xml
+   it read). Caller holds the GIL; logs why when it returns 0. */
+static int guid_accepted(Component *c, fmi2String guid) {
+    PyObject *verdict = call_method(bootstrap, "check_guid",
+                                    tuple_of(2, PY(PyUnicode_FromString)(c->resources),
+                                             PY(PyUnicode_FromString)(guid ? guid : "")));
+    if (verdict == NULL) {
+        python_failure(c, "fmi2Instantiate: checking the GUID");
+        return 0;
+    }
+    int accepted = 1;
+    if (verdict != py.none) {
+        const char *text = PY(PyUnicode_AsUTF8)(verdict);
+        accepted = text && strncmp(text, "warning: ", strlen("warning: ")) == 0;
+        if (accepted) log_lines(c, text);
+        else log_format(c, fmi2Error, "logStatusError", "fmi2Instantiate: %s",
+                        text ? text : "the GUID check failed");
+    }
+    PY(Py_DecRef)(verdict);
+    PY(PyErr_Clear)();
+    return accepted;
+}
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation,
                               const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                               fmi2Boolean loggingOn) {
-    (void)fmuGUID; /* pythonfmu's GUID is regenerated per build; nothing to compare with */
     const char *name = instanceName ? instanceName : "";
-    if (functions == NULL || functions->allocateMemory == NULL || functions->freeMemory == NULL) {
+    static const fmi2CallbackFunctions no_callbacks; /* logger and memory functions all NULL */
+    if (functions == NULL) functions = &no_callbacks;
+    if ((functions->allocateMemory == NULL) != (functions->freeMemory == NULL)) {
         emit(functions, name, fmi2Error, "logStatusError",
-             "fmi2Instantiate: the host passed no memory callbacks");
+             "fmi2Instantiate: the host passed only one of allocateMemory and freeMemory; pass "
+             "both, or neither (the FMU then uses calloc and free)");
         return NULL;
     }
     if (fmuType != fmi2CoSimulation) {
@@ -244,7 +324,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
              "fmi2Instantiate: fmuResourceLocation is NULL, the Python slave lives in resources/");
         return NULL;
     }
-    Component *c = functions->allocateMemory(1, sizeof *c);
+    Component *c = allocate_memory(functions, 1, sizeof *c);
     if (c == NULL) return NULL;
     c->callbacks = *functions;
     c->instance_name = copy_string(functions, name);
@@ -265,6 +345,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     PyGILState_STATE gil = PY(PyGILState_Ensure)();
+    if (!guid_accepted(c, fmuGUID)) {
+        PY(PyGILState_Release)(gil);
+        release_component(c);
+        return NULL;
+    }
     PyObject *resources = PY(PyUnicode_FromString)(c->resources);
     PyObject *added = call_method(bootstrap, "add_resources", tuple_of(1, resources));
     PY(Py_DecRef)(added);
@@ -290,6 +375,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         release_component(c);
         return NULL;
     }
+    log_environment(c);
     PY(PyGILState_Release)(gil);
     (void)status;
     return c;
@@ -336,7 +422,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn,
     c->n_categories = 0;
     c->logging_on = loggingOn;
     if (nCategories == 0 || categories == NULL) return fmi2OK;
-    c->categories = c->callbacks.allocateMemory(nCategories, sizeof(char *));
+    c->categories = allocate_memory(&c->callbacks, nCategories, sizeof(char *));
     if (c->categories == NULL) return fmi2Error;
     for (size_t i = 0; i < nCategories; ++i)
         if (categories[i] && (c->categories[c->n_categories] = copy_string(&c->callbacks, categories[i])))

@@ -4,6 +4,7 @@
  * The Python C API is looked up at run time (see python_runtime.h); this file owns that
  * table, the one-time start-up and the helpers every entry point uses to call Python.
  */
+#define _GNU_SOURCE /* dladdr */
 #include "python_runtime.h"
 
 #include <dlfcn.h>
@@ -12,10 +13,12 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include "bootstrap_source.h" /* generated: static const char BOOTSTRAP_SOURCE[] */
 
 #define DEFAULT_LIBPYTHON "libpython" BUILT_FOR_VERSION ".so.1.0"
+#define WARNING_PREFIX "warning: " /* bootstrap.prepare_sys_path marks its fallbacks so */
 
 struct python_api py;
 PyObject *bootstrap;
@@ -23,17 +26,51 @@ PyObject *bootstrap;
 enum python_state { PYTHON_UNTRIED = 0, PYTHON_READY = 1, PYTHON_FAILED = -1 };
 static pthread_mutex_t python_lock = PTHREAD_MUTEX_INITIALIZER;
 static enum python_state python_state = PYTHON_UNTRIED;
-static char python_report[8192]; /* how Python was found; shown when something fails */
+/* How Python was found (shown when something fails, logged at instantiation), and the subset
+   that is a fallback a user should know about; both grow as needed, nothing is cut. */
+struct text_buffer { char *text; size_t used, capacity; };
+static struct text_buffer python_report, python_warnings;
 
-const char *python_report_text(void) { return python_report; }
+const char *python_report_text(void) { return python_report.text ? python_report.text : ""; }
+const char *python_warnings_text(void) { return python_warnings.text ? python_warnings.text : ""; }
 
-static void report_append(const char *format, ...) {
-    size_t used = strlen(python_report);
-    if (used + 1 >= sizeof python_report) return;
+static void buffer_append(struct text_buffer *buffer, const char *format, va_list args) {
+    va_list again;
+    va_copy(again, args);
+    int length = vsnprintf(NULL, 0, format, again);
+    va_end(again);
+    if (length < 0) return;
+    size_t needed = buffer->used + (size_t)length + 1;
+    if (needed > buffer->capacity) {
+        size_t capacity = needed > 2 * buffer->capacity ? needed : 2 * buffer->capacity;
+        char *grown = realloc(buffer->text, capacity);
+        if (grown == NULL) return;
+        buffer->text = grown;
+        buffer->capacity = capacity;
+    }
+    vsnprintf(buffer->text + buffer->used, (size_t)length + 1, format, args);
+    buffer->used += (size_t)length;
+}
+
+#define report_append(...) append(&python_report, __VA_ARGS__)
+
+static void append(struct text_buffer *buffer, const char *format, ...) {
     va_list args;
     va_start(args, format);
-    vsnprintf(python_report + used, sizeof python_report - used, format, args);
+    buffer_append(buffer, format, args);
     va_end(args);
+}
+
+/* A fallback: a "warning: " line in the report, logged as a warning by every instance. */
+static void warning_append(const char *format, ...) {
+    struct text_buffer *buffers[2] = {&python_report, &python_warnings};
+    for (int k = 0; k < 2; ++k) {
+        append(buffers[k], "%s", WARNING_PREFIX);
+        va_list args;
+        va_start(args, format);
+        buffer_append(buffers[k], format, args);
+        va_end(args);
+    }
 }
 
 
@@ -203,7 +240,7 @@ static int memory_allocator_from_environment(void) {
 static int initialise_interpreter(const char *home, const char *home_source) {
     const char *version = PY(Py_GetVersion)();
     if (strncmp(version, BUILT_FOR_VERSION ".", strlen(BUILT_FOR_VERSION ".")) != 0) {
-        report_append("libpython is Python %.20s but the wrapper was compiled for %s\n",
+        report_append("libpython is Python %s but the wrapper was compiled for %s\n",
                       version, BUILT_FOR_VERSION);
         return 0;
     }
@@ -267,7 +304,10 @@ static int prepare_interpreter(const char *resources, int own_interpreter) {
         for (Py_ssize_t i = 0; i < count; ++i) {
             PyObject *item = PY(PySequence_GetItem)(list, i);
             const char *text = item ? PY(PyUnicode_AsUTF8)(item) : NULL;
-            if (text) report_append("%s\n", text);
+            if (text && strncmp(text, WARNING_PREFIX, strlen(WARNING_PREFIX)) == 0)
+                warning_append("%s\n", text + strlen(WARNING_PREFIX));
+            else if (text)
+                report_append("%s\n", text);
             PY(Py_DecRef)(item);
         }
     }
@@ -282,6 +322,49 @@ static int prepare_interpreter(const char *resources, int own_interpreter) {
     PY(Py_DecRef)(lines);
     PY(Py_DecRef)(facts);
     return ok;
+}
+
+/* The file a loaded symbol comes from (the libpython in use), or "" when unknown. */
+static const char *library_of(void *symbol) {
+    Dl_info info;
+    return symbol && dladdr(symbol, &info) && info.dli_fname ? info.dli_fname : "";
+}
+
+static int same_file(const char *a, const char *b) {
+    char real_a[4096], real_b[4096];
+    return *a && *b && realpath(a, real_a) && realpath(b, real_b) && strcmp(real_a, real_b) == 0;
+}
+
+static int is_directory(const char *path) {
+    struct stat info;
+    return stat(path, &info) == 0 && S_ISDIR(info.st_mode);
+}
+
+/* The Python home for our own interpreter: REGIONFORM_PYTHONHOME, else the recorded home but
+   only for the recorded libpython (another library's standard library would not match it),
+   else NULL (Python derives it from the library's own location). */
+static const char *choose_home(const char *recorded_home, const char *recorded_libpython,
+                               const char *loaded, const char **source) {
+    const char *home = getenv("REGIONFORM_PYTHONHOME");
+    if (home && *home) {
+        *source = "REGIONFORM_PYTHONHOME";
+        return home;
+    }
+    *source = "python_env.json";
+    if (!*recorded_home) return NULL;
+    if (!same_file(loaded, recorded_libpython)) {
+        warning_append("recorded Python home %s not used: it belongs to the recorded libpython %s, "
+                       "this process uses %s; Python derives its home from that library\n",
+                       recorded_home, *recorded_libpython ? recorded_libpython : "(none)",
+                       *loaded ? loaded : "(unknown)");
+        return NULL;
+    }
+    if (!is_directory(recorded_home)) {
+        warning_append("recorded Python home %s is missing; Python derives its home from %s\n",
+                       recorded_home, loaded);
+        return NULL;
+    }
+    return recorded_home;
 }
 
 /*
@@ -305,24 +388,28 @@ int ensure_python(const char *resources) {
     int own_interpreter = 0, ok = 0, found = 0;
     void *library = NULL; /* note RTLD_DEFAULT is NULL too: "found" tells them apart */
     char recorded_libpython[4096] = "", recorded_home[4096] = "";
-    char env_path[4096];
-    snprintf(env_path, sizeof env_path, "%s/python_env.json", resources);
-    char *json = read_text_file(env_path);
+    char *env_path = NULL;
+    if (asprintf(&env_path, "%s/python_env.json", resources) < 0) env_path = NULL;
+    char *json = env_path ? read_text_file(env_path) : NULL;
     if (json) {
         json_string_member(json, "libpython", recorded_libpython, sizeof recorded_libpython);
         json_string_member(json, "home", recorded_home, sizeof recorded_home);
         free(json);
     } else {
-        report_append("no %s\n", env_path);
+        warning_append("no %s: the FMU does not know which Python built it\n",
+                       env_path ? env_path : "python_env.json");
     }
+    free(env_path);
 
     int (*host_is_initialized)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
     if (host_is_initialized != NULL && host_is_initialized()) {
-        report_append("Python: the host process's own interpreter\n");
+        report_append("Python: the host process's own interpreter (%s)\n",
+                      library_of((void *)host_is_initialized));
         library = RTLD_DEFAULT;
         found = 1;
     } else if (host_is_initialized != NULL) {
-        report_append("Python: libpython already loaded by the host, initialised by the FMU\n");
+        report_append("Python: libpython already loaded by the host (%s), initialised by the FMU\n",
+                      library_of((void *)host_is_initialized));
         library = RTLD_DEFAULT;
         found = 1;
         own_interpreter = 1;
@@ -344,21 +431,23 @@ int ensure_python(const char *resources) {
             library = dlopen(candidates[i], RTLD_NOW | RTLD_GLOBAL);
             found = library != NULL;
             const char *error = library ? NULL : dlerror();
-            report_append("libpython: tried %s (%s): %s\n", candidates[i], sources[i],
-                          library ? "loaded" : error);
+            if (!found && i + 1 < n)
+                warning_append("recorded libpython %s cannot be loaded (%s); trying %s\n",
+                               candidates[i], error, candidates[i + 1]);
+            else
+                report_append("libpython: tried %s (%s): %s\n", candidates[i], sources[i],
+                              library ? "loaded" : error);
         }
         if (!found)
             report_append("set REGIONFORM_LIBPYTHON to the path of libpython%s.so\n",
                           BUILT_FOR_VERSION);
     }
     if (found && resolve_python_api(library)) {
+        const char *loaded = library_of((void *)PY(Py_GetVersion));
+        report_append("libpython in use: %s\n", *loaded ? loaded : "(unknown)");
         if (own_interpreter) {
-            const char *home = getenv("REGIONFORM_PYTHONHOME");
-            const char *source = "REGIONFORM_PYTHONHOME";
-            if (home == NULL || !*home) {
-                home = *recorded_home ? recorded_home : NULL;
-                source = "python_env.json";
-            }
+            const char *source = NULL;
+            const char *home = choose_home(recorded_home, recorded_libpython, loaded, &source);
             ok = initialise_interpreter(home, source);
             if (ok) {
                 ok = prepare_interpreter(resources, 1);

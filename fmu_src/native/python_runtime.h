@@ -42,6 +42,8 @@ extern PyObject *bootstrap; /* module made from bootstrap.py, lives forever */
 int ensure_python(const char *resources);
 /* What ensure_python tried (libpython, PYTHONHOME, sys.path additions), for messages. */
 const char *python_report_text(void);
+/* The fallbacks among them ("warning: ..." lines; "" when none), logged at instantiation. */
+const char *python_warnings_text(void);
 
 /* The helpers below need the GIL. */
 PyObject *tuple_of(int n, ...);

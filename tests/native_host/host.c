@@ -18,6 +18,8 @@
  *   --reset-on-error  after a failing fmi2DoStep call fmi2Reset and run again from t = 0
  *                     without the --set values; the rerun is printed as instance "1" rows
  *   --debug-logging   instantiate with loggingOn = fmi2True
+ *   --memory KIND     host (calloc/free, the default), none (both memory callbacks NULL) or
+ *                     allocate-only (freeMemory NULL)
  *
  * Exit status: 0 all OK; 2 usage; 3 dlopen failed; 4 a symbol is missing; 5 fmi2Instantiate
  * returned NULL; 10 + status when a call returned a status other than fmi2OK (11 warning,
@@ -219,13 +221,14 @@ static void file_uri(char *out, size_t size, const char *folder, const char *suf
 
 static int usage(void) {
     fprintf(stderr, "usage: host [--instances N] [--threads] [--set VR=VALUE] [--replay] "
-                    "[--reset-on-error] [--debug-logging] FMU_DIR MODEL_ID GUID STOP STEP "
+                    "[--reset-on-error] [--debug-logging] [--memory host|none|allocate-only] FMU_DIR MODEL_ID GUID STOP STEP "
                     "VR1,VR2,...\n");
     return 2;
 }
 
 int main(int argc, char **argv) {
     int instances = 1, threads = 0, arg = 1;
+    const char *memory = "host";
     for (; arg < argc && strncmp(argv[arg], "--", 2) == 0; ++arg) {
         if (strcmp(argv[arg], "--instances") == 0 && arg + 1 < argc) {
             instances = atoi(argv[++arg]);
@@ -242,6 +245,8 @@ int main(int argc, char **argv) {
             reset_on_error = 1;
         } else if (strcmp(argv[arg], "--debug-logging") == 0) {
             debug_logging = 1;
+        } else if (strcmp(argv[arg], "--memory") == 0 && arg + 1 < argc) {
+            memory = argv[++arg];
         } else {
             return usage();
         }
@@ -294,6 +299,14 @@ int main(int argc, char **argv) {
     }
 
     fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+    if (strcmp(memory, "none") == 0) { /* FMI 2.0.x 2.1.5: allowed with canNotUseMemory... */
+        callbacks.allocateMemory = NULL;
+        callbacks.freeMemory = NULL;
+    } else if (strcmp(memory, "allocate-only") == 0) {
+        callbacks.freeMemory = NULL;
+    } else if (strcmp(memory, "host") != 0) {
+        return usage();
+    }
     Run runs[2] = {{0, NULL, 0}, {1, NULL, 0}};
     for (int i = 0; i < instances; ++i) {
         char name[32];
