@@ -205,6 +205,8 @@ class __CLASS_NAME__(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         if self._phase != "instantiated":
             raise RegionformError(f"fmi2SetupExperiment called in state '{self._phase}'")
+        if not np.isfinite(start_time):
+            raise RegionformError(f"fmi2SetupExperiment: start time must be finite, got {start_time!r}")
         self._start_time = float(start_time)
 
     def enter_initialization_mode(self):

@@ -322,6 +322,39 @@ def native_build_tools():
     return build_native._find_compiler, build_native._fmi2_include_dir
 
 
+# What a host may rely on, for both runtimes (tests/fmi_call_sequences.py drives every rule).
+CALLING_RULES_HTML = """<h2>Calling rules a host can rely on</h2>
+<ul>
+<li><b>fmi2Instantiate</b>: co-simulation only. The GUID must be the one in this FMU's modelDescription.xml;
+another GUID (the description of another FMU or of another build) gives NULL and a logged message naming both.
+Memory callbacks are optional (canNotUseMemoryManagementFunctions="true"): pass allocateMemory and freeMemory
+both or neither. Without a logger, messages go to standard error.</li>
+<li><b>Messages</b>: every fmi2Error and fmi2Discard comes with a logged message saying why, in full. Warnings
+(category logStatusWarning) are always logged: for the Python runtime every fallback at instantiation (the
+recorded Python environment, libpython or Python home missing, numba missing, packages found outside the
+recorded environment). Information (fmi2OK, category logAll: which libpython, Python home, site folders and kernel
+an instance uses) only with loggingOn / fmi2SetDebugLogging.</li>
+<li><b>Order</b>: parameters and inputs may be set after fmi2Instantiate and in initialisation mode;
+fmi2SetupExperiment (finite start time) and fmi2EnterInitializationMode only once, before initialisation;
+fmi2ExitInitializationMode checks the parameters: fmi2Error naming the first bad one, and the instance stays in
+initialisation mode to be corrected. Then fmi2DoStep(t, h) needs t = the end of the previous step (the start time
+first), h &gt; 0 and finite, and at most 10<sup>7</sup> RK4 steps of simulation.step per call; anything else is
+fmi2Error and changes nothing. Parameters are fixed after initialisation; inputs may change before any step.
+fmi2Terminate only after initialisation; after it only gets, FMU states, fmi2Reset and fmi2FreeInstance.</li>
+<li><b>Failures</b>: an illegal call returns fmi2Error (never fmi2Fatal) and leaves the instance as it was.
+A diverging step returns fmi2Discard; further steps are fmi2Error, while fmi2SetFMUstate to an earlier state or
+fmi2Reset (a fresh instance with the start values) continue.</li>
+<li><b>FMU states</b>: fmi2GetFMUstate / fmi2SetFMUstate at any time; replays are bit-identical, also from a
+serialised state into a fresh instance of the same FMU. A serialised state is a versioned binary layout (magic,
+format version, GUID and model identifier, sizes, raw little-endian arrays, CRC-32 checksum): data only, nothing
+in it is ever executed or imported. fmi2DeSerializeFMUstate refuses with fmi2Error and a message naming the
+failed check any blob that is not such a state, of another format version, truncated or extended, corrupted,
+or written by another build (other robot count, model or version of the FMU): states are for this FMU only.</li>
+<li><b>Threads</b>: any host thread may call; several instances may step at the same time in different threads
+and give the same numbers as one instance alone.</li>
+</ul>"""
+
+
 def documentation_html(ident, n_robots, variables, defaults, host_needs: str | None = None) -> str:
     """The FMU's documentation/index.html; ``host_needs`` is the HTML of its "What the host
     machine needs" list (default: the Python runtime's)."""
@@ -375,6 +408,7 @@ for v in inputs:
     signals[v.name] = v.start in ("true", "1") if v.type == "Boolean" else float(v.start)
 signals["robot[7].active"] = [True, False, True]   # robot 7 leaves at 2 s, rejoins where it left at 4 s
 simulate_fmu(fmu, stop_time=6.0, input=signals)</pre>
+{CALLING_RULES_HTML}
 <h2>Variables</h2>
 <table><tr><th>vr</th><th>name</th><th>type</th><th>causality</th><th>unit</th><th>start</th><th>meaning</th></tr>
 {chr(10).join(rows)}

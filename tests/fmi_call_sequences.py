@@ -30,9 +30,12 @@ import random
 import subprocess
 import sys
 import tempfile
-import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+
+if str(Path(__file__).resolve().parent) not in sys.path:  # run as a script: tests/ holds native_host
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+from native_host import hostlib  # noqa: E402
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 STATUS_NAMES = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
@@ -125,7 +128,10 @@ class Sequence:
         r, v = self.rng, self.view
         kind = r.choice([t for t in self.by_type if self.by_type[t]])
         refs = [x.vr for x in r.sample(self.by_type[kind], min(len(self.by_type[kind]), r.randint(1, 6)))]
-        expected = "ok"
+        # FMI 2.0 allows no get before initialisation mode (an FMU may answer start values), and
+        # in initialisation mode outputs come from the parameters the host set.
+        early = v.phase == "instantiated" or (v.phase == "initialization" and v.unsure)
+        expected = "any" if early else "ok"
         if r.random() < 0.25:
             expected = "error"
             wrong = [x for x in self.variables if x.type != kind]
@@ -174,12 +180,12 @@ class Sequence:
     def _setup(self):
         v = self.view
         start = 0.0 if self.rng.random() < 0.8 else self.rng.choice([0.5, math.nan, -1e300])
-        expected = "ok" if v.phase == "instantiated" else "error"
+        expected = "ok" if v.phase == "instantiated" and math.isfinite(start) else "error"
 
         def update(status):
             if status <= WARNING:
                 self.view.start_time = start
-                if not math.isfinite(start) or abs(start) > 1e6:
+                if abs(start) > 1e6:
                     self.view.unsure = True
 
         return f"setupExperiment(startTime={start})", expected, lambda: self.fmu.setupExperiment(startTime=start), update
@@ -335,8 +341,7 @@ class Sequence:
 def child_main(fmu_dir: Path, seed: int, n_calls: int, other_blob_path: str | None) -> None:
     """Run one sequence on the extracted FMU in ``fmu_dir``; JSON lines on stdout."""
     from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime  # noqa: F401
-    from fmpy.fmi2 import defaultCallbacks
+    from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
     from fmpy.logging import addLoggerProxy
 
     fmu_dir = Path(fmu_dir).resolve()
@@ -425,10 +430,8 @@ def run_sequence(fmu_dir: Path, seed: int, n_calls: int = 80, *, timeout: float 
         record = json.loads(line)
         if "final" in record:
             final = record["final"]
-        elif "status" in record:
-            records.append(record)
         else:
-            records.append(record)  # started, maybe never finished
+            records.append(record)  # a call started, and (with "status") finished
     return Outcome(seed, records, final, returncode, stderr, timed_out)
 
 
@@ -462,14 +465,6 @@ def check_sequence(outcome: Outcome, reference_final) -> list[str]:
     return problems
 
 
-def extract(fmu: Path, folder: Path) -> Path:
-    with zipfile.ZipFile(fmu) as archive:
-        archive.extractall(folder)
-    for library in (folder / "binaries").rglob("*.so"):
-        library.chmod(0o755)
-    return folder
-
-
 def run_many(fmu_dir: Path, seeds, n_calls: int = 80, *, other_blob: Path | None = None, workers: int = 1):
     """(problems, outcomes) for the sequences ``seeds`` on the extracted FMU ``fmu_dir``."""
     from concurrent.futures import ThreadPoolExecutor
@@ -501,7 +496,7 @@ def main(argv=None) -> int:
         print(f"error: {fmu}: no such FMU file", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory(prefix="fmi_sequences_") as scratch:
-        problems, outcomes = run_many(extract(fmu, Path(scratch)), range(args.first, args.first + args.seeds),
+        problems, outcomes = run_many(hostlib.extract_fmu(fmu, Path(scratch)), range(args.first, args.first + args.seeds),
                                       args.calls, other_blob=Path(args.other_blob) if args.other_blob else None,
                                       workers=args.workers)
     calls = sum(1 for o in outcomes for r in o.records if "status" in r)

@@ -34,7 +34,7 @@ def runtime_fmu(request, fmu9, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def runtime_dir(runtime_fmu, tmp_path_factory):
-    return fcs.extract(runtime_fmu, tmp_path_factory.mktemp("unzipped"))
+    return hostlib.extract_fmu(runtime_fmu, tmp_path_factory.mktemp("unzipped"))
 
 
 @pytest.fixture(scope="module")
@@ -167,3 +167,15 @@ def stepped(handle, kp, steps=60):
     assert math.isfinite(rows[-1][-3])
     return np.array(rows)
 
+
+
+def test_the_documentation_states_the_calling_rules(runtime_fmu):
+    import zipfile
+
+    with zipfile.ZipFile(runtime_fmu) as archive:
+        page = archive.read("documentation/index.html").decode()
+    assert "Calling rules a host can rely on" in page
+    for rule in ("GUID must be the one in this FMU", "pass allocateMemory and freeMemory\nboth or neither",
+                 "fmi2Terminate only after initialisation", "nothing\nin it is ever executed or imported",
+                 "written by another build", "give the same numbers as one instance alone"):
+        assert rule in page, rule

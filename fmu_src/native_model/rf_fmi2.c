@@ -179,6 +179,8 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component component) {
 fmi2Status fmi2Terminate(fmi2Component component) {
     rf_instance *c = component;
     if (c == NULL) return fmi2Error;
+    if (c->phase != RF_STEPPING) /* FMI 2.0 co-simulation: only an initialised slave terminates */
+        return error(c, "fmi2Terminate called in state '%s' (only after initialisation)", PHASE_NAMES[c->phase]);
     c->phase = RF_TERMINATED;
     return fmi2OK;
 }
@@ -231,6 +233,8 @@ static fmi2Status set_values(rf_instance *c, const fmi2ValueReference vr[], size
     const rf_model *md = &rf_model_data;
     if (c == NULL) return fmi2Error;
     if (nvr > 0 && (vr == NULL || in == NULL)) return error(c, "%s: no value references or values", call);
+    if (c->phase == RF_TERMINATED) /* FMI 2.0: after fmi2Terminate only gets, states and reset */
+        return error(c, "%s: no variable can be set after fmi2Terminate", call);
     for (size_t k = 0; k < nvr; ++k) {
         if (check_reference(c, vr[k], type, call) != fmi2OK) return fmi2Error;
         const rf_variable *v = &md->variables[vr[k]];
