@@ -75,6 +75,7 @@ _HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) i
 # (positions and velocities are copied at every step, which is cheap).
 _METRIC = np.zeros(len(_VARIABLES), dtype=bool)
 _METRIC[[_VR[n] for n in METRIC_NAMES]] = True
+_PARAMETER_SLOTS = [_SLOT[(_KIND == k) & _PARAMETER] for k in range(3)]  # per value type
 _STATE_LAYOUT = fmu_state.StateLayout(
     guid=GUID, model_identifier="__CLASS_NAME__", n_robots=N_ROBOTS, dim=_DIM, dof=_MODEL.dof,
     n_params=len(_MODEL.param_names), value_counts=tuple(int(np.count_nonzero(_KIND == k)) for k in range(3)),
@@ -314,13 +315,17 @@ class __CLASS_NAME__(Fmi2Slave):
 
     def _set_fmu_state(self, state):
         # All or nothing: an engine the state needs is built before anything is replaced.
-        parameters = {v.name: state["values"][_KIND[vr]][_SLOT[vr]].item() for vr, v in enumerate(_VARIABLES) if _PARAMETER[vr]}
         engine = None
         if state["engine"] is not None:
             engine = self._engine
-            if engine is None or parameters != self._parameter_values():
+            same = engine is not None and all(
+                np.array_equal(state["values"][k][slots], self._values[k][slots], equal_nan=k == 0)
+                for k, slots in enumerate(_PARAMETER_SLOTS))
+            if not same:
                 # A state saved after initialisation, set into a fresh instance or one that was
                 # initialised with other parameters: the engine of the state's parameters.
+                parameters = {v.name: state["values"][_KIND[vr]][_SLOT[vr]].item()
+                              for vr, v in enumerate(_VARIABLES) if _PARAMETER[vr]}
                 doc = fv.document_from_parameters(
                     parameters, N_ROBOTS, _MODEL, start_time=state["start_time"], stop_time=state["start_time"] + 1e9
                 )

@@ -13,7 +13,7 @@ anything the bytes name. The layout is fixed by this module; nothing in it is co
              arrays: start time; the Real (f8), Integer (i4) and Boolean (u1) variable values;
                      the failure message; and with the engine flag: time, q, v, theta_hat
                      (f8, N x dof / N x p), active (u1), list builds (u8), the pair list
-                     (i8, i8), its members and reference positions, the host's reference
+                     (i4, i4), its members (i4) and reference positions (f8), the host's reference
                      (t_c, x_o, x_o', x_o'') and region motion inputs when set
 
 ``state_from_bytes`` checks, in this order and each with its own message: the size of the
@@ -45,6 +45,7 @@ _FLAG_ENGINE, _FLAG_STALE, _FLAG_FAILED, _FLAG_REFERENCE, _FLAG_EXTERNAL, _FLAG_
 _KNOWN_FLAGS = (1 << 7) - 1
 _MOTION_FIELDS = 1 + len(EXTERNAL_MOTION_INPUTS)  # t_c and the inputs
 _VALUE_DTYPES = ("<f8", "<i4", "u1")
+_INDEX = "<i4"  # robot indices (pair list, members): FMI 2.0 value references bound N far below 2**31
 
 
 class FMUStateError(RegionformError):
@@ -79,11 +80,11 @@ def state_to_bytes(state: dict, layout: StateLayout) -> bytes:
         n_pairs = len(pairs["i"])
         arrays += [_f8(engine["time"]), *(_array(engine[k], "<f8") for k in ("q", "v", "theta_hat")),
                    _array(engine["active"], "u1"), struct.pack("<Q", int(pairs["builds"])),
-                   _array(pairs["i"], "<i8"), _array(pairs["j"], "<i8")]
+                   _array(pairs["i"], _INDEX), _array(pairs["j"], _INDEX)]
         if pairs["members"] is not None:
             flags |= _FLAG_MEMBERS
             n_members = len(pairs["members"])
-            arrays.append(_array(pairs["members"], "<i8"))
+            arrays.append(_array(pairs["members"], _INDEX))
         if pairs["reference"] is not None:
             flags |= _FLAG_REFERENCE
             arrays.append(_array(pairs["reference"], "<f8"))
@@ -215,15 +216,15 @@ class _Reader:
         engine["active"] = self.flags(n, "active flags")
         n_active = int(np.count_nonzero(engine["active"]))
         builds = int(self.array("<u8", 1, "the pair-list build count")[0])
-        pair_i = self.array("<i8", n_pairs, "the pair list", np.intp)
-        pair_j = self.array("<i8", n_pairs, "the pair list", np.intp)
+        pair_i = self.array(_INDEX, n_pairs, "the pair list", np.intp)
+        pair_j = self.array(_INDEX, n_pairs, "the pair list", np.intp)
         # A current pair list (with reference positions) indexes the active robots' arrays, also
         # in compiled code; a stale one (robots joined or left since) is rebuilt before any use
         # but still names robots. Either way every index must name one.
         members = reference = None
         current = bool(flags & _FLAG_REFERENCE)  # built for the robots active now
         if flags & _FLAG_MEMBERS:
-            members = self.array("<i8", n_members, "the pair-list members", np.intp)
+            members = self.array(_INDEX, n_members, "the pair-list members", np.intp)
             bound = n_active if current else n
             if np.any(members < 0) or np.any(members >= bound):
                 raise FMUStateError(f"FMU state's pair-list members lie outside 0..{bound - 1}")

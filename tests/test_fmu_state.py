@@ -129,9 +129,13 @@ def test_the_layout_is_the_documented_prefix_then_the_header():
     assert (magic, version, reserved, length) == (b"RGNFSTAT", 1, 0, len(blob) - 24)
     guid_length = struct.unpack_from("<H", blob, 24)[0]
     assert blob[26:26 + guid_length].decode() == layout.guid
-    # 10,000 robots cost their arrays and a small header, no per-object overhead
-    per_robot = (2 * layout.dof + layout.n_params) * 8 + 1
-    assert len(blob) < 400 + 12 * per_robot + 16 * len(engine.pairs.i) + 8 * 7 * 2 + 12 * (8 + 16)
+    # the arrays and a small header, nothing else: robots, pairs and members cost their raw bytes
+    n, pairs = engine.n_robots, engine.pairs
+    members = len(pairs.get_state()["members"])
+    arrays = (8 + 7 * 8 + 3 * 4 + 2                                     # start time, variable values
+              + 8 + n * (2 * layout.dof + layout.n_params) * 8 + n + 8  # time, q, v, theta_hat, active, builds
+              + 2 * 4 * len(pairs.i) + members * (4 + 8 * layout.dim))  # pair list, members, positions
+    assert len(blob) == 24 + header_size(layout) + arrays
 
 
 # ---------------------------------------------------------------------------------- refusals
