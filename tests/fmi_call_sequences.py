@@ -146,7 +146,8 @@ class Sequence:
         pool = self.by_type[kind]
         chosen = r.sample(pool, min(len(pool), r.randint(1, 4)))
         values = [self._value(x) for x in chosen]
-        weird = any(value != x.start for value, x in zip(values, chosen))
+        weird = any(not (value == x.start or value != value and x.start != x.start)  # NaN starts stay NaN
+                    for value, x in zip(values, chosen))
         refs = [x.vr for x in chosen]
         causalities = {x.causality for x in chosen}
         if v.phase == "terminated" or "output" in causalities or (
