@@ -18,6 +18,7 @@ connections between components.
 
 from __future__ import annotations
 
+import math
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -57,6 +58,8 @@ def parameter_set(values: dict, types: dict) -> bytes:
     for name, value in values.items():
         if types.get(name) not in ("Real", "Integer", "Boolean"):
             raise RegionformError(f"parameter {name}: the FMU has no Real, Integer or Boolean variable of that name")
+        if types[name] == "Real" and not math.isfinite(float(value)):
+            raise RegionformError(f"parameter {name} = {value}: an SSV parameter set holds finite numbers only")
         p = ET.SubElement(parameters, _q("ssv", "Parameter"), name=name)
         ET.SubElement(p, _q("ssv", types[name]), value=_format(types[name], value))
     ET.indent(root)
@@ -115,6 +118,7 @@ def write_ssp(system: System, path) -> Path:
         raise RegionformError(f"{path}: an SSP archive must end in .ssp")
     descriptions = {c.name: read_fmu_description(c.fmu) for c in system.components}
     check_connections(system, descriptions)
+    bound = {c.name: _bindable(c, descriptions[c.name]) for c in system.components}
     ssd = system_structure(system, descriptions)
 
     def write(handle):
@@ -124,10 +128,24 @@ def write_ssp(system: System, path) -> Path:
                 z.write(c.fmu, f"resources/{c.name}.fmu")
                 if c.start_values:
                     types = {v.name: v.type for v in descriptions[c.name].modelVariables}
-                    z.writestr(f"resources/{c.name}.ssv", parameter_set(c.start_values, types))
+                    z.writestr(f"resources/{c.name}.ssv", parameter_set(bound[c.name], types))
 
     atomic_write(path, write)
     return path
+
+
+def _bindable(component, model_description) -> dict:
+    """The start values an SSV can carry: SSV reals are finite (hosts read them as numbers), so a
+    NaN is left out where it is the FMU's own start value (``robot[i].x_entry``: no entry given)."""
+    starts = {v.name: v.start for v in model_description.modelVariables}
+    values = {}
+    for name, value in component.start_values.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            if math.isnan(value) and str(starts.get(name)).lower() == "nan":
+                continue
+            raise RegionformError(f"{component.name}.{name} = {value}: an SSV parameter set holds finite numbers only")
+        values[name] = value
+    return values
 
 
 # ------------------------------------------------------------------------------------ reading

@@ -49,8 +49,13 @@ def test_ring_archive_validates_and_holds_the_scenario(workdir):
     assert parameters.name == "scenario"
     bound = {p.name: p.value for p in parameters.parameters}
     expected = parameters_from_scenario(load_scenario("ring", overrides={"robots.count": 9, "simulation.stop_time": 0.3}))
-    assert set(bound) == set(expected)
-    assert all(float(bound[k]) == float(v) for k, v in expected.items() if not isinstance(v, bool))
+    # the entry inputs start NaN ("rejoin where it left"), the FMU's own start value: left out,
+    # since SSV reals are finite numbers
+    unbound = {k for k, v in expected.items() if isinstance(v, float) and np.isnan(v)}
+    assert unbound == {f"robot[{i}].{a}_entry" for i in range(1, 10) for a in "xy"}
+    assert all(str(v.start).lower() == "nan" for v in md.modelVariables if v.name in unbound)
+    assert set(bound) == set(expected) - unbound
+    assert all(float(bound[k]) == float(v) for k, v in expected.items() if k in bound and not isinstance(v, bool))
     assert 'stopTime="0.3"' in ssd_text and 'baseStepSize="0.01"' in ssd_text
 
 
@@ -182,7 +187,8 @@ def test_user_ssp_with_a_foreign_leader_runs_like_a_line_path(workdir, fmu9):
                  + "</ssv:Parameters></ssv:ParameterSet>")
     with zipfile.ZipFile("user.ssp", "w") as z:
         z.writestr("SystemStructure.ssd", _user_ssd(cv_params))
-        z.writestr("resources/rf.ssv", parameter_set(parameters_from_scenario(static), types))
+        values = {k: v for k, v in parameters_from_scenario(static).items() if not k.endswith("_entry")}  # NaN
+        z.writestr("resources/rf.ssv", parameter_set(values, types))
         z.write(fmu9, "resources/swarm.fmu")
         z.write(cv, "resources/cv.fmu")
     assert main(["run", "user.ssp", "--step", "0.01", "--out", "user", "--quiet"]) == 0
