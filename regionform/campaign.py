@@ -441,13 +441,17 @@ def add_parser(sub) -> None:
                               "lost. In each case the finished runs are kept in OUT and the same command resumes.")
     c.add_argument("sweep", help="sweep file (TOML: base, [fixed], [grid], [random], [[cases]]) or the name of a "
                                  "shipped one (ring_gains)")
-    c.add_argument("--out", help="campaign folder (default results/<sweep name>); rerunning resumes")
-    c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="submit to this dask scheduler")
+    c.add_argument("--out", "--output", dest="out", metavar="FOLDER",
+                   help="campaign folder (default: results/<sweep name>); rerunning resumes")
+    c.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="submit to this dask scheduler (default: local worker processes)")
     c.add_argument("--workers", type=_positive_int, metavar="K", help="local worker processes (default: one per core)")
-    c.add_argument("--backend", choices=BACKENDS, default="engine")
-    c.add_argument("--fmu-dir", help="where workers build or find FMUs (default OUT/fmu)")
-    c.add_argument("--no-figures", action="store_true")
-    c.add_argument("--quiet", action="store_true")
+    c.add_argument("--backend", choices=BACKENDS, default="engine",
+                   help="engine: in-process on every worker; fmu: each worker builds or reuses the FMU once "
+                        "(`run` defaults to fmu, the shipped product; a campaign to engine, no FMU build per worker)")
+    c.add_argument("--fmu-dir", help="where workers build or find FMUs (default: OUT/fmu)")
+    c.add_argument("--no-figures", action="store_true", help="write no campaign figures")
+    c.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     c.set_defaults(func=cmd_campaign)
 
 

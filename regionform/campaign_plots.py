@@ -66,9 +66,37 @@ def finished_on_disk(out: Path, run_ids) -> dict:
 
 
 # What a user asks of a sweep: when it converges, how well it keeps region and spacing, V (eq. 22).
+# Wall time is the machine's, not the swarm's: it stays in summary.csv and is not plotted.
 PLOTTED_METRICS = ("convergence_time", "first_convergence_time", "final_max_violation", "final_min_spacing",
-                   "V_final", "lyapunov_max_relative_increase", "wall_time")
-STATUS_COLOURS = {"complete": "tab:blue", "incomplete": "tab:orange"}
+                   "V_final", "lyapunov_max_relative_increase")
+METRIC_LABELS = {"convergence_time": "convergence time [s]", "first_convergence_time": "first convergence [s]",
+                 "final_max_violation": "final max violation [m]", "final_min_spacing": "final min spacing [m]",
+                 "V_final": "final V (eq. 22)", "lyapunov_max_relative_increase": "max relative rise of V [-]"}
+INCOMPLETE_EDGE = "black"
+_EXTRA_UNITS = {"simulation.stop_time": "s", "simulation.start_time": "s", "simulation.output_interval": "s",
+                "robots.count": "robots", "robots.seed": "", "metrics.region_tolerance": "m",
+                "metrics.spacing_tolerance": "m"}
+
+
+def parameter_label(key: str) -> str:
+    """``controller.kp [1/s]``: the dotted key with the unit the FMU declares for it."""
+    unit = _EXTRA_UNITS.get(key)
+    if unit is None:
+        unit = _fmu_units().get(key, _fmu_units().get(key.replace("robots.", "robot[1].")))
+    return f"{key} [{unit}]" if unit else key
+
+
+def _fmu_units() -> dict:
+    global _UNITS
+    if _UNITS is None:
+        from .dynamics import make_model
+        from .fmi_variables import fmu_variables
+
+        _UNITS = {v.name: v.unit for v in fmu_variables(1, make_model("point_mass")) if v.unit and v.unit != "1"}
+    return _UNITS
+
+
+_UNITS = None
 
 
 def _file_name(key: str) -> str:
@@ -86,27 +114,42 @@ def _positions(values):
     return np.array([labels.index(str(v)) for v in values], dtype=float), labels
 
 
+def colour_key(key: str, varied_keys, frame) -> str | None:
+    """The other swept parameter the points of ``key``'s figure are coloured by: the one with the
+    most distinct values (None for a one-parameter sweep)."""
+    others = [k for k in varied_keys if k != key]
+    return max(others, key=lambda k: frame[k].astype(str).nunique(), default=None)
+
+
 def plot_campaign(frame, varied_keys, folder) -> list[Path]:
-    """One PNG per varied parameter in ``folder``, one panel per metric; runs without a result are left out."""
+    """One PNG per varied parameter in ``folder``, one panel per metric, points coloured by
+    another swept parameter; runs without a result are left out."""
     from .plots import _pyplot
 
     plt = _pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     ok = frame[frame["status"].isin(RESULT_STATUSES)]
+    incomplete = (ok["status"] != "complete").to_numpy()
     written = []
     for key in varied_keys:
         x, labels = _positions(list(ok[key]))
-        n_cols = 4
+        other = colour_key(key, varied_keys, ok)
+        n_cols = 3
         n_rows = math.ceil(len(PLOTTED_METRICS) / n_cols)
-        fig, axes = plt.subplots(n_rows, n_cols, figsize=(4 * n_cols, 3.2 * n_rows), constrained_layout=True,
+        fig, axes = plt.subplots(n_rows, n_cols, figsize=(4.2 * n_cols, 3.2 * n_rows), constrained_layout=True,
                                  squeeze=False)
-        colours = [STATUS_COLOURS.get(s, "k") for s in ok["status"]]
+        if other is None:
+            colours, legend = np.full(len(ok), "tab:blue"), []
+        else:
+            colours, legend = _colours(plt, ok[other].tolist())
         for ax, metric in zip(axes.flat, PLOTTED_METRICS):
             y = ok[metric].astype(float).to_numpy()
-            ax.scatter(x, y, c=colours, s=18)
-            ax.set_xlabel(key)
-            ax.set_ylabel(metric)
+            ax.scatter(x, y, c=list(colours), s=22, edgecolors=np.where(incomplete, INCOMPLETE_EDGE, "none"),
+                       linewidths=1.5)
+            ax.set_xlabel(parameter_label(key))
+            ax.set_ylabel(METRIC_LABELS[metric])
+            ax.grid(alpha=0.3)
             if labels is not None:
                 ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right", fontsize=7)
             if not np.isfinite(y).any():
@@ -114,7 +157,10 @@ def plot_campaign(frame, varied_keys, folder) -> list[Path]:
                         transform=ax.transAxes, ha="center", va="center", color="0.4")
         for ax in list(axes.flat)[len(PLOTTED_METRICS):]:
             ax.axis("off")
-        fig.suptitle(f"summary metrics against {key} ({len(ok)} runs; orange: incomplete)")
+        if legend:
+            fig.legend(handles=legend, title=parameter_label(other), loc="outside right upper", fontsize=8)
+        fig.suptitle(f"summary metrics against {key} ({len(ok)} runs"
+                     + (f"; colour: {other}" if other else "") + "; black ring: incomplete)")
         path = folder / f"{_file_name(key)}.png"
         staged = path.with_name(f".{path.name}.tmp.png")
         fig.savefig(staged, dpi=90)
@@ -122,3 +168,21 @@ def plot_campaign(frame, varied_keys, folder) -> list[Path]:
         staged.replace(path)  # a reader never sees half a figure
         written.append(path)
     return written
+
+
+def _colours(plt, values):
+    """A colour per point and the legend handles: one entry per distinct value, in sorted order."""
+    from matplotlib.lines import Line2D
+
+    distinct = sorted(set(map(str, values)), key=lambda v: (_as_number(v) is None, _as_number(v) or 0.0, v))
+    cmap = plt.get_cmap("viridis" if len(distinct) > 10 else "tab10")
+    palette = {v: cmap(i / max(len(distinct) - 1, 1) if len(distinct) > 10 else i) for i, v in enumerate(distinct)}
+    handles = [Line2D([], [], ls="", marker="o", color=palette[v], label=v) for v in distinct]
+    return np.array([palette[str(v)] for v in values], dtype=object), handles
+
+
+def _as_number(text: str):
+    try:
+        return float(text)
+    except ValueError:
+        return None

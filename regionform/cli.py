@@ -20,9 +20,37 @@ EXIT_MISMATCH, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_FMU, EXIT_SCHEDULER_LOST = 1, 2
 EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # what a shell reports for a program killed by SIGPIPE
 
 
+class _DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless it already says what the default is
+    (options whose default is computed, such as an output folder named after the scenario)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class _ArgumentParser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _DefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):  # one line and exit 2, like every other input error
         self.exit(EXIT_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def _snapshot_times(text: str) -> list[float]:
+    """``--snapshots 0,4,8``: times in seconds."""
+    import math
+
+    try:
+        times = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected times in seconds separated by commas, got '{text}'") from None
+    if not times or not all(math.isfinite(t) for t in times):
+        raise argparse.ArgumentTypeError(f"expected finite times in seconds separated by commas, got '{text}'")
+    return times
 
 
 def _parse_set(items) -> dict:
@@ -65,6 +93,10 @@ def cmd_run(args) -> int:
                                   f"--set simulation.{'output_interval' if option == 'step' else option}=...")
     scenario = _load(args)
     out = Path(args.out) if args.out else Path("results") / scenario.name
+    late = [t for t in args.snapshots or () if not scenario.start_time <= t <= scenario.stop_time]
+    if late:  # before the run, not after it
+        raise RegionformError(f"--snapshots: {late[0]:g} s is outside the run ({scenario.start_time:g} .. "
+                              f"{scenario.stop_time:g} s)")
     if args.runtime == "native" and args.backend == "fmu":
         from .native_build import check_supported
 
@@ -114,7 +146,7 @@ def _write_result(result, out: Path, args) -> int:
         result.write_csv(files.path("result.csv"))
         result.write_summary(files.path("summary.json"), summary)
         if not args.no_figures:
-            plot_snapshots(result, files.path("snapshots.png"))
+            plot_snapshots(result, files.path("snapshots.png"), times=getattr(args, "snapshots", None))
             plot_metrics(result, files.path("metrics.png"), summary)
         files.commit()
     if not args.quiet:
@@ -221,13 +253,13 @@ def cmd_compare(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from .plots import animate
+    from .animation import animate
     from .results import load_result
 
     result = load_result(args.result)
     folder = Path(args.result) if Path(args.result).is_dir() else Path(args.result).parent
-    out = Path(args.output) if args.output else folder / "animation.gif"
-    print(animate(result, out, fps=args.fps))
+    out = Path(args.out) if args.out else folder / "animation.gif"
+    print(animate(result, out, fps=args.fps, speed=args.speed, progress=True))
     return 0
 
 
@@ -260,32 +292,41 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario and write result.csv, summary.json and figures")
     r.add_argument("scenario", help="scenario file or name (see `regionform scenarios`)")
-    r.add_argument("--out", help="output folder (default results/<scenario name>)")
-    r.add_argument("--backend", choices=("fmu", "engine"), default="fmu")
-    r.add_argument("--robots", type=int, help="override robots.count")
-    r.add_argument("--fmu", help="use this FMU instead of building/reusing dist/<id>.fmu")
+    r.add_argument("--out", "--output", dest="out", metavar="FOLDER",
+                   help="output folder (default: results/<scenario name>)")
+    r.add_argument("--backend", choices=("fmu", "engine"), default="fmu",
+                   help="fmu: the FMU through fmpy, what the project ships (default: fmu); engine: the same model "
+                        "in-process, no FMU (a campaign's default is engine: no FMU build on every worker)")
+    r.add_argument("--robots", type=int, help="override robots.count (default: the scenario's)")
+    r.add_argument("--fmu", help="use this FMU (default: build or reuse dist/<id>.fmu)")
     r.add_argument("--runtime", choices=("python", "native"), default="python",
                    help="FMU runtime of the fmu backend: python (pythonfmu) or native (self-contained C)")
-    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. controller.kp=20")
-    r.add_argument("--no-figures", action="store_true")
-    r.add_argument("--quiet", action="store_true")
-    r.add_argument("--stop-time", type=float, help="SSP archives: stop time when the DefaultExperiment has none")
-    r.add_argument("--step", type=float, help="SSP archives: communication step when the archive gives none")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. controller.kp=20; repeatable (default: none)")
+    r.add_argument("--snapshots", type=_snapshot_times, metavar="T1,T2,...",
+                   help="times (s) of the snapshots figure, e.g. 0,4,8 (default: up to 6 spread along the path so "
+                        "that the regions do not overlap)")
+    r.add_argument("--no-figures", action="store_true", help="write no snapshots.png and metrics.png")
+    r.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
+    r.add_argument("--stop-time", type=float, help="SSP archives: stop time when the DefaultExperiment has none (default: the archive's)")
+    r.add_argument("--step", type=float, help="SSP archives: communication step when the archive gives none (default: the archive's)")
     r.set_defaults(func=cmd_run)
 
     x = sub.add_parser("ssp", help="write a scenario as an SSP 1.0 archive (FMUs, parameter sets, connections)")
     x.add_argument("scenario", help="scenario file or name")
-    x.add_argument("--out", required=True, help="the archive to write, X.ssp")
-    x.add_argument("--robots", type=int, help="override robots.count")
-    x.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    x.add_argument("--out", "--output", dest="out", required=True, help="the archive to write, X.ssp (required, no default)")
+    x.add_argument("--robots", type=int, help="override robots.count (default: the scenario's)")
+    x.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (default: none)")
     x.add_argument("--runtime", choices=("python", "native"), default="python",
                    help="what runs the swarm FMU's model: the Python runtime (default) or the native C one")
     x.set_defaults(func=cmd_ssp)
 
     b = sub.add_parser("build", help="build the FMU (robot count fixed at build time)")
-    b.add_argument("--robots", type=int, default=100)
-    b.add_argument("--output", help="FMU file or folder (default dist/)")
-    b.add_argument("--model", default="point_mass", choices=("point_mass", "unicycle"))  # unicycle: docs/unicycle.md
+    b.add_argument("--robots", type=int, default=100, help="robot count, fixed in the FMU")
+    b.add_argument("--out", "--output", dest="output", metavar="PATH",
+                   help="FMU file or folder (default: dist/regionform_n<N>_<hash>.fmu)")
+    b.add_argument("--model", default="point_mass", choices=("point_mass", "unicycle"),
+                   help="robot model (unicycle: docs/unicycle.md)")
     b.add_argument("--runtime", choices=("python", "native"), default="python",
                    help="native: the model in C, an FMU that needs no Python (planar point masses)")
     b.add_argument("--dim", type=int, default=2, choices=(2, 3),
@@ -295,8 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="list an FMU's parameters, inputs and outputs")
-    i.add_argument("fmu")
-    i.add_argument("--all", action="store_true", help="list every robot's variables")
+    i.add_argument("fmu", help="the FMU file")
+    i.add_argument("--all", action="store_true", help="list every robot's variables (default: robot 1's only)")
     i.set_defaults(func=cmd_info)
 
     c = sub.add_parser("compare", help="compare a result CSV with a reference (FMI cross-check bands or per-sample "
@@ -319,14 +360,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("animate", help="write a GIF or MP4 of a result folder")
     a.add_argument("result", help="result folder (or its result.csv)")
-    a.add_argument("--output", help="animation file, .gif or .mp4 (default RESULT/animation.gif)")
-    a.add_argument("--fps", type=int, default=20)
+    a.add_argument("--out", "--output", dest="out", metavar="FILE",
+                   help="animation file, .gif or .mp4 (default: RESULT/animation.gif)")
+    a.add_argument("--fps", type=int, default=20, help="frames per second of the video")
+    a.add_argument("--speed", type=float, default=1.0,
+                   help="playback speed: simulated seconds per second of video (2 = twice as fast as real time)")
     a.set_defaults(func=cmd_animate)
 
     x = sub.add_parser("crosscheck", help="write the paper's scenarios in the FMI cross-check layout")
-    x.add_argument("--out", default="crosscheck")
-    x.add_argument("scenarios", nargs="*", default=["ring", "crescent"])
-    x.add_argument("--backend", choices=("fmu", "engine"), default="fmu")
+    x.add_argument("--out", "--output", dest="out", default="crosscheck", metavar="FOLDER",
+                   help="folder of the <Model>_ref.csv / _ref.opt files")
+    x.add_argument("scenarios", nargs="*", default=["ring", "crescent"], help="scenario names (default: ring crescent)")
+    x.add_argument("--backend", choices=("fmu", "engine"), default="fmu", help="what computes the references")
     x.set_defaults(func=cmd_crosscheck)
 
     s = sub.add_parser("scenarios", help="list the shipped scenarios")

@@ -1,5 +1,5 @@
-"""Figures of a run: swarm snapshots along the path (the paper's Figs. 4 and 5), the
-metrics over time, and animations."""
+"""Figures of a run: swarm snapshots along the path (the paper's Figs. 4 and 5) and the
+metrics over time (animations: regionform.animation)."""
 
 from __future__ import annotations
 
@@ -19,9 +19,58 @@ def _pyplot():
     return plt
 
 
-def snapshot_times(result, count: int = 6) -> np.ndarray:
-    idx = np.unique(np.linspace(0, len(result.time) - 1, count).round().astype(int))
-    return idx
+def snapshot_times(result, count: int = 6, times=None) -> np.ndarray:
+    """Output indices of the snapshots: the output nearest each of ``times`` (seconds), or by
+    default up to ``count`` instants spread along the path so that the regions drawn do not
+    pile up: walking along the run, an instant is kept when its region centre is at least one
+    region width from every one kept before; the end is always kept. A region that barely
+    moves (a short or slow run) gives the start and the end only."""
+    t = np.asarray(result.time, dtype=float)
+    if times is not None:
+        wanted = np.asarray(times, dtype=float).ravel()
+        outside = wanted[(wanted < t[0] - 1e-9) | (wanted > t[-1] + 1e-9)]
+        if len(outside):
+            raise RegionformError(f"--snapshots: {outside[0]:g} s is outside the run ({t[0]:g} .. {t[-1]:g} s)")
+        return np.unique(np.abs(t[None, :] - wanted[:, None]).argmin(axis=1))
+    sc = result.scenario
+    external = getattr(result, "reference", None)
+    centres = _region_centres(sc, t) if external is None else np.asarray(external, dtype=float)[:, :2]
+    width = _region_width(sc, t[0])
+    chosen = [0]
+    for k in range(1, len(t)):  # along the path, every instant one region width from all the others
+        if _far_from(centres, chosen, k, width):
+            chosen.append(k)
+    last = len(t) - 1
+    if last not in chosen:
+        while len(chosen) > 1 and not _far_from(centres, chosen, last, width):
+            chosen.pop()  # the end is what a reader looks for: it wins over the one before it
+        chosen.append(last)
+    if len(chosen) > count:  # more room than snapshots: spread them evenly, first and last kept
+        chosen = [chosen[i] for i in np.unique(np.linspace(0, len(chosen) - 1, max(count, 2)).round().astype(int))]
+    return np.array(chosen)
+
+
+def _region_centres(scenario, t) -> np.ndarray:
+    groups = getattr(scenario, "groups", None)
+    if groups is not None:  # every group's region moves: the snapshots follow their mean
+        return np.mean([reference.sample(t)[0] for reference in groups.paths], axis=0)
+    return scenario.path.sample(t)[0]
+
+
+def _region_width(scenario, t0: float) -> float:
+    groups = getattr(scenario, "groups", None)
+    regions = groups.regions if groups is not None else [scenario.region]
+    widths = []
+    for region in regions:
+        lo, hi = region.bounding_box(np.zeros(region.dim))
+        widths.append(float(np.max(np.asarray(hi) - np.asarray(lo))))
+    motion = getattr(scenario, "motion", None)
+    scale = 1.0 if motion is None else float(motion.frame(t0).scale)
+    return max(widths) * scale
+
+
+def _far_from(centres, chosen, k: int, width: float) -> bool:
+    return bool(np.all(np.linalg.norm(centres[chosen] - centres[k], axis=1) >= width))
 
 
 def region_outline(scenario, t: float, n_points: int = 200, xo=None) -> list:
@@ -35,24 +84,32 @@ def region_outline(scenario, t: float, n_points: int = 200, xo=None) -> list:
     return scenario.region.outline(xo, n_points, rotation=frame.rotation, scale=frame.scale)
 
 
-def plot_snapshots(result, path, count: int = 6) -> Path:
-    """Region outline and robots at ``count`` instants, on the path of the reference point."""
+def plot_snapshots(result, path, count: int = 6, times=None) -> Path:
+    """Region outline and robots at ``count`` instants (or at ``times``, seconds), on the path
+    of the reference point; the legend sits beside the plot, never over the swarm."""
     if result.dim == 3:
-        return plot_snapshots_3d(result, path, min(count, 3))  # more overlap beyond reading in projection
+        return plot_snapshots_3d(result, path, min(count, 3), times)  # more overlap beyond reading in projection
     if getattr(result.scenario, "groups", None) is not None:
-        return plot_group_snapshots(result, path, count)
+        return plot_group_snapshots(result, path, count, times)
     plt = _pyplot()
+    from matplotlib.lines import Line2D
+
     sc = result.scenario
-    fig, ax = plt.subplots(figsize=(10, 5.5), constrained_layout=True)
     t_fine = np.linspace(result.time[0], result.time[-1], 400)
     external = getattr(result, "reference", None)
+    ref = sc.path.sample(t_fine)[0] if external is None else external  # a coupled FMU (the leader) set x_o
+    extent = np.ptp(np.concatenate([result.positions[..., :2].reshape(-1, 2), ref[:, :2]]), axis=0) + 1.0
+    fig, ax = plt.subplots(figsize=(11, float(np.clip(8.0 * extent[1] / extent[0], 3.5, 8.0))),
+                           constrained_layout=True)
     if external is None:
-        ref = sc.path.sample(t_fine)[0]
-        ax.plot(ref[:, 0], ref[:, 1], "--", color="0.6", lw=1, label="region reference x_o(t)")
-    else:  # a coupled FMU (the leader) set x_o
-        ax.plot(external[:, 0], external[:, 1], "-", color="0.35", lw=1.2, label="leader (region reference x_o)")
+        ax.plot(ref[:, 0], ref[:, 1], "--", color="0.6", lw=1)
+        handles = [Line2D([], [], ls="--", color="0.6", lw=1, label="path of the region's centre x_o(t)")]
+    else:
+        ax.plot(ref[:, 0], ref[:, 1], "-", color="0.35", lw=1.2)
+        handles = [Line2D([], [], ls="-", color="0.35", lw=1.2, label="leader (region reference x_o)")]
     cmap = plt.get_cmap("viridis")
-    idx = snapshot_times(result, count)
+    idx = snapshot_times(result, count, times)
+    any_inactive = False
     for n, k in enumerate(idx):
         color = cmap(n / max(len(idx) - 1, 1))
         xo = None if external is None else external[k]
@@ -62,22 +119,24 @@ def plot_snapshots(result, path, count: int = 6) -> Path:
             ax.plot(line[:, 0], line[:, 1], color=color, lw=1.2)
         act = result.active[k]
         pos = result.positions[k]
-        ax.plot(pos[act, 0], pos[act, 1], "o", ms=2.5, color=color, label=f"t = {result.time[k]:.1f} s")
+        ax.plot(pos[act, 0], pos[act, 1], "o", ms=2.5, color=color)
         if (~act).any():
-            ax.plot(pos[~act, 0], pos[~act, 1], "x", ms=3, color="0.7")
+            any_inactive = True
+            ax.plot(pos[~act, 0], pos[~act, 1], "x", ms=3, color="0.55")
+        handles.append(Line2D([], [], color=color, lw=1.2, marker="o", ms=3,
+                              label=f"t = {result.time[k]:.1f} s: region outline, robots"))
+    if any_inactive:
+        handles.append(Line2D([], [], ls="", marker="x", ms=4, color="0.55", label="inactive robots (left / not joined)"))
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
-    if external is None:
-        ax.legend(loc="best", fontsize=8, ncols=2)
-    else:  # a leader's trace crosses the whole figure: nowhere inside is free
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0)
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
 
-def plot_snapshots_3d(result, path, count: int = 4) -> Path:
+def plot_snapshots_3d(result, path, count: int = 4, times=None) -> Path:
     """A 3-D swarm (docs/three_d.md): a 3-D view with the region's wireframe, and the x-y and
     x-z projections with the region's exact silhouettes (regions3d.projected_outline)."""
     from .regions3d import projected_outline
@@ -90,7 +149,7 @@ def plot_snapshots_3d(result, path, count: int = 4) -> Path:
     ref = sc.path.sample(np.linspace(result.time[0], result.time[-1], 400))[0]
     view.plot(ref[:, 0], ref[:, 1], ref[:, 2], "--", color="0.6", lw=1)
     cmap = plt.get_cmap("viridis")
-    idx = snapshot_times(result, count)
+    idx = snapshot_times(result, count, times)
     for n, k in enumerate(idx):
         color = cmap(n / max(len(idx) - 1, 1))
         xo, act, pos = sc.path(result.time[k])[0], result.active[k], result.positions[k]
@@ -109,7 +168,7 @@ def plot_snapshots_3d(result, path, count: int = 4) -> Path:
         ax.set_ylabel(f"{'xyz'[axes[1]]} [m]")
         ax.set_title(f"{'xyz'[axes[0]]}-{'xyz'[axes[1]]} projection (dotted: inner boundary)", fontsize=9)
         ax.grid(alpha=0.3)
-    planes[0][0].legend(loc="best", fontsize=8)
+    fig.legend(*planes[0][0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
     view.set_xlabel("x [m]")
     view.set_ylabel("y [m]")
     view.set_zlabel("z [m]")
@@ -171,52 +230,6 @@ def _mark_events(axes, scenario, summary) -> None:
                          va="top", fontsize=7, color="0.25")
 
 
-def animate(result, path, fps: int = 20, max_frames: int = 400) -> Path:
-    """GIF (Pillow) or MP4 (needs ffmpeg) of the swarm following its region."""
-    plt = _pyplot()
-    from matplotlib import animation
-
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in (".gif", ".mp4"):
-        raise RegionformError(f"{path}: animation must be .gif or .mp4")
-    if suffix == ".mp4" and not animation.writers.is_available("ffmpeg"):
-        raise RegionformError("writing MP4 needs ffmpeg on PATH; write a .gif instead")
-    sc = result.scenario
-    frames = np.unique(np.linspace(0, len(result.time) - 1, min(max_frames, len(result.time))).round().astype(int))
-    pos = result.positions
-    pad = 1.0
-    lo = pos[..., :2].reshape(-1, 2).min(axis=0) - pad
-    hi = pos[..., :2].reshape(-1, 2).max(axis=0) + pad
-    fig, ax = plt.subplots(figsize=(8, 8 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9) + 0.5))
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    external = getattr(result, "reference", None)
-
-    def reference(k):
-        return None if external is None else external[k]
-
-    lines = [ax.plot([], [], color="C0", lw=1.2)[0] for _ in region_outline(sc, result.time[0], xo=reference(0))]
-    dots = ax.plot([], [], "o", ms=3, color="C1")[0]
-    gone = ax.plot([], [], "x", ms=3, color="0.7")[0]
-    title = ax.set_title("")
-
-    def draw(k):
-        for line, outline in zip(lines, region_outline(sc, result.time[k], xo=reference(k))):
-            line.set_data(outline[:, 0], outline[:, 1])
-        act = result.active[k]
-        dots.set_data(pos[k, act, 0], pos[k, act, 1])
-        gone.set_data(pos[k, ~act, 0], pos[k, ~act, 1])
-        title.set_text(f"{sc.name}  t = {result.time[k]:.2f} s")
-        return [*lines, dots, gone, title]
-
-    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
-    writer = animation.PillowWriter(fps=fps) if suffix == ".gif" else animation.FFMpegWriter(fps=fps)
-    return _write_replacing(fig, path, lambda tmp: anim.save(tmp, writer=writer))
-
-
 def _save(fig, path) -> Path:
     return _write_replacing(fig, path, lambda tmp: fig.savefig(tmp, dpi=130))
 
@@ -237,13 +250,13 @@ def _write_replacing(fig, path, write) -> Path:
     return path
 
 
-def plot_group_snapshots(result, path, count: int = 6) -> Path:
+def plot_group_snapshots(result, path, count: int = 6, times=None) -> Path:
     """plot_snapshots for [[groups]] (regionform.groups): one panel per instant, every group's
     region on its own path in its own colour, robots coloured by group."""
     plt = _pyplot()
     sc = result.scenario
     groups = sc.groups
-    idx = snapshot_times(result, count)
+    idx = snapshot_times(result, count, times)
     cols = min(len(idx), 3)
     rows = -(-len(idx) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows + 0.6), constrained_layout=True,
@@ -268,7 +281,7 @@ def plot_group_snapshots(result, path, count: int = 6) -> Path:
         ax.set_title(f"t = {result.time[k]:.1f} s", fontsize=9)
     for ax in axes.ravel()[len(idx):]:
         ax.set_visible(False)
-    axes[0, 0].legend(fontsize=7, loc="upper left")
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
     fig.suptitle(f"{sc.name}: {result.n_robots} robots in {groups.count} groups "
                  f"(r = {', '.join(f'{x:g}' for x in groups.r)} m inside a group, {groups.inter_r:g} m across)",
                  fontsize=10)

@@ -107,7 +107,7 @@ def test_animate_writes_a_gif(tmp_path, capsys):
     gif = out / "animation.gif"
     assert capsys.readouterr().out.strip() == str(gif)
     with Image.open(gif) as image:
-        assert image.format == "GIF" and image.n_frames == 31  # one frame per output point
+        assert image.format == "GIF" and image.n_frames == 9  # every 1/25 s of 0.3 s at 1x, and the end
 
 
 BAD_INPUT = {

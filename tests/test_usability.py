@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -284,3 +285,205 @@ def test_an_fmu_run_checks_the_kernel_cache_the_fmu_uses(tmp_path, monkeypatch):
     monkeypatch.setenv("REGIONFORM_KERNEL", "numpy")
     monkeypatch.setenv("REGIONFORM_CACHE_DIR", str(tmp_path / "empty"))
     assert not kernels_compile_first(sc, "fmu")
+
+
+# ------------------------------------------------------------------------ the command line
+
+def _subcommands():
+    import argparse
+
+    from regionform.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def test_every_option_of_every_command_has_help_showing_its_default():
+    import argparse
+
+    missing = []
+    for name, parser in _subcommands().items():
+        formatter = parser._get_formatter()
+        for action in parser._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            text = formatter._get_help_string(action) if action.help else ""
+            flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+            if not text or (action.option_strings and not flag and "default" not in text):
+                missing.append(f"{name} {action.option_strings or action.dest}: {text!r}")
+    assert not missing, "\n".join(missing)
+    assert "(default: 20)" in _subcommands()["animate"].format_help()  # the formatter really appends it
+
+
+def test_every_command_that_writes_files_takes_out_and_keeps_output():
+    for name in ("run", "build", "animate", "crosscheck", "campaign", "ssp"):
+        options = {s for a in _subcommands()[name]._actions for s in a.option_strings}
+        assert {"--out", "--output"} <= options, name
+
+
+def test_run_and_campaign_say_why_their_default_backends_differ():
+    run, campaign = (_subcommands()[n] for n in ("run", "campaign"))
+    backend = {n: next(a for a in p._actions if "--backend" in a.option_strings) for n, p in
+               (("run", run), ("campaign", campaign))}
+    assert backend["run"].default == "fmu" and backend["campaign"].default == "engine"
+    assert "campaign's default is engine" in backend["run"].help and "`run` defaults to fmu" in backend["campaign"].help
+
+
+def test_python_dash_m_regionform_works(tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "regionform", "compare", "--help"], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path)
+    assert done.returncode == 0 and "usage: regionform compare" in done.stdout
+    bad = subprocess.run([sys.executable, "-m", "regionform", "run", "no_such_scenario"], capture_output=True,
+                         text=True, timeout=120, cwd=tmp_path)
+    assert bad.returncode == 2 and "unknown scenario" in bad.stderr and "Traceback" not in bad.stderr
+
+
+# ------------------------------------------------------------------------------- figures
+
+@pytest.fixture(scope="module")
+def ring_run_20s(tmp_path_factory):
+    from regionform.master import simulate
+
+    return simulate(ring_scenario(100), "engine")
+
+
+def _captured_figure(monkeypatch, draw):
+    from regionform import plots
+
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or Path(path))
+    draw()
+    (fig,) = figures
+    return fig
+
+
+@pytest.mark.parametrize("stop", [20.0, 3.0, 0.5])
+def test_default_snapshots_do_not_pile_up(ring_run_20s, stop):
+    from dataclasses import replace
+
+    from regionform.plots import _region_width, snapshot_times
+
+    keep = ring_run_20s.time <= stop + 1e-9
+    result = replace(ring_run_20s, time=ring_run_20s.time[keep], positions=ring_run_20s.positions[keep],
+                     velocities=ring_run_20s.velocities[keep], active=ring_run_20s.active[keep],
+                     metrics={k: v[keep] for k, v in ring_run_20s.metrics.items()})
+    idx = snapshot_times(result)
+    centres = result.scenario.path.sample(result.time[idx])[0]
+    width = _region_width(result.scenario, 0.0)
+    gaps = np.linalg.norm(centres[:, None] - centres[None], axis=2)[np.triu_indices(len(idx), 1)]
+    assert idx[0] == 0 and idx[-1] == len(result.time) - 1
+    if stop == 20.0:
+        assert len(idx) >= 4 and gaps.min() >= width  # the paper's ring: regions side by side
+    else:
+        assert len(idx) == 2  # a short run: the start and the end, not six regions on top of each other
+
+
+def test_snapshots_at_chosen_times_and_a_legend_beside_the_swarm(tmp_path, monkeypatch, capsys):
+    from regionform import plots
+    from regionform.results import load_result
+
+    out = tmp_path / "jl"
+    assert main(["run", "join_leave", "--backend", "engine", "--set", "simulation.stop_time=9", "--out", str(out),
+                 "--no-figures", "--quiet"]) == 0
+    result = load_result(out)
+    fig = _captured_figure(monkeypatch, lambda: plots.plot_snapshots(result, tmp_path / "s.png", times=[0, 4.5, 9]))
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["path of the region's centre x_o(t)", "t = 0.0 s: region outline, robots",
+                      "t = 4.5 s: region outline, robots", "t = 9.0 s: region outline, robots",
+                      "inactive robots (left / not joined)"]
+    fig.canvas.draw()
+    legend_box, axes_box = ax.get_legend().get_window_extent(), ax.get_window_extent()
+    assert legend_box.x0 >= axes_box.x1  # beside the axes: it cannot cover a robot
+    assert main(["run", "join_leave", "--backend", "engine", "--set", "simulation.stop_time=2", "--out",
+                 str(tmp_path / "x"), "--snapshots", "0,4"]) == 2
+    assert "--snapshots: 4 s is outside the run (0 .. 2 s)" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "ring", "--snapshots", "0,a"])
+    assert exit_.value.code == 2 and "expected times in seconds separated by commas, got '0,a'" in capsys.readouterr().err
+
+
+def test_run_draws_the_snapshots_asked_for(tmp_path, monkeypatch):
+    from regionform import plots
+
+    seen = []
+    original = plots.plot_snapshots
+    monkeypatch.setattr(plots, "plot_snapshots", lambda r, p, **kw: seen.append(kw) or original(r, p, **kw))
+    assert main(["run", "ring", "--robots", "9", "--backend", "engine", "--set", "simulation.stop_time=1",
+                 "--out", str(tmp_path / "o"), "--snapshots", "0,0.5,1", "--quiet"]) == 0
+    assert seen == [{"times": [0.0, 0.5, 1.0]}] and (tmp_path / "o" / "snapshots.png").stat().st_size > 0
+
+
+# ----------------------------------------------------------------------------- animation
+
+def test_animation_frames_follow_the_playback_speed():
+    from regionform.animation import frame_indices
+
+    t = np.arange(601) * 0.01  # 6 s
+    assert len(frame_indices(t, 20, 1.0)) == 121  # a frame every 0.05 s
+    assert len(frame_indices(t, 20, 2.0)) == 61
+    np.testing.assert_allclose(t[frame_indices(t, 20, 0.5)][:3], [0.0, 0.03, 0.05], atol=0.006)
+    assert frame_indices(t, 7, 1.0)[-1] == 600  # the end is always shown
+
+
+def test_animate_states_speed_has_labels_trace_legend_and_a_progress_bar(tmp_path, monkeypatch, capsys):
+    from PIL import Image
+
+    from regionform import animation
+
+    out = tmp_path / "r"
+    assert main(["run", "ring", "--robots", "9", "--backend", "engine", "--set", "simulation.stop_time=1",
+                 "--out", str(out), "--no-figures", "--quiet"]) == 0
+    scenes = []
+    original = animation._Scene
+    monkeypatch.setattr(animation, "_Scene", lambda *a: scenes.append(original(*a)) or scenes[-1])
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    capsys.readouterr()
+    assert main(["animate", str(out), "--speed", "2", "--out", str(tmp_path / "a.gif")]) == 0
+    err = capsys.readouterr().err
+    assert "animating" in err and "/11 [" in err  # tqdm's bar over the frames: 1 s at 2x and 20 fps
+    with Image.open(tmp_path / "a.gif") as gif:
+        assert gif.n_frames == 11 and gif.info["duration"] == 50
+    (scene,) = scenes
+    ax = scene.ax
+    assert ax.get_xlabel() == "x [m]" and ax.get_ylabel() == "y [m]"
+    assert "playback 2x (2 s of simulation per second)" in ax.get_title()
+    trace = ax.get_lines()[0]
+    np.testing.assert_allclose(trace.get_xydata()[-1], scene.result.scenario.path(1.0)[0], atol=1e-9)
+    labels = [t.get_text() for t in scene.fig.legends[0].get_texts()]
+    assert labels == ["path of the region's centre x_o(t)", "region outline, x_o(t)", "robots", "inactive robots"]
+
+
+# ---------------------------------------------------------------------- campaign figures
+
+def test_campaign_figures_colour_by_the_other_parameter_with_units_and_no_wall_time(monkeypatch, tmp_path):
+    import pandas as pd
+
+    from regionform import campaign_plots
+
+    rows = [{"run_id": f"r{i}", "controller.kp": kp, "controller.kij": kij, "status": "complete" if i else "incomplete",
+             **{m: float(i) for m in campaign_plots.METRICS}, "error": ""}
+            for i, (kp, kij) in enumerate((kp, kij) for kp in (5.0, 10.0, 20.0) for kij in (25.0, 50.0))]
+    frame = pd.DataFrame(rows)
+    from regionform import plots
+
+    figures = []
+    monkeypatch.setattr(plots._pyplot(), "close", lambda fig: figures.append(fig))  # keep the figures to look at
+    written = campaign_plots.plot_campaign(frame, ["controller.kp", "controller.kij"], tmp_path)
+    assert [p.name for p in written] == ["controller.kp.png", "controller.kij.png"]
+    kp_figure = figures[0]
+    panels = [ax for ax in kp_figure.axes if ax.get_visible() and ax.axison]
+    assert {ax.get_xlabel() for ax in panels} == {"controller.kp [1/s]"}
+    ylabels = [ax.get_ylabel() for ax in panels]
+    assert "convergence time [s]" in ylabels and "final min spacing [m]" in ylabels
+    assert not any("wall" in y for y in ylabels)
+    (legend,) = kp_figure.legends
+    assert legend.get_title().get_text() == "controller.kij [1/m^3]"
+    assert [t.get_text() for t in legend.get_texts()] == ["25.0", "50.0"]
+    points = panels[0].collections[0]
+    colours = {tuple(c) for c in points.get_facecolors()}
+    assert len(colours) == 2  # one colour per kij, the same for every kp
+    assert tuple(points.get_edgecolors()[0][:3]) == (0.0, 0.0, 0.0)  # run r0 is incomplete: ringed
