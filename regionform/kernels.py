@@ -28,7 +28,8 @@ to ``$REGIONFORM_CACHE_DIR`` (default ``~/.cache/regionform``) in a folder named
 file's content hash and loads it from there as the top-level module
 ``regionform_kernels_<hash>`` (numba's cached code refers to its module by name, so the
 name must not carry the build's package name), so every extraction of every build with
-the same kernels.py shares one cache.
+the same kernels.py shares one cache. Its companions (:data:`COMPANIONS`: frame_kernels.py,
+turning / scaling regions and 3-D) are copied and loaded alongside in the same way.
 """
 
 from __future__ import annotations
@@ -77,16 +78,16 @@ def requested_kernel() -> str:
     return os.environ.get(KERNEL_ENV, "auto").strip().lower() or "auto"
 
 
-def quadratic_forms(region):
-    """(offsets (M, 2), matrices (M, 2, 2), linear (M, 2), constants (M,)) or None.
+def quadratic_forms(region, dim: int = 2):
+    """(offsets (M, dim), matrices (M, dim, dim), linear (M, dim), constants (M,)) or None.
 
     None when some objective does not expose its quadratic form (then only numpy can run it).
     """
     try:
         objectives = region.objectives
-        offsets = np.array([o.offset for o in objectives], dtype=float).reshape(-1, 2)
-        matrices = np.array([o.matrix for o in objectives], dtype=float).reshape(-1, 2, 2)
-        linear = np.array([o.linear for o in objectives], dtype=float).reshape(-1, 2)
+        offsets = np.array([o.offset for o in objectives], dtype=float).reshape(-1, dim)
+        matrices = np.array([o.matrix for o in objectives], dtype=float).reshape(-1, dim, dim)
+        linear = np.array([o.linear for o in objectives], dtype=float).reshape(-1, dim)
         constants = np.array([o.constant for o in objectives], dtype=float).reshape(-1)
     except (AttributeError, TypeError, ValueError):
         return None
@@ -379,38 +380,58 @@ def cache_root() -> Path:
     return Path(configured) if configured else Path.home() / ".cache" / "regionform"
 
 
-def _digest() -> str:
-    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
+# Compiled files beside this one that load the same way (no package-relative imports either).
+COMPANIONS = ("frame_kernels",)
 
 
-def stable_source_path(root: Path | None = None) -> Path:
-    """The stable location of this file's content: <root>/kernels-<sha256[:16]>/kernels.py."""
-    return Path(root if root is not None else cache_root()) / f"kernels-{_digest()}" / "kernels.py"
+def _digest(source: Path | None = None) -> str:
+    return hashlib.sha256(Path(source or __file__).read_bytes()).hexdigest()[:16]
+
+
+def stable_source_path(root: Path | None = None, source: Path | None = None) -> Path:
+    """The stable location of a file's content (default this one): <root>/<stem>-<sha256[:16]>/<stem>.py."""
+    source = Path(source or __file__)
+    return Path(root if root is not None else cache_root()) / f"{source.stem}-{_digest(source)}" / source.name
 
 
 def use_stable_copy(package_name: str, root: Path | None = None):
     """Load this file's stable copy as ``regionform_kernels_<hash>``, install it as
-    ``<package_name>.kernels`` and return it.
+    ``<package_name>.kernels`` and return it; the same for each of :data:`COMPANIONS`
+    (``regionform_<stem>_<hash>`` as ``<package_name>.<stem>``).
 
-    The copy is written once (atomically: campaigns start many processes at once) and
+    A copy is written once (atomically: campaigns start many processes at once) and
     never touched again, so numba's cache index (source path and time stamp) keeps hitting.
     Returns this module unchanged when numba is absent or the cache folder is unwritable.
     """
     this = sys.modules[__name__]
     if not AVAILABLE:
         return this
-    name = f"regionform_kernels_{_digest()}"
+    module = _stable_module(Path(__file__), package_name, root)
+    if module is None:
+        return this
+    package = sys.modules.get(package_name)
+    # the package's folder, not this file's: this may already be a stable copy in the cache
+    folder = Path(package.__file__).parent if getattr(package, "__file__", None) else Path(__file__).parent
+    for stem in COMPANIONS:
+        if (folder / f"{stem}.py").is_file():
+            _stable_module(folder / f"{stem}.py", package_name, root)
+    return module
+
+
+def _stable_module(source: Path, package_name: str, root):
+    """The stable copy of ``source`` loaded and installed as <package_name>.<stem>, or None."""
+    name = f"regionform_{source.stem}_{_digest(source)}"
     if name in sys.modules:  # a second FMU (or instance) in this process
-        return _install(sys.modules[name], package_name)
+        return _install(sys.modules[name], package_name, source.stem)
     try:
-        target = stable_source_path(root)
+        target = stable_source_path(root, source)
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.NamedTemporaryFile("wb", dir=target.parent, delete=False, suffix=".tmp") as fh:
-                fh.write(Path(__file__).read_bytes())
+                fh.write(source.read_bytes())
             os.replace(fh.name, target)
     except OSError:
-        return this
+        return None
     spec = importlib.util.spec_from_file_location(name, target)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
@@ -418,13 +439,13 @@ def use_stable_copy(package_name: str, root: Path | None = None):
         spec.loader.exec_module(module)
     except Exception:  # a broken copy must not break the FMU: fall back to the packaged one
         del sys.modules[name]
-        return this
-    return _install(module, package_name)
+        return None
+    return _install(module, package_name, source.stem)
 
 
-def _install(module, package_name: str):
-    sys.modules[f"{package_name}.kernels"] = module
+def _install(module, package_name: str, stem: str = "kernels"):
+    sys.modules[f"{package_name}.{stem}"] = module
     package = sys.modules.get(package_name)
     if package is not None:
-        setattr(package, "kernels", module)
+        setattr(package, stem, module)
     return module

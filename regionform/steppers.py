@@ -119,7 +119,7 @@ class CompiledStepper(RK4Stepper):
             return
         pairs, dim = engine.pairs, engine.dim
         tk = t + np.arange(n) * h  # t + k h, as the numpy loop's stage times
-        xo, vo, ao = engine.swarm.frames.reference_samples(np.stack([tk, tk + 0.5 * h, tk + h], axis=1))
+        stages = self._stage_inputs(engine, np.stack([tk, tk + 0.5 * h, tk + h], axis=1))
         members = np.arange(len(q))
         done = 0
         # The kernel applies VerletPairs.update's rule itself; when it finds the list stale
@@ -130,7 +130,7 @@ class CompiledStepper(RK4Stepper):
                 if not check:
                     pairs.update(q[:, :dim], members, margin=speed_bound(v, dim) * h)
                 status, steps, robot, speed = self._kernel.advance(
-                    q, v, th, theta, xo[done:], vo[done:], ao[done:], pairs.i, pairs.j,
+                    q, v, th, theta, *(stage[done:] for stage in stages), pairs.i, pairs.j,
                     pairs.reference_positions, 0.5 * pairs.skin, h, check,
                 )
                 done += steps
@@ -145,16 +145,25 @@ class CompiledStepper(RK4Stepper):
         finally:
             engine.store_active(q, v, th)  # the last good step (the kernel never writes a failed one)
 
+    def _stage_inputs(self, engine, times) -> tuple:
+        """What the kernel takes per stage time (``times`` (n, 3)): x_o, x_o', x_o''."""
+        return engine.swarm.frames.reference_samples(times)
+
+    def _instant_inputs(self, engine) -> tuple:
+        """(the kernel's inputs at the engine's time, the frame Region.distance takes)."""
+        return engine.swarm.reference(engine.time), ()
+
     def measure(self, engine, q, v, th, theta) -> dict:
         """V, counts and the violation screen in one kernel call (the same numbers)."""
-        xo, vo, ao = engine.swarm.reference(engine.time)
+        inputs, placement = self._instant_inputs(engine)
         q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
         pairs = engine.pairs
         value, n_inside, nearest2, near = self._kernel.metrics(
-            q, v, th, theta, xo, vo, ao, pairs.i, pairs.j, VIOLATION_SCREEN)
+            q, v, th, theta, *inputs, pairs.i, pairs.j, VIOLATION_SCREEN)
         pos = q[:, : engine.dim]
         nearest = math.sqrt(nearest2)
-        distance = engine.region.distance(pos[near], xo) if near.any() else np.zeros(1)
+        xo = inputs[0]
+        distance = engine.region.distance(pos[near], xo, *placement) if near.any() else np.zeros(1)
         return {
             "V": value,
             "max_violation": float(distance.max()),
@@ -176,9 +185,14 @@ def select_stepper(engine):
         raise ParameterError(kernels.KERNEL_ENV, f"must be one of {', '.join(kernels.KERNEL_CHOICES)}, got {wanted!r}{hint}")
     if wanted == "numpy":
         return engine.model.stepper() if engine.model.stepper is not None else RK4Stepper()
+    from .frame_stepper import FrameCompiledStepper  # turning / scaling regions and 3-D point masses
+
     reason = CompiledStepper.unsupported_reason(engine)
+    compiled = CompiledStepper
+    if reason is not None and FrameCompiledStepper.unsupported_reason(engine) is None:
+        reason, compiled = None, FrameCompiledStepper
     if reason is not None and wanted == "numba":
         raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
     if engine.model.stepper is not None:
         return engine.model.stepper()
-    return CompiledStepper(engine) if reason is None else RK4Stepper()
+    return compiled(engine) if reason is None else RK4Stepper()

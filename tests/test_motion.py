@@ -211,11 +211,16 @@ def test_scenarios_load_and_static_ones_have_no_motion():
     assert info.value.key == "region.rotation.rate"
 
 
-def test_numba_kernel_is_bypassed_for_moving_regions(monkeypatch):
+def test_moving_regions_run_on_the_compiled_path_when_numba_is_there(monkeypatch):
+    # the numbers of both paths are compared in test_frame_kernels.py
+    from regionform import kernels
+
+    monkeypatch.delenv("REGIONFORM_KERNEL", raising=False)
+    expected = "numba" if kernels.AVAILABLE else "numpy"
+    assert Engine(load_scenario("rotating_ellipse")).kernel_name == expected
+    assert Engine(load_scenario("breathing_ring")).kernel_name == expected
+    monkeypatch.setenv("REGIONFORM_KERNEL", "numpy")
     assert Engine(load_scenario("rotating_ellipse")).kernel_name == "numpy"
-    monkeypatch.setenv("REGIONFORM_KERNEL", "numba")
-    with pytest.raises(ParameterError, match="rotating or scaling"):
-        Engine(load_scenario("rotating_ellipse"))
 
 
 def test_a_motion_at_rest_gives_the_static_numbers_bit_for_bit(monkeypatch):

@@ -1,0 +1,86 @@
+"""Engine cost of every shipped scenario per robot per simulated second, against the ring's.
+
+    python benchmarks/scenario_costs.py              # 1 s of each scenario beyond a 0.2 s start
+    python benchmarks/scenario_costs.py --span 3 --json costs.json
+    REGIONFORM_KERNEL=numpy python benchmarks/scenario_costs.py   # the numpy path, for comparison
+
+Each scenario runs in-process (``regionform.simulate(..., "engine")``, every output point
+measured) twice: to ``--start`` and to ``--start + --span`` seconds; the difference of the two
+wall times over ``--span`` removes start-up (scenario loading, numba's cache load, the
+first pair list). Divided by the robot count it is the cost per robot per simulated second.
+All scenarios run in one invocation, alternating, best of ``--repeat``: the ratios to the
+ring hold on a loaded machine even when the absolute figures do not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from run import machine_info  # noqa: E402  (benchmarks/run.py)
+
+import regionform  # noqa: E402
+from regionform.engine import Engine  # noqa: E402
+from regionform.scenario import load_scenario  # noqa: E402
+
+TARGET = 2.0  # at most 2x the ring's cost per robot per simulated second
+
+
+def shipped_scenarios() -> list[str]:
+    return sorted(p.stem for p in (REPO / "scenarios").glob("*.toml"))
+
+
+def wall(name: str, stop: float) -> float:
+    scenario = load_scenario(name, overrides={"simulation.stop_time": stop})
+    started = time.perf_counter()
+    result = regionform.simulate(scenario, "engine")
+    elapsed = time.perf_counter() - started
+    if result.status != "complete":
+        raise RuntimeError(f"{name} ended with status {result.status!r}")
+    return elapsed
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--start", type=float, default=0.2, help="simulated seconds of the short run")
+    parser.add_argument("--span", type=float, default=1.0, help="simulated seconds the long run adds")
+    parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--only", nargs="*", help="scenario names (default: every shipped one)")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+    names = args.only or shipped_scenarios()
+    if "ring" not in names:
+        names = ["ring", *names]
+    rows = {}
+    for name in names:
+        scenario = load_scenario(name)
+        rows[name] = {"robots": scenario.n_robots, "path": Engine(scenario).kernel_name, "cost": float("inf")}
+        wall(name, args.start)  # warm numba's cache and the imports
+    for _ in range(args.repeat):
+        for name in names:
+            short, long = wall(name, args.start), wall(name, args.start + args.span)
+            cost = max(long - short, 0.0) / args.span / rows[name]["robots"]
+            rows[name]["cost"] = min(rows[name]["cost"], cost)
+    ring = rows["ring"]["cost"]
+    print(f"{'scenario':22} {'robots':>6} {'path':>6} {'ms / robot / sim s':>19} {'vs ring':>8}")
+    for name, row in rows.items():
+        row["ratio"] = row["cost"] / ring
+        flag = "" if row["ratio"] <= TARGET else "  > 2x"
+        print(f"{name:22} {row['robots']:6d} {row['path']:>6} {1e3 * row['cost']:19.3f} {row['ratio']:7.2f}x{flag}")
+    worst = max(row["ratio"] for row in rows.values())
+    print(f"worst ratio {worst:.2f}x (target <= {TARGET:g}x)")
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine_info(), "start": args.start, "span": args.span,
+                                         "scenarios": rows}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

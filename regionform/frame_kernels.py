@@ -1,0 +1,410 @@
+"""Compiled point-mass path for turning and scaling regions and for swarms in space.
+
+The companion of regionform.kernels (the paper's planar case with a translating region):
+whole RK4 steps of point masses (M = m I, C = 0, D = d I, theta = (m, d)) in 2-D or 3-D
+under quadratic objectives f_l(d) = d^T A_l d + b_l.d + c_l (eq. 3), where the region may
+rotate by theta(t) and scale by s(t) about x_o(t) (regionform.motion, docs/dynamic_regions.md):
+
+- each objective is evaluated in the region's frame, d' = R^T (x - x_o) / s - c_l, with
+  grad f = R grad f0 / s and hess f = R hess f0 R^T / s^2 (regionform.regions.Region.evaluate);
+- the region carries robot i with w = v_o + Omega (x_i - x_o) + (s'/s)(x_i - x_o), which
+  takes v_o's place in x_r' (eq. 14), and dw/dt takes a_o's in x_r'' (eq. 15);
+- dxi's rate gains (Omega - (s'/s) I) dxi (eqs. 31-32 in a moving frame).
+
+Every formula is written in the numpy path's order of operations (regionform.controller,
+regionform.frames, regionform.motion), so the numbers agree to round-off of the few sums
+whose order numpy leaves to BLAS. The rebuild rule of the Verlet list and the divergence
+guard are those of regionform.kernels, whose status codes this file repeats.
+
+The caller passes x_o, x_o', x_o'' and the frame at every stage time: ``frames[k, stage]``
+holds R (row-major 4), s, Omega (4), Omega' (4), s'/s, (s'/s)' (:data:`FRAME_WIDTH` values).
+
+Like kernels.py this file has no package-relative imports: the FMU loads it from a stable
+copy by path so that numba's on-disk cache keeps hitting.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+
+    AVAILABLE = True
+except ImportError:
+    numba = None
+    AVAILABLE = False
+
+STATUS_DONE, STATUS_REBUILD, STATUS_NOT_FINITE, STATUS_TOO_FAST = 0, 1, 2, 3  # as regionform.kernels
+
+FRAME_WIDTH = 15
+_R, _S, _SPIN, _SPIN_RATE, _GROWTH, _GROWTH_RATE = 0, 4, 5, 9, 13, 14
+
+# work buffers, each (N, dim), numbered as in regionform.kernels
+_QS, _VS, _TS = 0, 1, 2
+_K = 3
+_QN, _VN, _TN = 15, 16, 17
+_PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 18, 19, 20, 21
+_N_WORK = 22
+# per-robot scratch rows, each (3,)
+_REL, _REL_VEL, _CARRIER, _CARRIER_RATE, _DV, _LOCAL, _GRAD0, _GRAD, _XI, _RATE_A, _RATE_B, _HDV = range(12)
+_N_SCRATCH = 12
+
+
+def frame_row(frame) -> np.ndarray:
+    """The :data:`FRAME_WIDTH` values of a motion.MotionFrame (identity for None)."""
+    row = np.zeros(FRAME_WIDTH)
+    if frame is None:
+        row[_R], row[_R + 3], row[_S] = 1.0, 1.0, 1.0
+        return row
+    row[_R:_R + 4] = np.asarray(frame.rotation, dtype=float).reshape(4)
+    row[_S] = frame.scale
+    row[_SPIN:_SPIN + 4] = np.asarray(frame.spin, dtype=float).reshape(4)
+    row[_SPIN_RATE:_SPIN_RATE + 4] = np.asarray(frame.spin_rate, dtype=float).reshape(4)
+    row[_GROWTH], row[_GROWTH_RATE] = frame.growth, frame.growth_rate
+    return row
+
+
+def _jit(function):
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(function) if AVAILABLE else function
+
+
+@_jit
+def _stage_hessians(hessians, frame, moving, out):
+    """hess f_l in the frame: (R hess f0_l) R^T / s^2, as Region._evaluate_moving."""
+    n_objectives, dim = hessians.shape[0], hessians.shape[1]
+    if not moving:
+        out[:, :, :] = hessians
+        return
+    s2 = frame[_S] * frame[_S]
+    for m in range(n_objectives):
+        rh00 = frame[_R] * hessians[m, 0, 0] + frame[_R + 1] * hessians[m, 1, 0]
+        rh01 = frame[_R] * hessians[m, 0, 1] + frame[_R + 1] * hessians[m, 1, 1]
+        rh10 = frame[_R + 2] * hessians[m, 0, 0] + frame[_R + 3] * hessians[m, 1, 0]
+        rh11 = frame[_R + 2] * hessians[m, 0, 1] + frame[_R + 3] * hessians[m, 1, 1]
+        out[m, 0, 0] = (rh00 * frame[_R] + rh01 * frame[_R + 1]) / s2
+        out[m, 0, 1] = (rh00 * frame[_R + 2] + rh01 * frame[_R + 3]) / s2
+        out[m, 1, 0] = (rh10 * frame[_R] + rh11 * frame[_R + 1]) / s2
+        out[m, 1, 1] = (rh10 * frame[_R + 2] + rh11 * frame[_R + 3]) / s2
+    _ = dim
+
+
+@_jit
+def _spacing(x, vel, pair_i, pair_j, kij, r, plus, minus, plus_dot, minus_dot):
+    """eqs. 9, 13, 33-34 over the pair list: i gets +term, j gets -term (eq. 11), summed as two bincounts."""
+    dim = x.shape[1]
+    plus[:, :] = 0.0
+    minus[:, :] = 0.0
+    plus_dot[:, :] = 0.0
+    minus_dot[:, :] = 0.0
+    cut = r * r
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        dx2 = 0.0
+        for c in range(dim):
+            dx2 += (x[i, c] - x[j, c]) * (x[i, c] - x[j, c])
+        g = cut - dx2
+        if g > 0.0:
+            gdot = 0.0
+            for c in range(dim):
+                gdot += (x[i, c] - x[j, c]) * (vel[i, c] - vel[j, c])
+            gdot = -2.0 * gdot
+            coefficient = -2.0 * kij * g
+            for c in range(dim):
+                dx = x[i, c] - x[j, c]
+                force = coefficient * dx
+                force_dot = (-2.0 * kij) * (gdot * dx + g * (vel[i, c] - vel[j, c]))
+                plus[i, c] += force
+                minus[j, c] += force
+                plus_dot[i, c] += force_dot
+                minus_dot[j, c] += force_dot
+
+
+@_jit
+def _rhs(x, vel, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants,
+         kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot, minus_dot, stage_hess, scratch, f_out, s_out,
+         record):
+    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20), x_o etc. of shape (dim,)."""
+    kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
+    n_robots, dim = x.shape[0], x.shape[1]
+    n_objectives = offsets.shape[0]
+    _spacing(x, vel, pair_i, pair_j, kij, r, plus, minus, plus_dot, minus_dot)
+    _stage_hessians(hessians, frame, moving, stage_hess)
+    rel, rel_vel, carrier, carrier_rate = scratch[_REL], scratch[_REL_VEL], scratch[_CARRIER], scratch[_CARRIER_RATE]
+    dv, local, grad0, grad = scratch[_DV], scratch[_LOCAL], scratch[_GRAD0], scratch[_GRAD]
+    xi, rate_a, rate_b, hdv = scratch[_XI], scratch[_RATE_A], scratch[_RATE_B], scratch[_HDV]
+    growth, growth_rate, s = frame[_GROWTH], frame[_GROWTH_RATE], frame[_S]
+    for n in range(n_robots):
+        # the carrier: v_o, a_o, or w(x, t) and dw/dt of the moving frame (motion.MotionFrame)
+        for c in range(dim):
+            rel[c] = x[n, c] - xo[c]
+            rel_vel[c] = vel[n, c] - vo[c]
+        if moving:
+            for c in range(2):
+                spin_rel = rel[0] * frame[_SPIN + 2 * c] + rel[1] * frame[_SPIN + 2 * c + 1]
+                carrier[c] = vo[c] + (spin_rel + growth * rel[c])
+            for c in range(2):
+                spin_rate_rel = rel[0] * frame[_SPIN_RATE + 2 * c] + rel[1] * frame[_SPIN_RATE + 2 * c + 1]
+                spin_rel_vel = rel_vel[0] * frame[_SPIN + 2 * c] + rel_vel[1] * frame[_SPIN + 2 * c + 1]
+                carrier_rate[c] = ao[c] + (((spin_rate_rel + spin_rel_vel) + growth_rate * rel[c])
+                                           + growth * rel_vel[c])
+            for c in range(2):
+                local[c] = (rel[0] * frame[_R + c] + rel[1] * frame[_R + 2 + c]) / s
+        else:
+            for c in range(dim):
+                carrier[c] = vo[c]
+                carrier_rate[c] = ao[c]
+        for c in range(dim):
+            dv[c] = vel[n, c] - carrier[c]
+            xi[c] = 0.0
+            rate_a[c] = 0.0
+            rate_b[c] = 0.0
+        for m in range(n_objectives):
+            # eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A (in the region's frame)
+            for c in range(dim):
+                if moving:
+                    local_d = local[c] - offsets[m, c]
+                else:
+                    local_d = x[n, c] - (xo[c] + offsets[m, c])
+                rel[c] = local_d  # rel is free once the carrier is known
+            f = 0.0
+            for c in range(dim):
+                acc = 0.0
+                for k in range(dim):
+                    acc += rel[k] * hessians[m, k, c]
+                grad0[c] = acc + linear[m, c]
+                f += (grad0[c] + linear[m, c]) * rel[c]
+            f = 0.5 * f + constants[m]
+            if moving:
+                for c in range(2):
+                    grad[c] = (grad0[0] * frame[_R + 2 * c] + grad0[1] * frame[_R + 2 * c + 1]) / s
+            else:
+                for c in range(dim):
+                    grad[c] = grad0[c]
+            if record:
+                f_out[n, m] = f
+            w = kl[m] * max(f, 0.0)
+            # eq. 8 and eqs. 31-32 (fdot switches off with the constraint)
+            fdot = 0.0
+            if f > 0.0:
+                for c in range(dim):
+                    fdot += grad[c] * dv[c]
+            for c in range(dim):
+                acc = 0.0
+                for k in range(dim):
+                    acc += stage_hess[m, c, k] * dv[k]
+                hdv[c] = acc
+            for c in range(dim):
+                xi[c] += w * grad[c]
+                rate_a[c] += (kl[m] * fdot) * grad[c]
+                rate_b[c] += w * hdv[c]
+        # eqs. 14-16, then eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18) and eq. 1
+        s_dot_xr_ddot = 0.0
+        s_dot_xr_dot = 0.0
+        for c in range(dim):
+            xi_rate = rate_a[c] + rate_b[c]
+            if moving:  # + (Omega - (s'/s) I) dxi: the frame turns and shrinks the gradients
+                xi_rate += xi[0] * frame[_SPIN + 2 * c] + xi[1] * frame[_SPIN + 2 * c + 1] - growth * xi[c]
+            rho = plus[n, c] - minus[n, c]
+            rho_dot = plus_dot[n, c] - minus_dot[n, c]
+            xr_dot = carrier[c] - alpha * xi[c] - gamma * rho
+            xr_ddot = carrier_rate[c] - alpha * xi_rate - gamma * rho_dot
+            sliding = vel[n, c] - xr_dot
+            if record:
+                s_out[n, c] = sliding
+            u = -ks[c] * sliding + (th[n, 0] * xr_ddot + th[n, 1] * xr_dot)
+            u -= kp * (alpha * xi[c] + gamma * rho)
+            kq[n, c] = vel[n, c]
+            kv[n, c] = (u - theta[n, 1] * vel[n, c]) / theta[n, 0]
+            s_dot_xr_ddot += xr_ddot * sliding
+            s_dot_xr_dot += xr_dot * sliding
+        # eq. 20: theta_hat' = -L Y^T s
+        if adapt != 0.0:
+            kt[n, 0] = -gain[0] * s_dot_xr_ddot
+            kt[n, 1] = -gain[1] * s_dot_xr_dot
+        else:
+            kt[n, 0] = 0.0
+            kt[n, 1] = 0.0
+
+
+@_jit
+def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, reference, half_skin, h, check_first,
+             max_speed, offsets, hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess,
+             scratch, f_out, s_out):
+    """Up to len(xo) RK4 steps in place; xo[k] (3, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
+    t_k + h. The pair-list check and the guard are regionform.kernels._advance's.
+    Returns (status, steps done, local robot or -1, speed)."""
+    n_robots, dim = q.shape[0], q.shape[1]
+    half = 0.5 * h
+    sixth = h / 6.0
+    qs, vs = work[_QS], work[_VS]
+    qn, vn = work[_QN], work[_VN]
+    ts, tn = theta_work[_TS], theta_work[_TN]
+    plus, minus, plus_dot, minus_dot = work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT]
+    for k in range(xo.shape[0]):
+        if k > 0 or check_first:
+            worst2 = 0.0
+            speed2 = 0.0
+            for n in range(n_robots):
+                moved2 = 0.0
+                vel2 = 0.0
+                for c in range(dim):
+                    moved2 += (q[n, c] - reference[n, c]) * (q[n, c] - reference[n, c])
+                    vel2 += v[n, c] * v[n, c]
+                worst2 = max(worst2, moved2)
+                speed2 = max(speed2, vel2)
+            if not (math.sqrt(worst2) + 1.5 * math.sqrt(speed2) * h <= half_skin):
+                return STATUS_REBUILD, k, -1, 0.0
+        for stage in range(4):
+            kq, kv, kt = work[_K + 3 * stage], work[_K + 3 * stage + 1], theta_work[_K + 3 * stage + 2]
+            if stage == 0:
+                sq, sv, st = q, v, th
+            else:
+                factor = h if stage == 3 else half
+                pq, pv, pt = work[_K + 3 * stage - 3], work[_K + 3 * stage - 2], theta_work[_K + 3 * stage - 1]
+                for n in range(n_robots):
+                    for c in range(dim):
+                        qs[n, c] = q[n, c] + factor * pq[n, c]
+                        vs[n, c] = v[n, c] + factor * pv[n, c]
+                    for c in range(2):
+                        ts[n, c] = th[n, c] + factor * pt[n, c]
+                sq, sv, st = qs, vs, ts
+            when = 0 if stage == 0 else (2 if stage == 3 else 1)
+            _rhs(sq, sv, st, theta, xo[k, when], vo[k, when], ao[k, when], frames[k, when], moving, pair_i, pair_j,
+                 offsets, hessians, linear, constants, kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot,
+                 minus_dot, stage_hess, scratch, f_out, s_out, False)
+        for n in range(n_robots):
+            for c in range(dim):
+                qn[n, c] = q[n, c] + sixth * (work[3, n, c] + 2.0 * (work[6, n, c] + work[9, n, c]) + work[12, n, c])
+                vn[n, c] = v[n, c] + sixth * (work[4, n, c] + 2.0 * (work[7, n, c] + work[10, n, c]) + work[13, n, c])
+            for c in range(2):
+                tn[n, c] = th[n, c] + sixth * (theta_work[5, n, c] + 2.0 * (theta_work[8, n, c] + theta_work[11, n, c])
+                                               + theta_work[14, n, c])
+        for n in range(n_robots):
+            finite = np.isfinite(tn[n, 0]) and np.isfinite(tn[n, 1])
+            for c in range(dim):
+                finite = finite and np.isfinite(qn[n, c]) and np.isfinite(vn[n, c])
+            if not finite:
+                return STATUS_NOT_FINITE, k, n, 0.0
+        fastest, top = -1, -1.0
+        for n in range(n_robots):
+            vel2 = 0.0
+            for c in range(dim):
+                vel2 += vn[n, c] * vn[n, c]
+            speed = math.sqrt(vel2)
+            if speed > top:
+                fastest, top = n, speed
+        if n_robots and top > max_speed:
+            return STATUS_TOO_FAST, k, fastest, top
+        q[:, :] = qn
+        v[:, :] = vn
+        th[:, :] = tn
+    return STATUS_DONE, xo.shape[0], -1, 0.0
+
+
+@_jit
+def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl,
+             ks, gain, scalars, work, theta_work, stage_hess, scratch, f_out, s_out, screen, near):
+    """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.kernels._metrics);
+    also fills f_out, s_out and near (robots with some f_l > -screen)."""
+    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks,
+         gain, scalars, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT],
+         work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True)
+    kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
+    dim = q.shape[1]
+    kinetic = estimate = region = spacing = 0.0
+    n_inside = 0
+    for n in range(q.shape[0]):
+        s2 = 0.0
+        for c in range(dim):
+            s2 += s_out[n, c] * s_out[n, c]
+        kinetic += 0.5 * theta[n, 0] * s2
+        for c in range(2):
+            dtheta = theta[n, c] - th[n, c]
+            estimate += dtheta * dtheta * (1.0 / gain[c] if adapt != 0.0 else 1.0)
+        inside, worst = True, -np.inf
+        for m in range(f_out.shape[1]):
+            f = f_out[n, m]
+            if not f <= 0.0:
+                inside = False
+                region += kl[m] * f * f
+            worst = max(worst, f)
+        n_inside += inside
+        near[n] = not worst <= -screen
+    nearest2 = np.inf
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        d2 = 0.0
+        for c in range(dim):
+            d2 += (q[i, c] - q[j, c]) * (q[i, c] - q[j, c])
+        nearest2 = min(nearest2, d2)
+        g = r * r - d2
+        if g > 0.0:
+            spacing += g * g
+    value = kinetic + 0.5 * estimate + 0.5 * alpha * kp * region + 0.5 * gamma * kp * kij * spacing
+    return value, n_inside, nearest2
+
+
+class FramePointMassKernel:
+    """The compiled path for one engine with a moving region or in 3-D: constants and buffers, reused."""
+
+    def __init__(self, forms, gains, max_speed: float, dim: int):
+        offsets, matrices, linear, constants = forms
+        n_objectives = len(constants)
+        self.dim = int(dim)
+        self.offsets = np.ascontiguousarray(offsets, dtype=float)
+        self.hessians = np.ascontiguousarray(2.0 * np.asarray(matrices, dtype=float))
+        self.linear = np.ascontiguousarray(linear, dtype=float)
+        self.constants = np.ascontiguousarray(constants, dtype=float)
+        self.kl = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.kl, dtype=float), (n_objectives,)))
+        self.ks = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.Ks, dtype=float), (self.dim,)))
+        self.gain = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.adaptation_gain, dtype=float), (2,)))
+        self.scalars = np.array([gains.kp, gains.kij, gains.alpha, gains.gamma, gains.r, 1.0 if gains.adapt else 0.0])
+        self.max_speed = float(max_speed)
+        self._stage_hess = np.zeros_like(self.hessians)
+        self._scratch = np.zeros((_N_SCRATCH, 3))
+        self._n = -1
+
+    def _buffers(self, n_robots: int) -> None:
+        if self._n != n_robots:
+            self._n = n_robots
+            self._work = np.zeros((_N_WORK, n_robots, self.dim))
+            self._theta_work = np.zeros((_N_WORK, n_robots, 2))
+            self._f = np.zeros((n_robots, len(self.constants)))
+            self._s = np.zeros((n_robots, self.dim))
+            self._near = np.zeros(n_robots, dtype=np.bool_)
+
+    def advance(self, q, v, th, theta, xo, vo, ao, frames, pair_i, pair_j, reference, half_skin: float, h: float,
+                check_first: bool):
+        """Advance (q, v, th) in place by up to len(xo) steps: (status, steps, robot, speed).
+
+        ``frames`` (K, 3, FRAME_WIDTH), or (K, 3, 0) for a translating region."""
+        self._buffers(len(q))
+        moving = frames.shape[-1] != 0
+        if not moving:
+            frames = _identity_frames(frames.shape[:-1])
+        status, steps, robot, speed = _advance(
+            q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, reference,
+            float(half_skin), float(h), bool(check_first), self.max_speed, self.offsets, self.hessians, self.linear,
+            self.constants, self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work,
+            self._stage_hess, self._scratch, self._f, self._s)
+        return int(status), int(steps), int(robot), float(speed)
+
+    def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
+        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen);
+        ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
+        self._buffers(len(q))
+        moving = frame.shape[-1] != 0
+        frame = np.ascontiguousarray(frame, dtype=float) if moving else frame_row(None)
+        value, n_inside, nearest2 = _metrics(
+            q, v, th, theta, np.ascontiguousarray(xo, dtype=float), np.ascontiguousarray(vo, dtype=float),
+            np.ascontiguousarray(ao, dtype=float), frame, moving, pair_i, pair_j, self.offsets, self.hessians,
+            self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work,
+            self._stage_hess, self._scratch, self._f, self._s, float(screen), self._near)
+        return float(value), int(n_inside), float(nearest2), self._near.copy()
+
+
+def _identity_frames(shape) -> np.ndarray:
+    return np.broadcast_to(frame_row(None), tuple(shape) + (FRAME_WIDTH,))

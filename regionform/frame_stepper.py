@@ -1,0 +1,82 @@
+"""The compiled stepper of point masses in a turning or scaling region, and in space.
+
+It plugs regionform.frame_kernels into the engine's stepper interface (regionform.steppers):
+the same pair-list schedule, divergence guard and metrics as
+:class:`~regionform.steppers.CompiledStepper`, with the region's frame (rotation R(theta),
+scale s and their rates, docs/dynamic_regions.md) handed to the kernel at every RK4 stage.
+It also runs while a host turns or scales the region (the FMU's reference.angle ... inputs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .steppers import CompiledStepper
+
+# the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
+POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
+
+
+def frame_rows(motion, times) -> np.ndarray:
+    """The kernel's frame values (frame_kernels.FRAME_WIDTH) at each time, shape times.shape + (width,).
+
+    The same floats as motion.RegionMotion.frame: R(theta) from math.cos / math.sin,
+    Omega = omega J, Omega' = omega' J, s'/s and (s'/s)' = s''/s - (s'/s)^2.
+    """
+    flat = np.asarray(times, dtype=float).ravel()
+    rows = np.empty((len(flat), 15))
+    for k, t in enumerate(flat.tolist()):
+        theta, omega, omega_dot = motion.angle(t)
+        s, s_dot, s_ddot = motion.scale(t)
+        c, sn = math.cos(theta), math.sin(theta)
+        growth = s_dot / s
+        rows[k] = (c, -sn, sn, c, s, omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0,
+                   omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
+                   growth, s_ddot / s - growth * growth)
+    return rows.reshape(np.shape(times) + (15,))
+
+
+class FrameCompiledStepper(CompiledStepper):
+    """Whole RK4 steps of point masses (2-D with any region motion, or 3-D) in one numba call."""
+
+    name = "numba"
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        from . import kernels  # its AVAILABLE is the one switch of the compiled paths
+
+        model = engine.model
+        if not kernels.AVAILABLE:
+            return "numba is not installed (pip install 'regionform[fast]')"
+        if POINT_MASS_MODELS.get(getattr(model, "name", None)) != model.dim or model.dof != model.dim:
+            return f"the compiled path covers the point-mass models only, not {getattr(model, 'name', model)!r}"
+        if not engine.swarm.uniform:
+            return "the compiled path has one region and one r for all robots, not [[groups]]"
+        if kernels.quadratic_forms(engine.region, engine.dim) is None:
+            return "the region does not expose quadratic objectives"
+        return None
+
+    def __init__(self, engine):
+        from . import frame_kernels, kernels
+
+        self._kernels = frame_kernels
+        self._kernel = frame_kernels.FramePointMassKernel(
+            kernels.quadratic_forms(engine.region, engine.dim), engine.gains, engine.max_speed, engine.dim)
+
+    def runs_now(self, swarm) -> bool:
+        return True  # built-in and host-driven frames alike
+
+    def _stage_inputs(self, engine, times) -> tuple:
+        xo, vo, ao = engine.swarm.frames.reference_samples(times)
+        motion = engine.swarm.motion
+        frames = frame_rows(motion, times) if motion is not None else np.empty(np.shape(times) + (0,))
+        return xo, vo, ao, frames
+
+    def _instant_inputs(self, engine) -> tuple:
+        xo, vo, ao = engine.swarm.reference(engine.time)
+        frame = engine.swarm.frames.frame(engine.time)
+        if frame is None:
+            return (xo, vo, ao, np.empty(0)), ()
+        return (xo, vo, ao, frame_rows(engine.swarm.motion, engine.time)), (frame.rotation, frame.scale)

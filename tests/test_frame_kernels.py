@@ -1,0 +1,176 @@
+"""The compiled path of turning / scaling regions and 3-D point masses (regionform.frame_kernels)
+against the numpy engine: the same scenario run twice, REGIONFORM_KERNEL=numpy and =numba.
+
+Positions must agree to 1e-12 (bit for bit where no sum's order is left to BLAS: the
+breathing ring), the metrics to 1e-12 relative.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import regionform
+from regionform import frame_kernels, kernels
+from regionform.engine import Engine
+from regionform.errors import DivergenceError
+from regionform.frame_stepper import FrameCompiledStepper
+from regionform.scenario import load_scenario
+
+TOLERANCE = 1e-12
+
+needs_numba = pytest.mark.skipif(not frame_kernels.AVAILABLE, reason="numba is not installed")
+
+
+def _pair(scenario, monkeypatch):
+    runs = {}
+    for kernel in ("numpy", "numba"):
+        monkeypatch.setenv(kernels.KERNEL_ENV, kernel)
+        runs[kernel] = regionform.simulate(scenario, "engine")
+    return runs["numpy"], runs["numba"]
+
+
+def _assert_close(slow, fast, exact=False):
+    assert slow.status == fast.status == "complete"
+    np.testing.assert_array_equal(slow.time, fast.time)
+    if exact:
+        np.testing.assert_array_equal(fast.positions, slow.positions)
+        np.testing.assert_array_equal(fast.velocities, slow.velocities)
+    np.testing.assert_allclose(fast.positions, slow.positions, rtol=0, atol=TOLERANCE)
+    np.testing.assert_allclose(fast.velocities, slow.velocities, rtol=0, atol=10 * TOLERANCE)
+    for name in ("V", "max_violation", "min_spacing"):
+        x, y = np.asarray(slow.metrics[name], float), np.asarray(fast.metrics[name], float)
+        np.testing.assert_allclose(y, x, rtol=TOLERANCE, atol=TOLERANCE, err_msg=name)
+    for name in ("n_inside", "n_active"):
+        np.testing.assert_array_equal(fast.metrics[name], slow.metrics[name], err_msg=name)
+
+
+CASES = {
+    # shipped scenarios, shortened
+    "rotating_ellipse": ("rotating_ellipse", {"simulation.stop_time": 0.4}, False),
+    "breathing_ring": ("breathing_ring", {"simulation.stop_time": 0.4}, True),
+    "sphere_shell_3d": ("sphere_shell_3d", {"simulation.stop_time": 0.4}, False),
+    # turning and scaling at once, with a sinusoid and per-robot masses, no adaptation
+    "turning_and_scaling": ("rotating_ellipse", {
+        "simulation.stop_time": 0.4, "controller.adapt": False, "robots.mass": list(np.linspace(0.5, 2.0, 30)),
+        "region.scale": {"kind": "sinusoid", "mean": 1.0, "amplitude": 0.3, "period": 1.0, "phase": 0.0},
+        "region.rotation": {"kind": "sinusoid", "mean": 10.0, "amplitude": 90.0, "period": 1.5, "phase": 0.0}}, False),
+    # an ellipsoid tilted on every axis (full 3x3 Hessians) on the helix
+    "tilted_ellipsoid": ("sphere_shell_3d", {"simulation.stop_time": 0.3, "region": {
+        "shape": "ellipsoid", "a": 2.0, "b": 1.4, "c": 1.0, "yaw": 30.0, "pitch": 20.0, "roll": 10.0}}, False),
+}
+
+
+@needs_numba
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_frame_path_equals_numpy_path(case, monkeypatch):
+    name, overrides, exact = CASES[case]
+    scenario = load_scenario(name, overrides=overrides)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    assert isinstance(Engine(scenario).stepper, FrameCompiledStepper)
+    slow, fast = _pair(scenario, monkeypatch)
+    _assert_close(slow, fast, exact)
+    assert np.max(np.abs(fast.positions[-1] - fast.positions[0])) > 1e-3  # the robots moved
+
+
+def _engines(scenario, monkeypatch):
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    slow = Engine(scenario)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    fast = Engine(scenario)
+    assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
+    return slow, fast
+
+
+@needs_numba
+def test_host_turned_region_agrees(monkeypatch):
+    """A host turns and shrinks the region from t = 0.02 s on (the FMU's reference.angle ... inputs)."""
+    slow, fast = _engines(load_scenario("rotating_ellipse"), monkeypatch)
+    for engine in (slow, fast):
+        engine.advance(0.0, 0.02)
+        engine.set_external_motion(True, angle=0.3, omega=1.5, omega_dot=-0.5, scale=1.1, scale_rate=-0.2,
+                                   scale_accel=0.1)
+        assert engine.kernel_name == ("numba" if engine is fast else "numpy")
+        for k in range(5):
+            engine.advance(0.02 + 0.01 * k, 0.01)
+    np.testing.assert_allclose(fast.q, slow.q, rtol=0, atol=TOLERANCE)
+    np.testing.assert_allclose(fast.v, slow.v, rtol=0, atol=10 * TOLERANCE)
+    ms, mf = slow.measure(), fast.measure()
+    for key in ms:
+        assert mf[key] == pytest.approx(ms[key], rel=TOLERANCE, abs=TOLERANCE), key
+
+
+@needs_numba
+def test_divergence_in_space_is_reported_alike(monkeypatch):
+    """A 3-D start far from the shell blows up: same message, robot and last good state."""
+    scenario = load_scenario("sphere_shell_3d", overrides={
+        "robots.count": 27, "simulation.max_speed": 40.0,
+        "robots.initial": {"kind": "grid", "spacing": 0.35, "center": [7.0, 0.0, 0.0]}})
+    slow, fast = _engines(scenario, monkeypatch)
+    errors = []
+    for engine in (slow, fast):
+        with pytest.raises(DivergenceError) as info:
+            for k in range(200):
+                engine.advance(0.01 * k, 0.01)
+        errors.append(str(info.value))
+    assert errors[0] == errors[1]
+    np.testing.assert_allclose(fast.q, slow.q, rtol=0, atol=1e-9)
+    assert np.all(np.isfinite(fast.q))
+
+
+def test_frame_rows_are_the_motion_frames():
+    """The kernel's frame values are motion.RegionMotion.frame's, float for float."""
+    from regionform.frame_stepper import frame_rows
+    from regionform.motion import make_motion
+
+    motion = make_motion(rotation={"kind": "sinusoid", "amplitude": 40.0, "period": 3.0},
+                         scale={"kind": "exponential", "rate": -0.2})
+    times = np.array([[0.0, 0.4, 1.7]])
+    rows = frame_rows(motion, times)
+    assert rows.shape == (1, 3, frame_kernels.FRAME_WIDTH)
+    for t, row in zip(times[0], rows[0]):
+        frame = motion.frame(t)
+        expected = np.concatenate([frame.rotation.ravel(), [frame.scale], frame.spin.ravel(),
+                                   frame.spin_rate.ravel(), [frame.growth, frame.growth_rate]])
+        np.testing.assert_array_equal(row, expected)
+    assert kernels.STATUS_REBUILD == frame_kernels.STATUS_REBUILD
+    assert kernels.STATUS_TOO_FAST == frame_kernels.STATUS_TOO_FAST
+
+
+_CACHE_PROBE = """
+import sys
+sys.path.insert(0, {repo!r})
+import regionform
+from regionform import kernels
+kernels.use_stable_copy("regionform")
+module = sys.modules["regionform.frame_kernels"]
+from regionform.engine import Engine
+e = Engine(regionform.load_scenario("breathing_ring", overrides={{"robots.count": 9}}))
+e.advance(0.0, 0.01); e.measure()
+stats = module._advance.stats
+print(type(e.stepper).__name__, module.__file__, sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
+"""
+
+
+@needs_numba
+def test_fmu_start_loads_the_frame_kernel_from_its_stable_copy(tmp_path):
+    """What an FMU start does (the slave calls kernels.use_stable_copy): the companion file is
+    loaded from its stable copy too, and a second fresh process hits numba's cache."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k != kernels.KERNEL_ENV}
+    env[kernels.CACHE_ENV] = str(tmp_path / "cache")
+    lines = []
+    for _ in range(2):
+        done = subprocess.run([sys.executable, "-c", _CACHE_PROBE.format(repo=str(Path(__file__).parent.parent))],
+                              capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+        assert done.returncode == 0, done.stderr
+        lines.append(done.stdout.split())
+    stepper, path, hits, misses = lines[1]
+    assert stepper == "FrameCompiledStepper"
+    assert Path(path) == kernels.stable_source_path(tmp_path / "cache", Path(frame_kernels.__file__))
+    assert Path(path).read_bytes() == Path(frame_kernels.__file__).read_bytes()
+    assert int(hits) >= 1 and int(misses) == 0
