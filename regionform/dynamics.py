@@ -75,7 +75,8 @@ class DynamicsModel:
     key is not given) and ``_signs`` (``"positive"`` or ``"nonnegative"`` per parameter),
     ``kinematic`` (True: no eq. 1, no velocity state; the stored state is what the model's
     own stepper integrates) and ``stepper`` (None: the engine's RK4 or compiled stepper; else
-    the class of the model's own, see regionform.steppers). Models of eq. 1 implement the
+    the class of the model's own, see regionform.steppers; ``compiled_stepper``, when
+    present, returns the class of its compiled version). Models of eq. 1 implement the
     dynamics below.
     """
 

@@ -61,7 +61,6 @@ class FrameCompiledStepper(CompiledStepper):
     def __init__(self, engine):
         from . import frame_kernels, kernels
 
-        self._kernels = frame_kernels
         self._kernel = frame_kernels.FramePointMassKernel(
             kernels.quadratic_forms(engine.region, engine.dim), engine.gains, engine.max_speed, engine.dim)
 

@@ -51,6 +51,35 @@ def rk4_step(rhs, t, h, q, v, th, theta):
     return q, v, th
 
 
+def run_compiled_steps(engine, q, t: float, h: float, n: int, margin, call) -> None:
+    """Drive a compiled kernel over n RK4 steps from t: ``call(done, check)`` advances the
+    state in place from step ``done`` and returns (status, steps, local robot, speed) with
+    regionform.kernels' status codes.
+
+    The kernel applies VerletPairs.update's rule itself (before its first step only when
+    ``check``); when it finds the list stale (or there is none) update() rebuilds it with
+    ``margin()``, and the kernel resumes on the fresh list. A failed guard raises the numpy
+    path's DivergenceError (time and robot).
+    """
+    from .kernels import STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
+
+    pairs, dim = engine.pairs, engine.dim
+    members = np.arange(len(q))
+    done = 0
+    check = pairs.reference_positions is not None
+    while done < n:
+        if not check:
+            pairs.update(q[:, :dim], members, margin=margin())
+        status, steps, robot, speed = call(done, check)
+        done += steps
+        check = status != STATUS_REBUILD
+        if status == STATUS_NOT_FINITE:
+            raise DivergenceError(t + (done + 1) * h, engine.global_robot(robot) + 1, "state is not finite")
+        if status == STATUS_TOO_FAST:
+            raise DivergenceError(t + (done + 1) * h, engine.global_robot(robot) + 1,
+                                  f"speed {speed:.3g} m/s exceeds max_speed {engine.max_speed:g} m/s")
+
+
 class RK4Stepper:
     """Fixed-step RK4 in numpy: runs every swarm of eq. 1 robots."""
 
@@ -105,7 +134,6 @@ class CompiledStepper(RK4Stepper):
     def __init__(self, engine):
         from . import kernels
 
-        self._kernels = kernels
         self._kernel = kernels.PointMassKernel(engine.region, engine.gains, engine.max_speed)
 
     def runs_now(self, swarm) -> bool:
@@ -113,35 +141,19 @@ class CompiledStepper(RK4Stepper):
 
     def advance(self, engine, t: float, h: float, n: int) -> None:
         """The same n RK4 steps as RK4Stepper.advance, in kernel calls between list rebuilds."""
-        kernels = self._kernels
         q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in engine.active_state())
         if not len(q):
             return
         pairs, dim = engine.pairs, engine.dim
         tk = t + np.arange(n) * h  # t + k h, as the numpy loop's stage times
         stages = self._stage_inputs(engine, np.stack([tk, tk + 0.5 * h, tk + h], axis=1))
-        members = np.arange(len(q))
-        done = 0
-        # The kernel applies VerletPairs.update's rule itself; when it finds the list stale
-        # (or there is none) update() rebuilds it, and the kernel resumes on the fresh list.
-        check = pairs.reference_positions is not None
+
+        def call(done, check):
+            return self._kernel.advance(q, v, th, theta, *(stage[done:] for stage in stages), pairs.i, pairs.j,
+                                        pairs.reference_positions, 0.5 * pairs.skin, h, check)
+
         try:
-            while done < n:
-                if not check:
-                    pairs.update(q[:, :dim], members, margin=speed_bound(v, dim) * h)
-                status, steps, robot, speed = self._kernel.advance(
-                    q, v, th, theta, *(stage[done:] for stage in stages), pairs.i, pairs.j,
-                    pairs.reference_positions, 0.5 * pairs.skin, h, check,
-                )
-                done += steps
-                check = status != kernels.STATUS_REBUILD
-                if status == kernels.STATUS_NOT_FINITE:
-                    raise DivergenceError(t + (done + 1) * h, engine.global_robot(robot) + 1, "state is not finite")
-                if status == kernels.STATUS_TOO_FAST:
-                    raise DivergenceError(
-                        t + (done + 1) * h, engine.global_robot(robot) + 1,
-                        f"speed {speed:.3g} m/s exceeds max_speed {engine.max_speed:g} m/s",
-                    )
+            run_compiled_steps(engine, q, t, h, n, lambda: speed_bound(v, dim) * h, call)
         finally:
             engine.store_active(q, v, th)  # the last good step (the kernel never writes a failed one)
 
@@ -191,8 +203,12 @@ def select_stepper(engine):
     compiled = CompiledStepper
     if reason is not None and FrameCompiledStepper.unsupported_reason(engine) is None:
         reason, compiled = None, FrameCompiledStepper
-    if reason is not None and wanted == "numba":
+    if reason is not None and wanted == "numba" and engine.model.stepper is None:
         raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
     if engine.model.stepper is not None:
-        return engine.model.stepper()
+        own = getattr(engine.model, "compiled_stepper", None)
+        own_reason = "the model has no compiled path" if own is None else own().unsupported_reason(engine)
+        if own_reason is not None and wanted == "numba":
+            raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {own_reason}")
+        return own()(engine) if own_reason is None else engine.model.stepper()
     return compiled(engine) if reason is None else RK4Stepper()

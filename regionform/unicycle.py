@@ -286,3 +286,12 @@ class UnicycleStepper:
 
 
 UnicycleModel.stepper = UnicycleStepper
+
+
+def _compiled_stepper():
+    from .unicycle_stepper import UnicycleCompiledStepper  # numba only when an engine asks
+
+    return UnicycleCompiledStepper
+
+
+UnicycleModel.compiled_stepper = staticmethod(_compiled_stepper)

@@ -108,7 +108,10 @@ def test_headings_per_robot_and_point_positions():
     sc = load_scenario("unicycle_ring", overrides={"robots.heading": list(np.linspace(0.0, 290.0, n))})
     np.testing.assert_allclose(sc.initial_positions[:, 2], np.radians(np.linspace(0.0, 290.0, n)), rtol=1e-15)
     assert sc.raw["robots"]["heading"][-1] == 290.0
-    assert Engine(sc).kernel_name == "numpy"  # the compiled path has no unicycles
+    from regionform import kernels
+
+    # the compiled unicycle path when numba is there (its numbers: test_unicycle_kernels.py)
+    assert Engine(sc).kernel_name == ("numba" if kernels.AVAILABLE else "numpy")
 
 
 # --------------------------------------------------------------------------- limits and V_p

@@ -1,0 +1,98 @@
+"""The compiled unicycle path (regionform.unicycle_kernels) against the numpy stepper
+(regionform.unicycle): the same scenario run with REGIONFORM_KERNEL=numpy and =numba.
+
+The stage formulas are written in the numpy path's order, so positions, velocities, wheel
+speeds and metrics agree bit for bit (asserted exactly).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import regionform
+from regionform import kernels
+from regionform.engine import Engine
+from regionform.errors import DivergenceError, ParameterError
+from regionform.scenario import load_scenario
+from regionform.unicycle_stepper import UnicycleCompiledStepper
+
+needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+
+CASES = {
+    "unicycle_ring": ("unicycle_ring", {"simulation.stop_time": 1.0}),
+    "unicycle_tight": ("unicycle_tight", {"simulation.stop_time": 1.0}),
+    # a turning, breathing ellipse: the carrier is the region's field w(p, t)
+    "turning_region": ("unicycle_ring", {"simulation.stop_time": 1.0, "region": {
+        "shape": "ellipse", "a": 2.0, "b": 1.2, "angle": 10.0,
+        "rotation": {"kind": "rate", "rate": 30.0},
+        "scale": {"kind": "sinusoid", "mean": 1.0, "amplitude": 0.2, "period": 2.0}}}),
+}
+
+
+def _engines(scenario, monkeypatch):
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    slow = Engine(scenario)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    fast = Engine(scenario)
+    assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
+    assert isinstance(fast.stepper, UnicycleCompiledStepper)
+    return slow, fast
+
+
+@needs_numba
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_unicycles_equal_the_numpy_stepper(case, monkeypatch):
+    name, overrides = CASES[case]
+    scenario = load_scenario(name, overrides=overrides)
+    runs = {}
+    for kernel in ("numpy", "numba"):
+        monkeypatch.setenv(kernels.KERNEL_ENV, kernel)
+        runs[kernel] = regionform.simulate(scenario, "engine")
+    slow, fast = runs["numpy"], runs["numba"]
+    assert slow.status == fast.status == "complete"
+    np.testing.assert_array_equal(fast.positions, slow.positions)
+    np.testing.assert_array_equal(fast.velocities, slow.velocities)
+    for name in ("V", "max_violation", "min_spacing", "n_inside", "n_active"):
+        np.testing.assert_array_equal(fast.metrics[name], slow.metrics[name], err_msg=name)
+    assert np.max(np.abs(fast.positions[-1] - fast.positions[0])) > 1e-2  # they drove
+
+
+@needs_numba
+def test_wheel_speeds_and_stage_maxima_are_recorded_alike(monkeypatch):
+    slow, fast = _engines(load_scenario("unicycle_tight"), monkeypatch)
+    for engine in (slow, fast):
+        for k in range(20):
+            engine.advance(0.01 * k, 0.01)
+    for name in ("q", "v", "theta_hat", "wheel_speeds", "stage_wheel_speeds"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+    assert fast.pairs.builds == slow.pairs.builds
+    assert np.max(fast.stage_wheel_speeds[:, 0]) > 0.0
+
+
+@needs_numba
+def test_unicycle_divergence_is_reported_alike(monkeypatch):
+    """max_speed below what the wheels reach: the guard stops both at the same step and robot."""
+    scenario = load_scenario("unicycle_ring", overrides={"simulation.max_speed": 0.05})
+    slow, fast = _engines(scenario, monkeypatch)
+    errors = []
+    for engine in (slow, fast):
+        with pytest.raises(DivergenceError) as info:
+            for k in range(100):
+                engine.advance(0.01 * k, 0.01)
+        errors.append(str(info.value))
+    assert errors[0] == errors[1] and "exceeds max_speed" in errors[0]
+    np.testing.assert_array_equal(fast.q, slow.q)
+    np.testing.assert_array_equal(fast.v, slow.v)
+
+
+def test_without_numba_the_unicycles_run_on_numpy_and_numba_is_refused(monkeypatch):
+    from regionform.unicycle import UnicycleStepper
+
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    scenario = load_scenario("unicycle_ring")
+    monkeypatch.delenv(kernels.KERNEL_ENV, raising=False)
+    assert type(Engine(scenario).stepper) is UnicycleStepper
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    with pytest.raises(ParameterError, match="numba was asked for, but numba is not installed"):
+        Engine(scenario)
