@@ -42,8 +42,8 @@ def snapshot_times(result, count: int = 6, times=None) -> np.ndarray:
             chosen.append(k)
     last = len(t) - 1
     if last not in chosen:
-        while len(chosen) > 1 and not _far_from(centres, chosen, last, width):
-            chosen.pop()  # the end is what a reader looks for: it wins over the one before it
+        while len(chosen) > 1 and not _far_from(centres, chosen[-1:], last, width):
+            chosen.pop()  # the end is what a reader looks for: it wins over the ones just before it
         chosen.append(last)
     if len(chosen) > count:  # more room than snapshots: spread them evenly, first and last kept
         chosen = [chosen[i] for i in np.unique(np.linspace(0, len(chosen) - 1, max(count, 2)).round().astype(int))]
@@ -131,7 +131,7 @@ def plot_snapshots(result, path, count: int = 6, times=None) -> Path:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0)
+    fig.legend(handles=handles, loc="outside right upper", fontsize=8)  # beside the axes, never over the swarm
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
@@ -256,7 +256,9 @@ def plot_group_snapshots(result, path, count: int = 6, times=None) -> Path:
     plt = _pyplot()
     sc = result.scenario
     groups = sc.groups
-    idx = snapshot_times(result, count, times)
+    # one panel per instant: nothing piles up, so the default is evenly spaced instants
+    idx = snapshot_times(result, count, times) if times is not None else \
+        np.unique(np.linspace(0, len(result.time) - 1, count).round().astype(int))
     cols = min(len(idx), 3)
     rows = -(-len(idx) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows + 0.6), constrained_layout=True,

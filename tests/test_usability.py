@@ -391,12 +391,13 @@ def test_snapshots_at_chosen_times_and_a_legend_beside_the_swarm(tmp_path, monke
     result = load_result(out)
     fig = _captured_figure(monkeypatch, lambda: plots.plot_snapshots(result, tmp_path / "s.png", times=[0, 4.5, 9]))
     ax = fig.axes[0]
-    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
     assert labels == ["path of the region's centre x_o(t)", "t = 0.0 s: region outline, robots",
                       "t = 4.5 s: region outline, robots", "t = 9.0 s: region outline, robots",
                       "inactive robots (left / not joined)"]
     fig.canvas.draw()
-    legend_box, axes_box = ax.get_legend().get_window_extent(), ax.get_window_extent()
+    legend_box, axes_box = legend.get_window_extent(), ax.get_window_extent()
     assert legend_box.x0 >= axes_box.x1  # beside the axes: it cannot cover a robot
     assert main(["run", "join_leave", "--backend", "engine", "--set", "simulation.stop_time=2", "--out",
                  str(tmp_path / "x"), "--snapshots", "0,4"]) == 2
