@@ -3,13 +3,17 @@
     python benchmarks/native_fmu.py              # N = 100 (2 s simulated) and N = 10,000 (0.2 s)
     python benchmarks/native_fmu.py --json out.json
 
-Each runtime runs the same scenario through ``regionform.simulate`` (the fmpy master for
-the FMUs, output every 0.01 s): the paper's ring at N = 100; at N = 10,000 a 0.1 m grid in
+Each runtime runs the same scenario through the master's loop (regionform.master's drivers:
+fmpy for the FMUs, output every 0.01 s): the paper's ring at N = 100; at N = 10,000 a 0.1 m grid in
 a ring as good as a circle (inner radius 0.1 m, outer radius holding everyone), as
 benchmarks/run.py does for its larger sizes. The FMUs are built and every path warmed (numba
 compiled, libraries loaded) before timing; each figure is the best of ``--repeat`` runs.
-Printed: wall seconds per simulated second and per robot-step (one RK4 step of one robot),
-and the ratios Python FMU / native FMU and engine / native FMU.
+A run's wall time is start-up (the driver: reading the modelDescription, instantiating,
+setting every start value - at N = 10,000 over 130,000 variables) plus stepping (the
+master's loop: a doStep per 0.01 s and every output read), timed apart.
+Printed: start-up seconds, stepping wall seconds per simulated second and per robot-step (one
+RK4 step of one robot), and the ratios Python FMU / native FMU and engine / native FMU of the
+stepping and of the whole runs.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from regionform.fmu_build import build_fmu  # noqa: E402
-from regionform.master import simulate  # noqa: E402
+from regionform.master import communication_points, make_driver  # noqa: E402
 from regionform.scenario import load_scenario  # noqa: E402
 
 SIZES = {100: 2.0, 10_000: 0.2}  # robots: simulated seconds
@@ -41,13 +45,21 @@ def scenario_for(n: int, stop: float):
     return load_scenario("ring", overrides=overrides)
 
 
-def timed(scenario, backend: str, fmu) -> float:
+def timed(scenario, backend: str, fmu) -> tuple[float, float]:
+    """(start-up, stepping) wall seconds of the master's loop (regionform.master.simulate's)."""
     began = time.perf_counter()
-    result = simulate(scenario, backend, fmu_path=fmu)
-    elapsed = time.perf_counter() - began
-    if result.status != "complete":
-        raise SystemExit(f"{backend} run at N = {scenario.n_robots} did not complete: {result.message}")
-    return elapsed
+    driver = make_driver(scenario, backend, fmu)
+    ready = time.perf_counter()
+    points, is_output = communication_points(scenario)
+    try:
+        for k, t in enumerate(points):
+            if is_output[k]:
+                driver.read()
+            if k + 1 < len(points):
+                driver.do_step(float(t), float(points[k + 1] - t))
+    finally:
+        driver.close()
+    return ready - began, time.perf_counter() - ready
 
 
 def measure(n: int, stop: float, dist: Path, repeat: int) -> dict:
@@ -58,13 +70,16 @@ def measure(n: int, stop: float, dist: Path, repeat: int) -> dict:
     for name, fmu in fmus.items():
         backend = "engine" if fmu is None else "fmu"
         timed(warm, backend, fmu)
-        wall = min(timed(scenario, backend, fmu) for _ in range(repeat))
-        steps = round(stop / scenario.step)
-        rows[name] = {"wall_s": wall, "per_simulated_s": wall / stop, "per_robot_step_s": wall / (n * steps)}
-    native = rows["native FMU"]["wall_s"]
+        runs = [timed(scenario, backend, fmu) for _ in range(repeat)]
+        start_up, stepping = min(r[0] for r in runs), min(r[1] for r in runs)
+        rows[name] = {"start_up_s": start_up, "stepping_s": stepping, "wall_s": start_up + stepping,
+                      "per_simulated_s": stepping / stop, "per_robot_step_s": stepping * scenario.step / (stop * n)}
+    native = rows["native FMU"]
     return {"n": n, "simulated_s": stop, "runs": rows,
-            "python_fmu_over_native": rows["Python FMU"]["wall_s"] / native,
-            "engine_over_native": rows["engine"]["wall_s"] / native}
+            "python_fmu_over_native": rows["Python FMU"]["per_simulated_s"] / native["per_simulated_s"],
+            "engine_over_native": rows["engine"]["per_simulated_s"] / native["per_simulated_s"],
+            "python_fmu_over_native_whole": rows["Python FMU"]["wall_s"] / native["wall_s"],
+            "engine_over_native_whole": rows["engine"]["wall_s"] / native["wall_s"]}
 
 
 def main(argv=None) -> int:
@@ -74,12 +89,14 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="regionform_bench_native_") as tmp:
         figures = [measure(n, stop, Path(tmp), args.repeat) for n, stop in SIZES.items()]
-    print(f"{'N':>7} {'runtime':>11} {'s / simulated s':>16} {'s / robot-step':>15}")
+    print(f"{'N':>7} {'runtime':>11} {'start-up s':>11} {'s / simulated s':>16} {'s / robot-step':>15}")
     for f in figures:
         for name, row in f["runs"].items():
-            print(f"{f['n']:>7} {name:>11} {row['per_simulated_s']:>16.4g} {row['per_robot_step_s']:>15.3g}")
-        print(f"{f['n']:>7} ratios: Python FMU / native FMU = {f['python_fmu_over_native']:.2f}, "
-              f"engine / native FMU = {f['engine_over_native']:.2f}")
+            print(f"{f['n']:>7} {name:>11} {row['start_up_s']:>11.4g} {row['per_simulated_s']:>16.4g} "
+                  f"{row['per_robot_step_s']:>15.3g}")
+        print(f"{f['n']:>7} ratios, stepping: Python FMU / native FMU = {f['python_fmu_over_native']:.2f}, "
+              f"engine / native FMU = {f['engine_over_native']:.2f}; whole runs: "
+              f"{f['python_fmu_over_native_whole']:.2f}, {f['engine_over_native_whole']:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=2))
     return 0
