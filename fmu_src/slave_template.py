@@ -318,7 +318,7 @@ class __CLASS_NAME__(Fmi2Slave):
         engine = None
         if state["engine"] is not None:
             engine = self._engine
-            same = engine is not None and all(
+            same = engine is not None and state["start_time"] == self._start_time and all(
                 np.array_equal(state["values"][k][slots], self._values[k][slots], equal_nan=k == 0)
                 for k, slots in enumerate(_PARAMETER_SLOTS))
             if not same:

@@ -240,14 +240,14 @@ static void release_component(Component *c) {
     release_memory(&callbacks, c);
 }
 
-/* Lines marked "warning: " as logStatusWarning (always); the others as fmi2OK under logAll,
+/* Lines marked WARNING_PREFIX as logStatusWarning (always); the others as fmi2OK under logAll,
    only when debug logging is on. */
 static void log_lines(Component *c, const char *text) {
-    const size_t marker = strlen("warning: ");
+    const size_t marker = strlen(WARNING_PREFIX);
     while (text && *text) {
         const char *end = strchr(text, '\n');
         size_t length = end ? (size_t)(end - text) : strlen(text);
-        int warning = length >= marker && strncmp(text, "warning: ", marker) == 0;
+        int warning = length >= marker && strncmp(text, WARNING_PREFIX, marker) == 0;
         if (warning || debug_category_enabled(c, "logAll")) {
             char *line = strndup(text + (warning ? marker : 0), length - (warning ? marker : 0));
             if (line) log_text(c, warning ? fmi2Warning : fmi2OK,
@@ -291,7 +291,7 @@ static int guid_accepted(Component *c, fmi2String guid) {
     int accepted = 1;
     if (verdict != py.none) {
         const char *text = PY(PyUnicode_AsUTF8)(verdict);
-        accepted = text && strncmp(text, "warning: ", strlen("warning: ")) == 0;
+        accepted = text && strncmp(text, WARNING_PREFIX, strlen(WARNING_PREFIX)) == 0;
         if (accepted) log_lines(c, text);
         else log_format(c, fmi2Error, "logStatusError", "fmi2Instantiate: %s",
                         text ? text : "the GUID check failed");

@@ -18,7 +18,6 @@
 #include "bootstrap_source.h" /* generated: static const char BOOTSTRAP_SOURCE[] */
 
 #define DEFAULT_LIBPYTHON "libpython" BUILT_FOR_VERSION ".so.1.0"
-#define WARNING_PREFIX "warning: " /* bootstrap.prepare_sys_path marks its fallbacks so */
 
 struct python_api py;
 PyObject *bootstrap;

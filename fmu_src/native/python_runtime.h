@@ -42,7 +42,9 @@ extern PyObject *bootstrap; /* module made from bootstrap.py, lives forever */
 int ensure_python(const char *resources);
 /* What ensure_python tried (libpython, PYTHONHOME, sys.path additions), for messages. */
 const char *python_report_text(void);
-/* The fallbacks among them ("warning: ..." lines; "" when none), logged at instantiation. */
+/* How report lines that are fallbacks start (bootstrap.py marks its own the same way). */
+#define WARNING_PREFIX "warning: "
+/* The fallbacks among them (WARNING_PREFIX lines; "" when none), logged at instantiation. */
 const char *python_warnings_text(void);
 
 /* The helpers below need the GIL. */
