@@ -73,13 +73,14 @@ def _jit(function):
 
 @_jit
 def _stage_hessians(hessians, frame, moving, out):
-    """hess f_l in the frame: (R hess f0_l) R^T / s^2, as Region._evaluate_moving."""
-    n_objectives, dim = hessians.shape[0], hessians.shape[1]
+    """hess f_l in the frame: (R hess f0_l) R^T / s^2, as Region._evaluate_moving (one group: a
+    moving region is never one of several groups)."""
     if not moving:
-        out[:, :, :] = hessians
+        out[:, :, :, :] = hessians
         return
+    hessians, out = hessians[0], out[0]
     s2 = frame[_S] * frame[_S]
-    for m in range(n_objectives):
+    for m in range(hessians.shape[0]):
         rh00 = frame[_R] * hessians[m, 0, 0] + frame[_R + 1] * hessians[m, 1, 0]
         rh01 = frame[_R] * hessians[m, 0, 1] + frame[_R + 1] * hessians[m, 1, 1]
         rh10 = frame[_R + 2] * hessians[m, 0, 0] + frame[_R + 3] * hessians[m, 1, 0]
@@ -88,20 +89,25 @@ def _stage_hessians(hessians, frame, moving, out):
         out[m, 0, 1] = (rh00 * frame[_R + 2] + rh01 * frame[_R + 3]) / s2
         out[m, 1, 0] = (rh10 * frame[_R] + rh11 * frame[_R + 1]) / s2
         out[m, 1, 1] = (rh10 * frame[_R + 2] + rh11 * frame[_R + 3]) / s2
-    _ = dim
 
 
 @_jit
-def _spacing(x, vel, pair_i, pair_j, kij, r, plus, minus, plus_dot, minus_dot):
-    """eqs. 9, 13, 33-34 over the pair list: i gets +term, j gets -term (eq. 11), summed as two bincounts."""
+def _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot):
+    """eqs. 9, 13, 33-34 over the pair list: i gets +term, j gets -term (eq. 11), summed as two
+    bincounts; r_ij, k_ij of the pair's group, or the inter-group ones (regionform.groups)."""
     dim = x.shape[1]
     plus[:, :] = 0.0
     minus[:, :] = 0.0
     plus_dot[:, :] = 0.0
     minus_dot[:, :] = 0.0
-    cut = r * r
     for p in range(pair_i.shape[0]):
         i, j = pair_i[p], pair_j[p]
+        a = group_of[i]
+        if a == group_of[j]:
+            r, kij = scalars[a, 4], scalars[a, 1]
+        else:
+            r, kij = inter[0], inter[1]
+        cut = r * r
         dx2 = 0.0
         for c in range(dim):
             dx2 += (x[i, c] - x[j, c]) * (x[i, c] - x[j, c])
@@ -123,20 +129,24 @@ def _spacing(x, vel, pair_i, pair_j, kij, r, plus, minus, plus_dot, minus_dot):
 
 
 @_jit
-def _rhs(x, vel, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants,
-         kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot, minus_dot, stage_hess, scratch, f_out, s_out,
-         record):
-    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20), x_o etc. of shape (dim,)."""
-    kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
+def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
+         offsets_all, hessians, linear_all, constants_all, kl_all, ks_all, gain_all, scalars, kq, kv, kt, plus, minus,
+         plus_dot, minus_dot, stage_hess, scratch, f_out, s_out, record):
+    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20). Robot n follows
+    group g = group_of[n]: x_o etc. (G, dim), objectives and gains per group (one row: one group)."""
     n_robots, dim = x.shape[0], x.shape[1]
-    n_objectives = offsets.shape[0]
-    _spacing(x, vel, pair_i, pair_j, kij, r, plus, minus, plus_dot, minus_dot)
+    _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot)
     _stage_hessians(hessians, frame, moving, stage_hess)
     rel, rel_vel, carrier, carrier_rate = scratch[_REL], scratch[_REL_VEL], scratch[_CARRIER], scratch[_CARRIER_RATE]
     dv, local, grad0, grad = scratch[_DV], scratch[_LOCAL], scratch[_GRAD0], scratch[_GRAD]
     xi, rate_a, rate_b, hdv = scratch[_XI], scratch[_RATE_A], scratch[_RATE_B], scratch[_HDV]
     growth, growth_rate, s = frame[_GROWTH], frame[_GROWTH_RATE], frame[_S]
     for n in range(n_robots):
+        g = group_of[n]
+        kp, alpha, gamma, adapt = scalars[g, 0], scalars[g, 2], scalars[g, 3], scalars[g, 5]
+        xo, vo, ao = xo_all[g], vo_all[g], ao_all[g]
+        offsets, linear, constants, kl = offsets_all[g], linear_all[g], constants_all[g], kl_all[g]
+        ks, gain, group_hess = ks_all[g], gain_all[g], stage_hess[g]
         # the carrier: v_o, a_o, or w(x, t) and dw/dt of the moving frame (motion.MotionFrame)
         for c in range(dim):
             rel[c] = x[n, c] - xo[c]
@@ -161,7 +171,7 @@ def _rhs(x, vel, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, 
             xi[c] = 0.0
             rate_a[c] = 0.0
             rate_b[c] = 0.0
-        for m in range(n_objectives):
+        for m in range(n_objectives[g]):
             # eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A (in the region's frame)
             for c in range(dim):
                 if moving:
@@ -173,7 +183,7 @@ def _rhs(x, vel, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, 
             for c in range(dim):
                 acc = 0.0
                 for k in range(dim):
-                    acc += rel[k] * hessians[m, k, c]
+                    acc += rel[k] * hessians[g, m, k, c]
                 grad0[c] = acc + linear[m, c]
                 f += (grad0[c] + linear[m, c]) * rel[c]
             f = 0.5 * f + constants[m]
@@ -194,7 +204,7 @@ def _rhs(x, vel, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, 
             for c in range(dim):
                 acc = 0.0
                 for k in range(dim):
-                    acc += stage_hess[m, c, k] * dv[k]
+                    acc += group_hess[m, c, k] * dv[k]
                 hdv[c] = acc
             for c in range(dim):
                 xi[c] += w * grad[c]
@@ -230,10 +240,10 @@ def _rhs(x, vel, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, 
 
 
 @_jit
-def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, reference, half_skin, h, check_first,
-             max_speed, offsets, hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess,
+def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, reference,
+             half_skin, h, check_first, max_speed, offsets, hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess,
              scratch, f_out, s_out):
-    """Up to len(xo) RK4 steps in place; xo[k] (3, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
+    """Up to len(xo) RK4 steps in place; xo[k] (3, G, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
     t_k + h. The pair-list check and the guard are regionform.kernels._advance's.
     Returns (status, steps done, local robot or -1, speed)."""
     n_robots, dim = q.shape[0], q.shape[1]
@@ -273,7 +283,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, refere
                 sq, sv, st = qs, vs, ts
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
             _rhs(sq, sv, st, theta, xo[k, when], vo[k, when], ao[k, when], frames[k, when], moving, pair_i, pair_j,
-                 offsets, hessians, linear, constants, kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot,
+                 group_of, n_objectives, inter, offsets, hessians, linear, constants, kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot,
                  minus_dot, stage_hess, scratch, f_out, s_out, False)
         for n in range(n_robots):
             for c in range(dim):
@@ -305,13 +315,15 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, refere
 
 
 @_jit
-def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl,
-             ks, gain, scalars, work, theta_work, stage_hess, scratch, f_out, s_out, screen, near):
-    """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.kernels._metrics);
-    also fills f_out, s_out and near (robots with some f_l > -screen)."""
-    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks,
-         gain, scalars, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT],
+def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
+             hessians, linear, constants, kl_all, ks, gain_all, scalars_all, work, theta_work, stage_hess, scratch, f_out,
+             s_out, screen, near):
+    """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.kernels._metrics)
+    of one group (x_o etc. (1, dim)); also fills f_out, s_out and near (robots with some f_l > -screen)."""
+    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
+         linear, constants, kl_all, ks, gain_all, scalars_all, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT],
          work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True)
+    scalars, kl, gain = scalars_all[0], kl_all[0], gain_all[0]
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     dim = q.shape[1]
     kinetic = estimate = region = spacing = 0.0
@@ -348,21 +360,39 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, offsets
 
 
 class FramePointMassKernel:
-    """The compiled path for one engine with a moving region or in 3-D: constants and buffers, reused."""
+    """The compiled path for one engine: constants and buffers, reused.
 
-    def __init__(self, forms, gains, max_speed: float, dim: int):
-        offsets, matrices, linear, constants = forms
-        n_objectives = len(constants)
+    ``forms`` and ``gains`` hold one entry per group (regionform.kernels.quadratic_forms and
+    controller.Gains); ``inter`` = (r, k_ij) between robots of different groups; the rows of
+    the state follow group ``group_of[n]`` (all 0 for one group), set before each call.
+    """
+
+    def __init__(self, forms, gains, max_speed: float, dim: int, inter=(float("nan"), float("nan"))):
         self.dim = int(dim)
-        self.offsets = np.ascontiguousarray(offsets, dtype=float)
-        self.hessians = np.ascontiguousarray(2.0 * np.asarray(matrices, dtype=float))
-        self.linear = np.ascontiguousarray(linear, dtype=float)
-        self.constants = np.ascontiguousarray(constants, dtype=float)
-        self.kl = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.kl, dtype=float), (n_objectives,)))
-        self.ks = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.Ks, dtype=float), (self.dim,)))
-        self.gain = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.adaptation_gain, dtype=float), (2,)))
-        self.scalars = np.array([gains.kp, gains.kij, gains.alpha, gains.gamma, gains.r, 1.0 if gains.adapt else 0.0])
+        n_groups = len(forms)
+        width = max(len(f[3]) for f in forms)
+        self.n_objectives = np.array([len(f[3]) for f in forms], dtype=np.intp)
+        self.offsets = np.zeros((n_groups, width, self.dim))
+        self.hessians = np.zeros((n_groups, width, self.dim, self.dim))
+        self.linear = np.zeros((n_groups, width, self.dim))
+        self.constants = np.zeros((n_groups, width))
+        self.kl = np.zeros((n_groups, width))
+        self.ks = np.zeros((n_groups, self.dim))
+        self.gain = np.zeros((n_groups, 2))
+        self.scalars = np.zeros((n_groups, 6))
+        for g, ((offsets, matrices, linear, constants), gain) in enumerate(zip(forms, gains)):
+            m = len(constants)
+            self.offsets[g, :m] = offsets
+            self.hessians[g, :m] = 2.0 * np.asarray(matrices, dtype=float)
+            self.linear[g, :m] = linear
+            self.constants[g, :m] = constants
+            self.kl[g, :m] = np.broadcast_to(np.asarray(gain.kl, dtype=float), (m,))
+            self.ks[g] = np.broadcast_to(np.asarray(gain.Ks, dtype=float), (self.dim,))
+            self.gain[g] = np.broadcast_to(np.asarray(gain.adaptation_gain, dtype=float), (2,))
+            self.scalars[g] = (gain.kp, gain.kij, gain.alpha, gain.gamma, gain.r, 1.0 if gain.adapt else 0.0)
+        self.inter = np.array(inter, dtype=float)
         self.max_speed = float(max_speed)
+        self.group_of = np.zeros(0, dtype=np.intp)
         self._stage_hess = np.zeros_like(self.hessians)
         self._scratch = np.zeros((_N_SCRATCH, 3))
         self._n = -1
@@ -372,38 +402,49 @@ class FramePointMassKernel:
             self._n = n_robots
             self._work = np.zeros((_N_WORK, n_robots, self.dim))
             self._theta_work = np.zeros((_N_WORK, n_robots, 2))
-            self._f = np.zeros((n_robots, len(self.constants)))
+            self._f = np.zeros((n_robots, self.constants.shape[1]))
             self._s = np.zeros((n_robots, self.dim))
             self._near = np.zeros(n_robots, dtype=np.bool_)
+        if len(self.group_of) != n_robots:
+            self.group_of = np.zeros(n_robots, dtype=np.intp)
 
     def advance(self, q, v, th, theta, xo, vo, ao, frames, pair_i, pair_j, reference, half_skin: float, h: float,
                 check_first: bool):
         """Advance (q, v, th) in place by up to len(xo) steps: (status, steps, robot, speed).
 
-        ``frames`` (K, 3, FRAME_WIDTH), or (K, 3, 0) for a translating region."""
+        x_o etc. (K, 3, G, dim) or (K, 3, dim) for one group; ``frames`` (K, 3, FRAME_WIDTH),
+        or (K, 3, 0) for a translating region."""
         self._buffers(len(q))
         moving = frames.shape[-1] != 0
         if not moving:
             frames = _identity_frames(frames.shape[:-1])
+        xo, vo, ao = (_per_group(a, q.shape[1]) for a in (xo, vo, ao))
         status, steps, robot, speed = _advance(
-            q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, reference,
-            float(half_skin), float(h), bool(check_first), self.max_speed, self.offsets, self.hessians, self.linear,
-            self.constants, self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work,
-            self._stage_hess, self._scratch, self._f, self._s)
+            q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
+            self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
+            self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
+            self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s)
         return int(status), int(steps), int(robot), float(speed)
 
     def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
-        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen);
-        ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
+        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen)
+        of one group; ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
         self._buffers(len(q))
         moving = frame.shape[-1] != 0
         frame = np.ascontiguousarray(frame, dtype=float) if moving else frame_row(None)
+        xo, vo, ao = (np.ascontiguousarray(a, dtype=float).reshape(1, -1) for a in (xo, vo, ao))
         value, n_inside, nearest2 = _metrics(
-            q, v, th, theta, np.ascontiguousarray(xo, dtype=float), np.ascontiguousarray(vo, dtype=float),
-            np.ascontiguousarray(ao, dtype=float), frame, moving, pair_i, pair_j, self.offsets, self.hessians,
-            self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work,
-            self._stage_hess, self._scratch, self._f, self._s, float(screen), self._near)
+            q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, self.group_of, self.n_objectives, self.inter,
+            self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
+            self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s, float(screen),
+            self._near)
         return float(value), int(n_inside), float(nearest2), self._near.copy()
+
+
+def _per_group(samples, dim: int) -> np.ndarray:
+    """(K, 3, G, dim) from (K, 3, dim) (one group) or (K, 3, G, dim)."""
+    samples = np.asarray(samples, dtype=float)
+    return np.ascontiguousarray(samples[:, :, None, :] if samples.ndim == 3 else samples)
 
 
 def _identity_frames(shape) -> np.ndarray:

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .steppers import CompiledStepper
+from .steppers import CompiledStepper, RK4Stepper
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
@@ -38,6 +38,16 @@ def frame_rows(motion, times) -> np.ndarray:
     return rows.reshape(np.shape(times) + (15,))
 
 
+def _point_mass_reason(model) -> str | None:
+    from . import kernels  # its AVAILABLE is the one switch of the compiled paths
+
+    if not kernels.AVAILABLE:
+        return "numba is not installed (pip install 'regionform[fast]')"
+    if POINT_MASS_MODELS.get(getattr(model, "name", None)) != model.dim or model.dof != model.dim:
+        return f"the compiled path covers the point-mass models only, not {getattr(model, 'name', model)!r}"
+    return None
+
+
 class FrameCompiledStepper(CompiledStepper):
     """Whole RK4 steps of point masses (2-D with any region motion, or 3-D) in one numba call."""
 
@@ -45,13 +55,11 @@ class FrameCompiledStepper(CompiledStepper):
 
     @staticmethod
     def unsupported_reason(engine) -> str | None:
-        from . import kernels  # its AVAILABLE is the one switch of the compiled paths
+        from . import kernels
 
-        model = engine.model
-        if not kernels.AVAILABLE:
-            return "numba is not installed (pip install 'regionform[fast]')"
-        if POINT_MASS_MODELS.get(getattr(model, "name", None)) != model.dim or model.dof != model.dim:
-            return f"the compiled path covers the point-mass models only, not {getattr(model, 'name', model)!r}"
+        reason = _point_mass_reason(engine.model)
+        if reason is not None:
+            return reason
         if not engine.swarm.uniform:
             return "the compiled path has one region and one r for all robots, not [[groups]]"
         if kernels.quadratic_forms(engine.region, engine.dim) is None:
@@ -62,7 +70,7 @@ class FrameCompiledStepper(CompiledStepper):
         from . import frame_kernels, kernels
 
         self._kernel = frame_kernels.FramePointMassKernel(
-            kernels.quadratic_forms(engine.region, engine.dim), engine.gains, engine.max_speed, engine.dim)
+            [kernels.quadratic_forms(engine.region, engine.dim)], [engine.gains], engine.max_speed, engine.dim)
 
     def runs_now(self, swarm) -> bool:
         return True  # built-in and host-driven frames alike
@@ -79,3 +87,41 @@ class FrameCompiledStepper(CompiledStepper):
         if frame is None:
             return (xo, vo, ao, np.empty(0)), ()
         return (xo, vo, ao, frame_rows(engine.swarm.motion, engine.time)), (frame.rotation, frame.scale)
+
+
+class GroupsCompiledStepper(FrameCompiledStepper):
+    """Several groups (regionform.groups) in the same kernel: each robot follows its group's
+    x_o, region and gains, pairs use r_ij, k_ij of their group or the inter-group ones. Measuring
+    stays numpy's (V with per-pair weights, inter_group_rate), once per output point."""
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        from . import kernels
+
+        reason = _point_mass_reason(engine.model)
+        if reason is not None:
+            return reason
+        groups = getattr(engine.swarm, "groups", None)
+        if engine.swarm.uniform or groups is None or engine.swarm.moving:
+            return "the compiled groups path runs [[groups]] only"
+        if any(kernels.quadratic_forms(region, engine.dim) is None for region in groups.regions):
+            return "some group's region does not expose quadratic objectives"
+        return None
+
+    def __init__(self, engine):
+        from . import frame_kernels, kernels
+
+        swarm = engine.swarm
+        self._kernel = frame_kernels.FramePointMassKernel(
+            [kernels.quadratic_forms(group.region, engine.dim) for group in swarm.members],
+            [group.gains for group in swarm.members], engine.max_speed, engine.dim,
+            inter=(swarm.groups.inter_r, swarm.groups.inter_kij))
+
+    def _stage_inputs(self, engine, times) -> tuple:
+        self._kernel.group_of = np.ascontiguousarray(engine.swarm.groups.group_of[engine.members], dtype=np.intp)
+        samples = [group.frames.reference_samples(times) for group in engine.swarm.members]
+        xo, vo, ao = (np.stack([sample[k] for sample in samples], axis=-2) for k in range(3))
+        return xo, vo, ao, np.empty(np.shape(times) + (0,))
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        return RK4Stepper.measure(self, engine, q, v, th, theta)

@@ -197,12 +197,13 @@ def select_stepper(engine):
         raise ParameterError(kernels.KERNEL_ENV, f"must be one of {', '.join(kernels.KERNEL_CHOICES)}, got {wanted!r}{hint}")
     if wanted == "numpy":
         return engine.model.stepper() if engine.model.stepper is not None else RK4Stepper()
-    from .frame_stepper import FrameCompiledStepper  # turning / scaling regions and 3-D point masses
+    from .frame_stepper import FrameCompiledStepper, GroupsCompiledStepper  # moving regions, 3-D, groups
 
     reason = CompiledStepper.unsupported_reason(engine)
     compiled = CompiledStepper
-    if reason is not None and FrameCompiledStepper.unsupported_reason(engine) is None:
-        reason, compiled = None, FrameCompiledStepper
+    for candidate in (FrameCompiledStepper, GroupsCompiledStepper):
+        if reason is not None and candidate.unsupported_reason(engine) is None:
+            reason, compiled = None, candidate
     if reason is not None and wanted == "numba" and engine.model.stepper is None:
         raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
     if engine.model.stepper is not None:

@@ -60,6 +60,39 @@ CASES = {
         "shape": "ellipsoid", "a": 2.0, "b": 1.4, "c": 1.0, "yaw": 30.0, "pitch": 20.0, "roll": 10.0}}, False),
 }
 
+_GROUP = {"count": 12, "initial": {"kind": "grid", "spacing": 0.35}}
+GROUP_CASES = {
+    "two_groups_crossing": ("two_groups_crossing", {"simulation.stop_time": 0.4}),
+    # a ring (2 objectives) and a triangle (3) with their own gains, adaptation off for one run
+    "unlike_groups": ("two_groups_crossing", {"simulation.stop_time": 0.4, "controller.adapt": False, "groups": [
+        dict(_GROUP, name="a", region={"shape": "ring", "r1": 0.3, "r2": 1.2},
+             path={"kind": "line", "start": [-1.0, 0.0], "velocity": [0.5, 0.0]},
+             controller={"Ks": 6.0, "alpha": 2.0, "r": 0.35, "kij": 40.0}),
+        dict(_GROUP, name="b", region={"shape": "triangle", "vertices": [[-1.5, -1.0], [1.5, -1.0], [0.0, 1.6]]},
+             path={"kind": "line", "start": [1.0, 0.0], "velocity": [-0.5, 0.0]},
+             controller={"kl": [1.0, 2.0, 3.0], "r": 0.28})]}),
+}
+
+
+@needs_numba
+@pytest.mark.parametrize("case", sorted(GROUP_CASES))
+def test_compiled_groups_equal_the_numpy_path(case, monkeypatch):
+    """Groups: each robot's own region, x_o and gains, per-pair r_ij and k_ij: bit for bit."""
+    from regionform.frame_stepper import GroupsCompiledStepper
+
+    name, overrides = GROUP_CASES[case]
+    scenario = load_scenario(name, overrides=overrides)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    assert isinstance(Engine(scenario).stepper, GroupsCompiledStepper)
+    slow, fast = _pair(scenario, monkeypatch)
+    _assert_close(slow, fast, exact=True)
+    slow_engine, fast_engine = _engines(scenario, monkeypatch)
+    for engine in (slow_engine, fast_engine):
+        for k in range(10):
+            engine.advance(0.01 * k, 0.01)
+    assert fast_engine.measure() == slow_engine.measure()  # inter_group_rate included
+    assert np.max(np.abs(fast.positions[-1] - fast.positions[0])) > 1e-3
+
 
 @needs_numba
 @pytest.mark.parametrize("case", sorted(CASES))

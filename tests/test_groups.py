@@ -177,13 +177,18 @@ def test_groups_far_apart_are_two_independent_swarms(monkeypatch):
     assert e_both.measure()["V"] == pytest.approx(v_sum, rel=1e-12)
 
 
-def test_numba_kernel_is_bypassed_and_external_reference_refused(monkeypatch):
+def test_groups_run_compiled_and_refuse_an_external_reference(monkeypatch):
+    from regionform import kernels
+
+    monkeypatch.delenv("REGIONFORM_KERNEL", raising=False)
     engine = Engine(load_scenario(CROSSING))
-    assert engine.kernel_name == "numpy"
+    # the compiled groups path when numba is there (its numbers: test_frame_kernels.py)
+    assert engine.kernel_name == ("numba" if kernels.AVAILABLE else "numpy")
     with pytest.raises(RegionformError, match="groups"):
         engine.set_external_reference(True, [0, 0], [0, 0], [0, 0])
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
     monkeypatch.setenv("REGIONFORM_KERNEL", "numba")
-    with pytest.raises(ParameterError, match="groups"):
+    with pytest.raises(ParameterError, match="numba is not installed"):
         Engine(load_scenario(CROSSING))
 
 
