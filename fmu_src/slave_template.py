@@ -18,8 +18,8 @@ from pythonfmu.enums import Fmi2Status
 N_ROBOTS = __N_ROBOTS__
 MODEL_NAME = "__MODEL_NAME__"
 GROUPS = __GROUPS__  # built with the [[groups]] parameters
-# This build's GUID (derived from the model identifier, which hashes everything in the build):
-# pythonfmu writes it into modelDescription.xml, serialized states carry it.
+# This build's GUID, the content hash of its modelDescription.xml (regionform.model_description):
+# serialized states carry it.
 GUID = "__GUID__"
 rf = importlib.import_module("__PACKAGE__")
 # numba keys its compilation cache by source path, and this package copy sits in a fresh
@@ -30,7 +30,7 @@ from __PACKAGE__ import fmi_variables as fv  # noqa: E402
 from __PACKAGE__.engine import Engine  # noqa: E402
 from __PACKAGE__.metrics import COUNT_METRICS, METRIC_NAMES, REAL_METRICS  # noqa: E402
 from __PACKAGE__.errors import RegionformError  # noqa: E402
-from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS  # noqa: E402
+from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS, differenced_hold  # noqa: E402
 from __PACKAGE__.scenario import parse_scenario  # noqa: E402
 from __PACKAGE__.dynamics import make_model  # noqa: E402
 from __PACKAGE__ import fmu_state  # noqa: E402
@@ -50,6 +50,7 @@ _SLOT = np.zeros(len(_VARIABLES), dtype=np.intp)
 for _k in range(3):
     _SLOT[_KIND == _k] = np.arange(int(np.count_nonzero(_KIND == _k)))
 _PARAMETER = np.array([v.causality == "parameter" for v in _VARIABLES])
+_TUNABLE = np.array([v.variability == "tunable" for v in _VARIABLES])
 _OUTPUT = np.array([v.causality == "output" for v in _VARIABLES])
 _VR = {v.name: vr for vr, v in enumerate(_VARIABLES)}
 _TYPE_NAMES = ("Real", "Integer", "Boolean")
@@ -66,6 +67,9 @@ _ROBOT_OUT = _slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1)
 _ACTIVE = _slots([f"robot[{i}].active" for i in range(1, N_ROBOTS + 1)])
 _ENTRY = _slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in _AXES]).reshape(N_ROBOTS, _DIM)
 _REF = _slots([f"reference.{p}{a}" for p in ("", "v", "a") for a in _AXES])
+_USE_EXTERNAL = _SLOT[_VR["reference.use_external"]]
+_DIFFERENCED = _SLOT[_VR["reference.derivatives"]]  # 1: velocity and acceleration from the positions
+_SAMPLES_KEPT = 3  # the quadratic of motion.differenced_hold
 # planar FMUs: the host may turn and scale the region (reference.use_external_motion, angle, ...)
 _MOTION_KEYS = EXTERNAL_MOTION_INPUTS
 _MOTION_IN = _slots([f"reference.{k}" for k in _MOTION_KEYS]) if "reference.angle" in _VR else None
@@ -119,7 +123,7 @@ class __CLASS_NAME__(Fmi2Slave):
                     var.name,
                     causality=_CAUSALITY[var.causality],
                     variability=_VARIABILITY[var.variability],
-                    description=f"[{var.unit}] {var.description}" if var.unit else var.description,
+                    description=var.description,
                     getter=self._getter(vr),
                     setter=self._setter(vr),
                 ),
@@ -130,6 +134,9 @@ class __CLASS_NAME__(Fmi2Slave):
         self._start_time = 0.0
         self._failed = None
         self._stale = False  # the metric outputs lag the engine's state (see _measure)
+        self._initial_dirty = True  # Initialization Mode: the outputs lag the values set since
+        self._retune = False  # a tunable parameter was set: applied at the next step
+        self._reference_samples = []  # (t, reference position) at the last communication points
 
     # ---- declarations: pythonfmu reads start values through these -----------------
     def _getter(self, vr):
@@ -148,6 +155,8 @@ class __CLASS_NAME__(Fmi2Slave):
 
     # ---- FMI value access, vectorised ---------------------------------------------
     def _get(self, vrs, kind):
+        if self._phase == "initialization" and self._initial_dirty:
+            self._initial_outputs()
         # A master asks for the same outputs at every output point: remember the last checked
         # request per type, so a repeat costs one list comparison instead of the checks.
         cached = self._get_cache[kind]
@@ -172,8 +181,13 @@ class __CLASS_NAME__(Fmi2Slave):
         if self._phase == "terminated":  # FMI 2.0: after fmi2Terminate only gets, states and reset
             raise RegionformError(f"{_VARIABLES[vrs[0]].name}: no variable can be set after fmi2Terminate")
         if self._phase == "stepping" and _PARAMETER[vrs].any():
-            name = _VARIABLES[vrs[_PARAMETER[vrs]][0]].name
-            raise RegionformError(f"{name} is a fixed parameter and cannot be set after initialisation")
+            fixed = vrs[_PARAMETER[vrs] & ~_TUNABLE[vrs]]
+            if len(fixed):
+                name = _VARIABLES[fixed[0]].name
+                raise RegionformError(f"{name} is a fixed parameter and cannot be set after initialisation")
+            self._retune = True  # a tunable parameter: applied at the next step
+        if self._phase == "initialization":
+            self._initial_dirty = True
         self._values[kind][_SLOT[vrs]] = values
 
     def _check_refs(self, vrs, kind):
@@ -218,21 +232,66 @@ class __CLASS_NAME__(Fmi2Slave):
     def exit_initialization_mode(self):
         if self._phase != "initialization":
             raise RegionformError(f"fmi2ExitInitializationMode called in state '{self._phase}'")
+        if self._initial_dirty:
+            self._initial_outputs()
+        self.log(f"the swarm steps on the {self._engine.kernel_name} path", Fmi2Status.ok)
+        self._phase = "stepping"
+        self._retune = False
+
+    def _initial_outputs(self):
+        """The engine and outputs of the values set so far (Initialization Mode): positions from
+        their start values, metrics with the host's reference inputs when use_external is set."""
         try:
-            values = self._parameter_values()
-            doc = fv.document_from_parameters(
-                values, N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
-            )
-            active = self._values[2][_ACTIVE]
-            doc["robots"]["inactive"] = [int(i) + 1 for i in np.flatnonzero(~active)]
-            scenario = parse_scenario(doc, source="FMU parameters")
-            self._engine = Engine(scenario)
-            self.log(f"the swarm steps on the {self._engine.kernel_name} path", Fmi2Status.ok)
+            engine = Engine(self._scenario(with_inactive=True))
         except RegionformError as exc:
             self.log(f"invalid parameters: {exc}", Fmi2Status.error)
             raise
-        self._phase = "stepping"
+        self._engine = engine
+        self._reference_samples = []
+        self._apply_reference_inputs(self._start_time)
+        self._initial_dirty = False
         self._publish()
+
+    def _scenario(self, with_inactive=False):
+        """The scenario the parameter values describe (the scenario validation checks them)."""
+        doc = fv.document_from_parameters(
+            self._parameter_values(), N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
+        )
+        if with_inactive:
+            doc["robots"]["inactive"] = [int(i) + 1 for i in np.flatnonzero(~self._values[2][_ACTIVE])]
+        return parse_scenario(doc, source="FMU parameters")
+
+    def _apply_reference_inputs(self, time):
+        """The host's region reference and motion inputs at communication point ``time``."""
+        engine = self._engine
+        reals, ints, bools = self._values
+        use = bool(bools[_USE_EXTERNAL])
+        ref = reals[_REF]
+        position, velocity, acceleration = ref[0:_DIM], ref[_DIM:2 * _DIM], ref[2 * _DIM:3 * _DIM]
+        if not use:
+            self._reference_samples = []
+        elif ints[_DIFFERENCED] == 1:  # from the positions at this and the last two points
+            kept = [(t, x) for t, x in self._reference_samples if t < time][1 - _SAMPLES_KEPT:]
+            self._reference_samples = kept + [(float(time), tuple(position.tolist()))]
+            velocity, acceleration = differenced_hold(self._reference_samples)
+        engine.set_external_reference(use, position, velocity, acceleration)
+        if _MOTION_IN is not None:
+            try:
+                engine.set_external_motion(bool(bools[_SLOT[_VR["reference.use_external_motion"]]]),
+                                           **dict(zip(_MOTION_KEYS, reals[_MOTION_IN].tolist())))
+            except rf.errors.ParameterError as exc:  # an input out of range: name it as the host sees it
+                message = f"reference.{exc.key}: {exc.message}"
+                self.log(message, Fmi2Status.error)
+                raise RegionformError(message) from None
+
+    def _apply_tunables(self):
+        """Gains set since the last step act from this step on (Engine.retune)."""
+        try:
+            self._engine.retune(self._scenario())
+        except RegionformError as exc:
+            self.log(f"invalid parameters: {exc}", Fmi2Status.error)
+            raise
+        self._retune = False
 
     def do_step(self, current_time, step_size):
         if self._phase != "stepping":
@@ -242,25 +301,21 @@ class __CLASS_NAME__(Fmi2Slave):
         if not step_size > 0:
             raise RegionformError(f"communication step size must be positive, got {step_size!r}")
         engine = self._engine
+        if self._retune:
+            self._apply_tunables()
         reals, bools = self._values[0], self._values[2]
         engine.apply_inputs(bools[_ACTIVE], reals[_ENTRY])
-        ref = reals[_REF]
-        engine.set_external_reference(bool(bools[_SLOT[_VR["reference.use_external"]]]),
-                                      ref[0:_DIM], ref[_DIM:2 * _DIM], ref[2 * _DIM:3 * _DIM])
-        if _MOTION_IN is not None:
-            try:
-                engine.set_external_motion(bool(bools[_SLOT[_VR["reference.use_external_motion"]]]),
-                                           **dict(zip(_MOTION_KEYS, reals[_MOTION_IN].tolist())))
-            except rf.errors.ParameterError as exc:  # an input out of range: name it as the host sees it
-                message = f"reference.{exc.key}: {exc.message}"
-                self.log(message, Fmi2Status.error)
-                raise RegionformError(message) from None
+        self._apply_reference_inputs(current_time)
+        start = (engine.q.copy(), engine.v.copy(), engine.theta_hat.copy())
         try:
             engine.advance(current_time, step_size)
         except rf.errors.DivergenceError as exc:
-            self._failed = str(exc)
+            # fmi2Discard: the outputs hold the state at fmi2LastSuccessfulTime, this step's start
+            engine.q, engine.v, engine.theta_hat = start
+            engine.time = current_time
+            self._failed = f"{exc}; the outputs hold the state at t = {current_time:.6g} s (fmi2LastSuccessfulTime)"
             self._publish()
-            self.log(str(exc), Fmi2Status.error)
+            self.log(self._failed, Fmi2Status.discard)
             return False
         except RegionformError as exc:  # e.g. the host's reference.scale would reach 0 within this step
             self.log(str(exc), Fmi2Status.error)
@@ -311,17 +366,19 @@ class __CLASS_NAME__(Fmi2Slave):
             "failed": self._failed,
             "stale": self._stale,
             "engine": None if self._engine is None else self._engine.get_state(),
+            "reference_samples": list(self._reference_samples),
         }
 
     def _set_fmu_state(self, state):
         # All or nothing: an engine the state needs is built before anything is replaced.
         engine = None
+        reused = False
         if state["engine"] is not None:
             engine = self._engine
-            same = engine is not None and state["start_time"] == self._start_time and all(
+            reused = engine is not None and state["start_time"] == self._start_time and all(
                 np.array_equal(state["values"][k][slots], self._values[k][slots], equal_nan=k == 0)
                 for k, slots in enumerate(_PARAMETER_SLOTS))
-            if not same:
+            if not reused:
                 # A state saved after initialisation, set into a fresh instance or one that was
                 # initialised with other parameters: the engine of the state's parameters.
                 parameters = {v.name: state["values"][_KIND[vr]][_SLOT[vr]].item()
@@ -337,6 +394,11 @@ class __CLASS_NAME__(Fmi2Slave):
         self._failed = state["failed"]
         self._stale = state["stale"]
         self._engine = engine
+        self._reference_samples = list(state.get("reference_samples", ()))
+        self._initial_dirty = self._phase == "initialization"
+        self._retune = False
+        if reused:  # its gains may lag the values set since it last stepped: the state's own
+            self._apply_tunables()
 
     @staticmethod
     def _fmu_state_to_bytes(state):

@@ -367,9 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="playback speed: simulated seconds per second of video (2 = twice as fast as real time)")
     a.set_defaults(func=cmd_animate)
 
-    x = sub.add_parser("crosscheck", help="write the paper's scenarios in the FMI cross-check layout")
+    x = sub.add_parser("crosscheck", help="write the paper's scenarios as an FMI cross-check vendor tree "
+                       "(FMU, _ref.csv, _ref.opt, ReadMe)")
     x.add_argument("--out", "--output", dest="out", default="crosscheck", metavar="FOLDER",
-                   help="folder of the <Model>_ref.csv / _ref.opt files")
+                   help="root of the tree: FOLDER/fmus/2.0/cs/<platform>/regionform/<version>/<Model>/")
     x.add_argument("scenarios", nargs="*", default=["ring", "crescent"], help="scenario names (default: ring crescent)")
     x.add_argument("--backend", choices=("fmu", "engine"), default="fmu", help="what computes the references")
     x.set_defaults(func=cmd_crosscheck)

@@ -58,6 +58,21 @@ def kernels_compile_first(scenario, backend: str, runtime: str = "python") -> bo
     return kernels.compile_pending(stable_copy=backend == "fmu")
 
 
+def gains_of(scenario) -> Gains:
+    """The controller constants of ``scenario`` (paper eqs. 8, 13, 14, 19, 20)."""
+    return Gains(
+        Ks=np.asarray(scenario.Ks, dtype=float),
+        kp=float(scenario.kp),
+        kij=float(scenario.kij),
+        kl=np.asarray(scenario.kl, dtype=float),
+        alpha=float(scenario.alpha),
+        gamma=float(scenario.gamma),
+        r=float(scenario.r),
+        adaptation_gain=np.asarray(scenario.adaptation_gain, dtype=float),
+        adapt=bool(scenario.adapt),
+    )
+
+
 class Engine:
     """Integrates the closed loop of eqs. 1, 8-20 for one swarm."""
 
@@ -74,17 +89,7 @@ class Engine:
         self.step = float(scenario.step)
         self.max_speed = float(scenario.max_speed)
         self.theta = np.array(scenario.theta, dtype=float)
-        self.gains = Gains(
-            Ks=np.asarray(scenario.Ks, dtype=float),
-            kp=float(scenario.kp),
-            kij=float(scenario.kij),
-            kl=np.asarray(scenario.kl, dtype=float),
-            alpha=float(scenario.alpha),
-            gamma=float(scenario.gamma),
-            r=float(scenario.r),
-            adaptation_gain=np.asarray(scenario.adaptation_gain, dtype=float),
-            adapt=bool(scenario.adapt),
-        )
+        self.gains = gains_of(scenario)
         self.swarm = swarm_structure(scenario, self.gains)
         self.rN = float(scenario.rN)
         self.pairs = VerletPairs(self.rN, 0.5 * self.rN if skin is None else skin)
@@ -97,6 +102,20 @@ class Engine:
         self._stepper = select_stepper(self)
         self._rk4 = RK4Stepper()  # while the chosen stepper cannot run the swarm (a host turns the region)
         self._stepper.start(self)
+
+    def retune(self, scenario) -> None:
+        """Use the gains of ``scenario`` (eqs. 8-20: K_s, k_p, k_ij, k_l, alpha, gamma, L, adapt),
+        its max_speed and its groups' gains from the next step on; the state, the region, the
+        path, r and the host's reference are this engine's (a host's tunable FMU parameters)."""
+        if float(scenario.r) != self.gains.r:
+            raise RegionformError("retune changes gains only, not r")
+        frames = self.swarm.frame_state()
+        self.gains = gains_of(scenario)
+        self.max_speed = float(scenario.max_speed)
+        self.groups = scenario.groups
+        self.swarm = swarm_structure(scenario, self.gains)
+        self.swarm.set_frame_state(*frames)
+        self._stepper = select_stepper(self)  # the compiled path holds the gains it was made with
 
     @property
     def stepper(self):

@@ -33,46 +33,58 @@ def supports(model) -> bool:
 def group_parameters(par, n_robots: int, model) -> None:
     """Declare the group parameters through fmi_variables' ``par(name, unit, desc, type, start)``
     (only in FMUs built with groups: ``build_fmu(groups=True)``, ``regionform build --groups``)."""
-    from . import fmi_variables as fv
+    from . import fmi_table as fv
 
     if not supports(model):
         raise RegionformError(f"--groups: FMUs carry groups for planar point masses only, not {model.name!r}")
 
     par("groups.count", "", f"number of [[groups]] (0..{MAX_GROUPS}); 0 = one swarm in region.* along path.*",
-        "Integer", 0)
-    par("controller.inter_group_r", "m", "minimum distance between robots of different groups (groups.count > 0)")
-    par("controller.inter_group_kij", "1/m^3", "k_ij of pairs of robots of different groups")
+        "Integer", 0, min=0, max=MAX_GROUPS)
+    par("controller.inter_group_r", "m", "minimum distance between robots of different groups (groups.count > 0)",
+        min=0.0)
+    par("controller.inter_group_kij", fv.GAIN_UNITS["kij"], "k_ij of pairs of robots of different groups",
+        min=0.0, tunable=True)
+    path_codes = _path_codes()
     for g in range(1, MAX_GROUPS + 1):
         pre = f"group[{g}]"
-        par(f"{pre}.region.shape", "", f"group {g} region shape: " + fv._enum_doc(fv.SHAPE_CODES), "Integer", 1)
+        par(f"{pre}.region.shape", "", f"group {g} region shape: " + fv._enum_doc(fv.SHAPE_CODES), "Integer", 1,
+            **fv._code_range(fv.SHAPE_CODES))
         for key in _REGION_SCALARS:
-            par(f"{pre}.region.{key}", fv.UNITS[key], f"group {g} region parameter {key}")
+            par(f"{pre}.region.{key}", fv.UNITS[key], f"group {g} region parameter {key}", **fv._region_limits(key))
         for key in ("center", "offset"):
             for axis in ("x", "y"):
                 par(f"{pre}.region.{key}_{axis}", "m", f"group {g} region {key}, {axis}")
-        par(f"{pre}.region.n_vertices", "", f"group {g}: vertices of a triangle/polygon", "Integer", 3)
+        par(f"{pre}.region.n_vertices", "", f"group {g}: vertices of a triangle/polygon (3..{fv.MAX_VERTICES})",
+            "Integer", 3, min=3, max=fv.MAX_VERTICES)
         for k in range(1, fv.MAX_VERTICES + 1):
             for axis in ("x", "y"):
                 par(f"{pre}.region.vertex[{k}].{axis}", "m", f"group {g} polygon vertex {k}, {axis}")
-        par(f"{pre}.path.kind", "", f"group {g} path: " + fv._enum_doc(_path_codes()), "Integer", 2)
+        par(f"{pre}.path.kind", "", f"group {g} path: " + fv._enum_doc(path_codes), "Integer", 2,
+            **fv._code_range(path_codes))
         for key in ("start", "position", "velocity", "center"):
             for axis in ("x", "y"):
                 par(f"{pre}.path.{key}_{axis}", "m/s" if key == "velocity" else "m", f"group {g} path {key}, {axis}")
-        par(f"{pre}.path.radius", "m", f"group {g} circle path radius")
-        par(f"{pre}.path.period", "s", f"group {g} circle path period", start=1.0)
+        par(f"{pre}.path.radius", "m", f"group {g} circle path radius", min=0.0)
+        par(f"{pre}.path.period", "s", f"group {g} circle path period (> 0)", start=1.0, min=0.0)
         par(f"{pre}.path.phase", "deg", f"group {g} circle path phase")
         par(f"{pre}.path.clockwise", "", f"group {g} circle path direction", "Boolean", False)
-        for key in _GROUP_GAINS:
-            par(f"{pre}.controller.{key}", "", f"group {g} controller {key} (gamma kp equal in every group)", start=1.0)
-        for k in range(1, model.dof + 1):
-            par(f"{pre}.controller.Ks[{k}]", "N.s/m", f"group {g} K_s diagonal entry {k}", start=1.0)
-        for k in range(1, fv.MAX_OBJECTIVES + 1):
-            par(f"{pre}.controller.kl[{k}]", "1", f"group {g} k_l of objective {k}", start=1.0)
-        for k, pname in enumerate(model.param_names, start=1):
-            par(f"{pre}.controller.adaptation_gain[{k}]", "", f"group {g} L entry for {pname}", start=1.0)
+        fv._gain_parameters(par, model, f"{pre}.controller.", f"group {g} ")
+        par(f"{pre}.controller.r", "m", f"group {g} r, minimum distance between its robots (eq. 9, > 0)", min=0.0)
     for i in range(1, n_robots + 1):
         par(f"robot[{i}].group", "", f"group (1..groups.count) of robot {i}; unused when groups.count = 0",
-            "Integer", 1)
+            "Integer", 1, min=1, max=MAX_GROUPS)
+
+
+def mirror_top_level(defaults: dict, n_groups: int = MAX_GROUPS) -> dict:
+    """Start values of group[g].controller.* equal to the top-level gains in ``defaults`` (so a
+    host that only sets groups.count gets the swarm's own gains in every group)."""
+    mirrored = {}
+    for name, value in defaults.items():
+        if (name.startswith("controller.") and not name.startswith("controller.inter_group")
+                and name not in ("controller.adapt", "controller.rN")):
+            for g in range(1, n_groups + 1):
+                mirrored[f"group[{g}].{name}"] = value
+    return mirrored
 
 
 def group_values(scenario) -> dict:

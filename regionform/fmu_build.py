@@ -1,6 +1,5 @@
-"""Build the regionform FMU: pythonfmu for the slave and the model description, then our
-own post-processing (units, InitialUnknowns, default experiment, documentation, the
-native FMI wrapper).
+"""Build the regionform FMU: pythonfmu for the slave, regionform.model_description for the
+modelDescription.xml (from the variable table), the documentation and the native FMI wrapper.
 
 Every build gets a model identifier ``regionform_n<N>_<hash>`` where the hash covers the
 package sources, the slave template, the robot count and the dynamics model: FMUs of
@@ -10,7 +9,6 @@ different sizes (or versions) never share a Python module in one process, and an
 
 from __future__ import annotations
 
-import math
 
 import hashlib
 import html
@@ -19,7 +17,6 @@ import os
 import shutil
 import sys
 import tempfile
-import uuid
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -29,14 +26,17 @@ from .errors import FMUError, RegionformError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 BUILD_VERSION = "1"  # bump to force rebuilds when the build itself changes
-# GUIDs are uuid5(GUID_NAMESPACE, model identifier): one GUID per distinct build, the same GUID
-# when the same sources are built again.
-GUID_NAMESPACE = uuid.UUID("5d3b6a0e-2f43-4c55-9a57-6a1f0c7e9b21")
-
-
-def fmu_guid(ident: str) -> str:
-    """The GUID of the FMU whose model identifier is ``ident``."""
-    return str(uuid.uuid5(GUID_NAMESPACE, ident))
+# The CoSimulation capabilities of the Python runtime's binary (pythonfmu's slave behind our
+# native wrapper, or pythonfmu's own), as pythonfmu declares them for the build flags below.
+PYTHON_CO_SIMULATION = {
+    "needsExecutionTool": "true",
+    "canHandleVariableCommunicationStepSize": "true",
+    "canInterpolateInputs": "false",
+    "canBeInstantiatedOnlyOncePerProcess": "false",
+    "canGetAndSetFMUstate": "true",
+    "canSerializeFMUstate": "true",
+    "canNotUseMemoryManagementFunctions": "true",
+}
 
 
 # Folders of the installed package that are not part of the FMU's copy of it: the FMU's own
@@ -68,12 +68,15 @@ RUNTIMES = ("python", "native")
 
 
 def model_identifier(n_robots: int, model: str = "point_mass", native: bool | None = None, *,
-                     groups: bool = False, runtime: str = "python") -> str:
-    """``regionform_n<N>_<hash>`` (``regionform_native_n<N>_<hash>`` for the native runtime)."""
+                     groups: bool = False, runtime: str = "python", start_values: dict | None = None) -> str:
+    """``regionform_n<N>_<hash>`` (``regionform_native_n<N>_<hash>`` for the native runtime);
+    ``start_values`` other than the default ones go into the hash."""
     native = _native_default() if native is None else native
     key = (f"{BUILD_VERSION}|{n_robots}|{model}|{native}|{bool(groups)}" if runtime == "python"
            else f"{BUILD_VERSION}|{n_robots}|{runtime}")
     digest = hashlib.sha256(key.encode())
+    if start_values is not None:  # an FMU whose start values are a scenario's (build_fmu(start_scenario=...))
+        digest.update(json.dumps(start_values, sort_keys=True).encode())
     for path in _source_files(model):
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
@@ -100,7 +103,7 @@ def ensure_fmu(n_robots: int, model: str = "point_mass", dist: Path | None = Non
 
 
 def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", native: bool | None = None,
-              groups: bool = False, runtime: str = "python") -> Path:
+              groups: bool = False, runtime: str = "python", start_scenario=None) -> Path:
     """Build the FMU for ``n_robots`` robots; ``output`` is a .fmu path or a folder (default dist/).
 
     ``runtime`` "python" packs the engine with pythonfmu; "native" builds the self-contained
@@ -108,7 +111,9 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
     runtime; default: true unless the environment sets REGIONFORM_FMU_NATIVE=0) replaces
     pythonfmu's binary by our own FMI wrapper, which also runs in non-Python hosts.
     ``groups`` adds the [[groups]] parameters (groups.count, group[g].*, robot[i].group),
-    which an FMU for one swarm does without.
+    which an FMU for one swarm does without. ``start_scenario``: a scenario whose values become
+    the start values and default experiment (by default the paper's ring), so that the FMU
+    run with its own defaults is that scenario (the FMI cross-check models).
     """
     if not isinstance(n_robots, int) or isinstance(n_robots, bool) or n_robots < 1:
         raise RegionformError(f"--robots must be a positive integer, got {n_robots!r}")
@@ -122,18 +127,39 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
                                   "(use --runtime python)")
         from .native_build import build_native_fmu
 
+        if start_scenario is not None:
+            raise RegionformError("start_scenario: the native build starts from the paper's ring only")
         return build_native_fmu(n_robots, output)
     if native is None:
         native = _native_default()
     from .dynamics import make_model
-    from .fmi_variables import fmu_variables
+    from .fmi_groups import mirror_top_level
+    from .fmi_variables import fmu_variables, parameters_from_scenario
+    from .model_description import model_description_xml
 
-    ident = model_identifier(n_robots, model, native, groups=groups)
+    dyn = make_model(model)
+    if start_scenario is not None:
+        if (start_scenario.n_robots, start_scenario.model.name) != (n_robots, model):
+            raise RegionformError(f"the start scenario has {start_scenario.n_robots} {start_scenario.model.name} "
+                                  f"robots, the FMU {n_robots} {model}")
+        defaults = parameters_from_scenario(start_scenario)
+    else:
+        defaults = default_values(n_robots, model)
+    if groups:  # every group starts with the swarm's own gains
+        defaults.update(mirror_top_level(defaults))
+    ident = model_identifier(n_robots, model, native, groups=groups,
+                             start_values=None if start_scenario is None else defaults)
     output = Path(output) if output is not None else Path.cwd() / "dist"
     target = output if output.suffix == ".fmu" else output / f"{ident}.fmu"
-    dyn = make_model(model)
-    defaults = default_values(n_robots, model)
     variables = fmu_variables(n_robots, dyn, groups=groups)
+    experiment = None if start_scenario is None else {
+        "startTime": repr(start_scenario.start_time), "stopTime": repr(start_scenario.stop_time),
+        "stepSize": repr(start_scenario.output_interval)}
+    # The description first: its content hash is the GUID, which the slave carries too.
+    xml = model_description_xml(variables, defaults, model_identifier=ident, co_simulation=PYTHON_CO_SIMULATION,
+                                description=f"Region following formation control of a swarm ({ident})",
+                                default_experiment=experiment)
+    guid = ET.fromstring(xml).get("guid")
     package_name = f"regionform_{ident.rsplit('_', 1)[1]}"
     class_name = ident  # pythonfmu uses the class name as the model identifier
 
@@ -148,7 +174,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
             .replace("__GROUPS__", str(bool(groups)))
             .replace("__PACKAGE__", package_name)
             .replace("__CLASS_NAME__", class_name)
-            .replace("__GUID__", fmu_guid(ident))
+            .replace("__GUID__", guid)
         )
         (tmp / "defaults.json").write_text(json.dumps(defaults))
         (tmp / "requirements.txt").write_text(_requirements())
@@ -158,7 +184,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         raw = tmp / "raw.fmu"
         _run_pythonfmu(script, raw, [tmp / package_name, tmp / "defaults.json", tmp / "requirements.txt"], doc_dir, package_name, ident)
         final = tmp / "final.fmu"
-        _postprocess(raw, final, variables, defaults, ident)
+        _replace_model_description(raw, final, variables, xml)
         if native:
             _install_native_wrapper(final, ident)
         install_fmu_file(final, target)
@@ -254,59 +280,21 @@ def _run_pythonfmu(script, dest, project_files, doc_dir, package_name, ident) ->
                 del sys.modules[name]
 
 
-def _xml_double(value) -> str:
-    """A start value in XML Schema's xs:double spelling (NaN, INF, -INF; repr for numbers)."""
-    value = float(value)
-    if math.isnan(value):
-        return "NaN"
-    if math.isinf(value):
-        return "INF" if value > 0 else "-INF"
-    return repr(value)
-
-
-def _postprocess(raw: Path, final: Path, variables, defaults, ident) -> None:
-    """pythonfmu's modelDescription finished by :func:`finish_model_description`."""
+def _replace_model_description(raw: Path, final: Path, variables, xml: bytes) -> None:
+    """Copy the FMU ``raw`` that pythonfmu built to ``final`` with regionform's own
+    modelDescription.xml (regionform.model_description), after checking that pythonfmu
+    declared the same variables in the same order."""
     with zipfile.ZipFile(raw) as zin:
         root = ET.fromstring(zin.read("modelDescription.xml"))
-        xml = finish_model_description(root, variables, defaults, ident)
+        declared = [(sv.get("name"), sv.get("valueReference")) for sv in root.find("ModelVariables")]
+        expected = [(v.name, str(vr)) for vr, v in enumerate(variables)]
+        if declared != expected:
+            wrong = next((d, e) for d, e in zip(declared + [None] * len(expected), expected) if d != e)
+            raise FMUError(f"pythonfmu declared the variables out of order at {wrong[0]} / {wrong[1]}")
         with zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as zout:
             for item in zin.infolist():
                 data = xml if item.filename == "modelDescription.xml" else zin.read(item.filename)
                 zout.writestr(item, data)
-
-
-def finish_model_description(root, variables, defaults, ident) -> bytes:
-    """Units, exact start values, InitialUnknowns and the default experiment, into the
-    modelDescription ``root`` (one ScalarVariable per entry of ``variables``, in order);
-    returns the XML. Both runtimes' builds (Python and native) end here."""
-    root.set("description", f"Region following formation control of a swarm ({ident})")
-    units = sorted({v.unit for v in variables if v.unit})
-    unit_defs = ET.Element("UnitDefinitions")
-    for u in units:
-        ET.SubElement(unit_defs, "Unit", name=u)
-    root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_defs)
-    experiment = root.find("DefaultExperiment")
-    if experiment is None:
-        experiment = ET.Element("DefaultExperiment")
-        root.insert(list(root).index(root.find("ModelVariables")), experiment)
-    experiment.attrib.update(startTime="0", stopTime="20", stepSize="0.01")
-    for sv, var in zip(root.find("ModelVariables"), variables):
-        if sv.get("name") != var.name:
-            raise FMUError(f"model description out of order at {sv.get('name')} / {var.name}")
-        typed = sv[0]
-        if var.type == "Real" and var.unit:
-            typed.set("unit", var.unit)
-        if var.name in defaults and "start" in typed.attrib:
-            value = defaults[var.name]
-            typed.set("start", ("true" if value else "false") if var.type == "Boolean"
-                      else _xml_double(value) if var.type == "Real" else repr(value))
-    structure = root.find("ModelStructure")
-    initial = ET.SubElement(structure, "InitialUnknowns")
-    for vr, var in enumerate(variables, start=1):
-        if var.causality == "output":
-            ET.SubElement(initial, "Unknown", index=str(vr))
-    ET.indent(root)
-    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
 def _install_native_wrapper(fmu: Path, ident: str) -> None:
@@ -389,11 +377,24 @@ region while keeping a minimum distance r from each other. Start values reproduc
 {host_needs}
 </ul>
 <h2>Using it</h2>
-<p>Set parameters before initialisation; they are validated in fmi2ExitInitializationMode, which returns fmi2Error
-with a message naming the parameter when one is out of range. Each communication step is split into
-ceil(h / simulation.step) equal RK4 steps. A diverging run returns fmi2Discard from fmi2DoStep with a message naming
-time and robot; outputs then hold the last finite state. The FMU supports fmi2GetFMUstate/SetFMUstate and
-serialisation (replays are bit-identical), fmi2Reset and variable communication step sizes.</p>
+<p>Set parameters before initialisation; they are validated when the outputs are first read in Initialization
+Mode and in fmi2ExitInitializationMode, which return fmi2Error with a message naming the parameter when one is out
+of range (min/max in the model description give the closed ranges; the codes of every Integer choice are in its
+description). In Initialization Mode the outputs hold the start state: positions from their start values, the
+metrics with the external reference when reference.use_external is set. The gains (variability tunable: K_s, k_p,
+k_ij, k_l, alpha, gamma, L, adapt, max_speed and the groups' gains) may be set between steps and act from the next
+step on; the FMU state carries them, so replays stay bit-identical. Each communication step is split into
+ceil(h / simulation.step) equal RK4 steps. A diverging run (a robot faster than simulation.max_speed, or a state
+that is not finite) returns fmi2Discard from fmi2DoStep with a message naming time and robot; the outputs then hold
+the state at the start of that step, the time fmi2GetRealStatus(fmi2LastSuccessfulTime) reports.</p>
+<p>The external reference (reference.use_external) is a second-order hold: from the communication point t_c the
+region reference is x_o(t) = x + vx (t - t_c) + ax (t - t_c)^2 / 2, exact for motion of constant acceleration. A host
+that connects only reference.x and reference.y sets reference.derivatives = 1: the velocity and acceleration then
+come from the quadratic through the positions at the last three communication points (the line through two at the
+second, zero at the first), so the controller keeps its feed-forward x_o' and x_o'' (eqs. 14-15).</p>
+<p>Outputs have no direct feedthrough (ModelStructure lists them with dependencies=""). The FMU supports
+fmi2GetFMUstate/SetFMUstate and serialisation (replays are bit-identical), fmi2Reset and variable communication
+step sizes. Units are SI with their BaseUnit; angles carry the rad exponent (deg = pi/180 rad).</p>
 <h2>Robots leaving and joining</h2>
 <p>Set <code>robot[i].active</code> false and robot i is frozen where it is, at rest: its <code>vx</code>,
 <code>vy</code> outputs read 0 and nobody sees it. Set it true again and the robot starts at rest where it left,

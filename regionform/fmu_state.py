@@ -14,7 +14,8 @@ anything the bytes name. The layout is fixed by this module; nothing in it is co
                      the failure message; and with the engine flag: time, q, v, theta_hat
                      (f8, N x dof / N x p), active (u1), list builds (u8), the pair list
                      (i4, i4), its members (i4) and reference positions (f8), the host's reference
-                     (t_c, x_o, x_o', x_o'') and region motion inputs when set
+                     (t_c, x_o, x_o', x_o'') and region motion inputs when set; the reference
+                     positions kept for differencing (u8 count, times, positions) when any
 
 ``state_from_bytes`` checks, in this order and each with its own message: the size of the
 prefix, the magic, the format version, the body length (truncated or trailing bytes), the
@@ -40,9 +41,10 @@ PHASES = ("instantiated", "initialization", "stepping", "terminated")
 _PREFIX = struct.Struct("<8sHHQI")
 _COUNTS = struct.Struct("<7IBBQQI")
 _STRING_LENGTH = struct.Struct("<H")
-_FLAG_ENGINE, _FLAG_STALE, _FLAG_FAILED, _FLAG_REFERENCE, _FLAG_EXTERNAL, _FLAG_MOTION, _FLAG_MEMBERS = (
-    1 << k for k in range(7))
-_KNOWN_FLAGS = (1 << 7) - 1
+_FLAG_ENGINE, _FLAG_STALE, _FLAG_FAILED, _FLAG_REFERENCE, _FLAG_EXTERNAL, _FLAG_MOTION, _FLAG_MEMBERS, _FLAG_SAMPLES = (
+    1 << k for k in range(8))
+_KNOWN_FLAGS = (1 << 8) - 1
+MAX_REFERENCE_SAMPLES = 3  # the reference positions kept for reference.derivatives = 1
 _MOTION_FIELDS = 1 + len(EXTERNAL_MOTION_INPUTS)  # t_c and the inputs
 _VALUE_DTYPES = ("<f8", "<i4", "u1")
 _INDEX = "<i4"  # robot indices (pair list, members): FMI 2.0 value references bound N far below 2**31
@@ -95,6 +97,11 @@ def state_to_bytes(state: dict, layout: StateLayout) -> bytes:
         if engine["external_motion"] is not None:
             flags |= _FLAG_MOTION
             arrays.append(_array(engine["external_motion"], "<f8"))
+    samples = state.get("reference_samples") or ()
+    if samples:
+        flags |= _FLAG_SAMPLES
+        arrays += [struct.pack("<B", len(samples)), _array([t for t, _ in samples], "<f8"),
+                   _array([x for _, x in samples], "<f8")]
     header = b"".join([
         _string(layout.guid), _string(layout.model_identifier),
         _COUNTS.pack(layout.n_robots, layout.dim, layout.dof, layout.n_params, *layout.value_counts,
@@ -203,9 +210,18 @@ class _Reader:
         if not flags & _FLAG_FAILED and failed_length:
             raise FMUStateError("FMU state has a failure message but no failure flag")
         state["engine"] = self.engine(flags, n_pairs, n_members) if flags & _FLAG_ENGINE else None
+        state["reference_samples"] = self.samples() if flags & _FLAG_SAMPLES else []
         if self.at != len(self.body):
             raise FMUStateError(f"FMU state has {len(self.body) - self.at} bytes its header does not account for")
         return state
+
+    def samples(self) -> list:
+        (count,) = struct.unpack("<B", self.take(1, "the reference sample count"))
+        if not 1 <= count <= MAX_REFERENCE_SAMPLES:
+            raise FMUStateError(f"FMU state holds {count} reference samples, at most {MAX_REFERENCE_SAMPLES} are kept")
+        times = self.array("<f8", count, "the reference sample times", np.float64)
+        positions = self.array("<f8", count * self.layout.dim, "the reference samples", np.float64)
+        return [(float(t), tuple(x)) for t, x in zip(times, positions.reshape(count, self.layout.dim).tolist())]
 
     def engine(self, flags: int, n_pairs: int, n_members: int) -> dict:
         layout = self.layout

@@ -325,3 +325,27 @@ class ExtrapolatedMotion(RegionMotion):
         values = [self.scale(t)[0] for t in candidates]
         k = int(np.argmin(values))
         return values[k], candidates[k]
+
+
+def differenced_hold(samples) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and acceleration at the newest of ``samples`` ((t, x) pairs, oldest first,
+    strictly increasing t) from the polynomial through them: the quadratic through three,
+
+        x(t) = x_2 + d_2 (t - t_2) + dd (t - t_2)(t - t_1),
+        d_k = (x_k - x_{k-1}) / (t_k - t_{k-1}),  dd = (d_2 - d_1) / (t_2 - t_0),
+
+    so x' = d_2 + dd (t_2 - t_1), x'' = 2 dd (exact for motion of constant acceleration); the
+    line through two (x'' = 0); nothing from one (both 0). What the FMU's external reference
+    uses with reference.derivatives = 1, when a host connects only the position inputs.
+    """
+    times = [float(t) for t, _ in samples]
+    points = [np.asarray(x, dtype=float) for _, x in samples]
+    zero = np.zeros_like(points[-1])
+    if len(points) == 1:
+        return zero, zero
+    d2 = (points[-1] - points[-2]) / (times[-1] - times[-2])
+    if len(points) == 2:
+        return d2, zero
+    d1 = (points[-2] - points[-3]) / (times[-2] - times[-3])
+    dd = (d2 - d1) / (times[-1] - times[-3])
+    return d2 + dd * (times[-1] - times[-2]), 2.0 * dd

@@ -3,7 +3,7 @@
 The FMU's variables are the Python FMU's (:func:`regionform.fmi_variables.fmu_variables`),
 less what the native runtime does not cover (groups, rotating and scaling regions); its
 modelDescription and documentation come from the same code as the Python build
-(:func:`regionform.fmu_build.finish_model_description`, ``documentation_html``). From that
+(:func:`regionform.model_description.model_description_xml`, ``fmu_build.documentation_html``). From that
 table this module generates ``rf_model_data.c``: one row per value reference with the engine
 field it maps to (the field codes are read from ``rf_model.h``, never copied), the names and
 the start values. The C sources go into the FMU's ``sources/`` folder and are declared in
@@ -23,7 +23,6 @@ import sys
 import tempfile
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
-from datetime import datetime, timezone
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -47,10 +46,11 @@ LOG_CATEGORIES = {
     "logAll": "Log all messages.",
 }
 
-# Variables of the Python FMU the native runtime leaves out: [[groups]] and rotating /
-# scaling regions. A scenario needing them is refused before building (unsupported_key).
+# Variables of the Python FMU the native runtime leaves out: [[groups]], rotating / scaling
+# regions and differencing of the external reference (reference.derivatives). A scenario needing them is refused before building (unsupported_key).
 _NOT_COVERED = re.compile(
     r"^(groups\.|group\[|controller\.inter_group_|robot\[\d+\]\.group$|region\.rotation\.|region\.scale\."
+    r"|reference\.derivatives$"
     r"|reference\.(use_external_motion|angle|omega|omega_dot|scale|scale_rate|scale_accel)$)")
 _AXIS = {"x": 0, "y": 1}
 _SCALARS = {
@@ -219,52 +219,13 @@ def model_data_source(ident: str, guid: str, n_robots: int, variables, defaults)
     ])
 
 
-def _description(var) -> str:
-    return f"[{var.unit}] {var.description}" if var.unit else var.description
-
-
-def model_description_root(ident: str, guid: str, variables, source_files) -> ET.Element:
-    """The modelDescription before the shared finishing (fmu_build.finish_model_description)."""
-    from . import __version__
-
-    root = ET.Element("fmiModelDescription", {
-        "fmiVersion": "2.0", "modelName": ident, "guid": guid,
-        "generationTool": f"regionform {__version__} {GENERATION_TOOL_MARK}",
-        "generationDateAndTime": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "variableNamingConvention": "structured", "author": "regionform",
-    })
-    cosim = ET.SubElement(root, "CoSimulation", {
-        "modelIdentifier": ident, "needsExecutionTool": "false",
-        "canHandleVariableCommunicationStepSize": "true", "canInterpolateInputs": "false",
-        "maxOutputDerivativeOrder": "0", "canRunAsynchronuously": "false",
-        "canBeInstantiatedOnlyOncePerProcess": "false", "canNotUseMemoryManagementFunctions": "true",
-        "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
-        "providesDirectionalDerivative": "false",
-    })
-    files = ET.SubElement(cosim, "SourceFiles")
-    for name in source_files:
-        ET.SubElement(files, "File", name=name)
-    categories = ET.SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES.items():
-        ET.SubElement(categories, "Category", name=name, description=text)
-    ET.SubElement(root, "DefaultExperiment")
-    model_variables = ET.SubElement(root, "ModelVariables")
-    outputs = []
-    for vr, v in enumerate(variables):
-        sv = ET.SubElement(model_variables, "ScalarVariable", name=v.name, valueReference=str(vr),
-                           description=_description(v), causality=v.causality, variability=v.variability)
-        typed = ET.SubElement(sv, v.type)
-        if v.causality != "output":  # formatted as pythonfmu writes them (the defaults then replace them)
-            start = v.start
-            typed.set("start", ("true" if start else "false") if v.type == "Boolean"
-                      else f"{start:.16g}" if v.type == "Real" else str(int(start)))
-        else:
-            outputs.append(vr + 1)
-    structure = ET.SubElement(root, "ModelStructure")
-    listed = ET.SubElement(structure, "Outputs")
-    for index in outputs:
-        ET.SubElement(listed, "Unknown", index=str(index))
-    return root
+# The CoSimulation capabilities of the native runtime (rf_fmi2.c)
+CO_SIMULATION = {
+    "needsExecutionTool": "false", "canHandleVariableCommunicationStepSize": "true",
+    "canInterpolateInputs": "false", "maxOutputDerivativeOrder": "0", "canRunAsynchronuously": "false",
+    "canBeInstantiatedOnlyOncePerProcess": "false", "canNotUseMemoryManagementFunctions": "true",
+    "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true", "providesDirectionalDerivative": "false",
+}
 
 
 HOST_NEEDS = """<li>Nothing but the FMU: this is the native runtime, the model in C99 (no Python, no other library;
@@ -302,8 +263,8 @@ def compile_win64_library(sources_dir: Path, output: Path) -> Path | None:
 
 def build_native_fmu(n_robots: int, output=None) -> Path:
     """Build the native FMU for ``n_robots`` robots; ``output`` a .fmu path or a folder (default dist/)."""
-    from .fmu_build import (default_values, documentation_html, finish_model_description, fmu_guid, install_fmu_file,
-                             model_identifier)
+    from .fmu_build import default_values, documentation_html, install_fmu_file, model_identifier
+    from .model_description import model_description_xml
 
     if not isinstance(n_robots, int) or isinstance(n_robots, bool) or n_robots < 1:
         raise RegionformError(f"--robots must be a positive integer, got {n_robots!r}")
@@ -313,7 +274,12 @@ def build_native_fmu(n_robots: int, output=None) -> Path:
     variables = native_variables(n_robots)
     names = {v.name for v in variables}
     defaults = {k: v for k, v in default_values(n_robots).items() if k in names}
-    guid = fmu_guid(ident)
+    # The description first: its content hash is the GUID, which the C data carries too.
+    xml = model_description_xml(variables, defaults, model_identifier=ident, co_simulation=CO_SIMULATION,
+                                description=f"Region following formation control of a swarm ({ident})",
+                                log_categories=tuple(LOG_CATEGORIES.items()),
+                                source_files=[*MODEL_SOURCES, GENERATED_SOURCE], tool_note=GENERATION_TOOL_MARK)
+    guid = ET.fromstring(xml).get("guid")
     here = model_dir()
     with tempfile.TemporaryDirectory(prefix="regionform_native_") as tmp:
         tmp = Path(tmp)
@@ -328,8 +294,6 @@ def build_native_fmu(n_robots: int, output=None) -> Path:
             linux64 = pool.submit(compile_library, sources, tmp / f"{ident}.so")
             win64 = pool.submit(compile_win64_library, sources, tmp / f"{ident}.dll")
             library, dll = linux64.result(), win64.result()
-        root = model_description_root(ident, guid, variables, [*MODEL_SOURCES, GENERATED_SOURCE])
-        xml = finish_model_description(root, variables, defaults, ident)
         win64 = (", <code>binaries/win64</code> only KERNEL32 and msvcrt" if dll is not None
                  else "; this build has no win64 binary")
         html = documentation_html(ident, n_robots, variables, defaults, host_needs=HOST_NEEDS.format(win64=win64))

@@ -290,10 +290,10 @@ def test_fixed_parameter_cannot_be_set_after_initialisation(fmu9, open_slave):
     handle = open_slave(fmu9)
     handle.initialize()
     with pytest.raises(FMICallException) as failure:
-        handle.set({"controller.kp": 3.0})
+        handle.set({"controller.r": 0.2})
     assert FMI_STATUS[failure.value.status] == expected_error_status(fmu9)
-    assert "controller.kp" in handle.errors()
-    assert handle.real("controller.kp") == 10.0
+    assert "controller.r is a fixed parameter" in handle.errors()
+    assert handle.real("controller.r") == 0.3
 
 
 def test_divergence_returns_an_error_with_a_message_not_nans(fmu9, open_slave):

@@ -163,9 +163,9 @@ def test_setting_a_fixed_parameter_after_initialisation_is_an_error_and_changes_
     handle = slave()
     handle.initialize()
     first = run(handle, 0, 4)
-    for name, value in (("controller.kp", 3.0), ("robot[1].x0", 5.0), ("simulation.step", 1e-4)):
+    for name, value in (("controller.r", 0.2), ("robot[1].x0", 5.0), ("simulation.step", 1e-4)):
         expect_error(lambda: handle.set({name: value}), handle, name, "fixed parameter")
-    assert handle.real("controller.kp") == 10.0
+    assert handle.real("controller.r") == 0.3
     rest = run(handle, 4, STEPS - 4)
     np.testing.assert_array_equal(np.concatenate([first, rest]), reference_run(slave))
 

@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 from regionform import fmu_state
 from regionform.dynamics import make_model
 from regionform.engine import Engine
-from regionform.fmu_build import fmu_guid
 from regionform.fmu_state import FMUStateError, StateLayout, state_from_bytes, state_to_bytes
 from regionform.scenario import load_scenario
 
@@ -40,6 +39,13 @@ def crafted_pickle(path) -> bytes:
     return pickle.dumps({"values": CreatesAFile(path)}, protocol=pickle.HIGHEST_PROTOCOL)
 
 
+def fmu_guid(ident: str) -> str:
+    """Some GUID of its own for a made-up build ``ident``."""
+    import uuid
+
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, ident))
+
+
 def layout_for(engine, value_counts=(7, 3, 2), *, guid=None, ident="regionform_test_model"):
     return StateLayout(guid=guid or fmu_guid(ident), model_identifier=ident, n_robots=engine.n_robots,
                        dim=engine.dim, dof=engine.model.dof, n_params=len(engine.model.param_names),
@@ -53,6 +59,7 @@ def slave_state(engine, phase="stepping", failed=None, rng=None):
         "values": [rng.normal(size=7), rng.integers(-5, 5, size=3).astype(np.int32), np.array([True, False])],
         "phase": phase, "start_time": 0.25, "failed": failed, "stale": True,
         "engine": None if engine is None else engine.get_state(),
+        "reference_samples": [] if engine is None else [(0.24, (0.5,) * engine.dim), (0.25, (0.75,) * engine.dim)],
     }
 
 
@@ -324,8 +331,11 @@ def test_the_fmu_guid_is_the_builds_and_serialized_states_carry_it(fmu9):
 
     with zipfile.ZipFile(fmu9) as archive:
         root = ElementTree.fromstring(archive.read("modelDescription.xml"))
-    ident = root.find("CoSimulation").get("modelIdentifier")
-    assert root.get("guid") == fmu_guid(ident)
+    from regionform.model_description import content_guid
+
+    guid = root.get("guid")
+    root.set("guid", "")
+    assert guid == content_guid(ElementTree.tostring(root, encoding="UTF-8", xml_declaration=True))
 
 
 def test_a_state_saved_with_other_parameters_brings_its_own_engine(fmu9, open_slave):
