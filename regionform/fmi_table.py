@@ -118,8 +118,8 @@ def fmu_variables(n_robots: int, model, *, groups: bool = False) -> list[Variabl
     par("simulation.step", "s", "internal RK4 step (> 0); each communication step is split into "
         "ceil(h/step) equal steps", min=0.0)
     par("simulation.max_speed", "m/s", "divergence guard (> 0): when a robot is faster, fmi2DoStep returns "
-        "fmi2Discard with a message naming time and robot; the outputs and fmi2LastSuccessfulTime then hold the "
-        "last finite internal step", min=0.0, tunable=True)
+        "fmi2Discard with a message naming time and robot; the outputs then hold the state at the time "
+        "fmi2GetRealStatus(fmi2LastSuccessfulTime) reports", min=0.0, tunable=True)
     _gain_parameters(par, model, "controller.", "")
     par("controller.r", "m", "r, minimum distance between robots (eq. 9, > 0)", min=0.0)
     par("controller.rN", "m", "r_N > r, neighbour (communication) radius", min=0.0)

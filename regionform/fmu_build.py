@@ -180,7 +180,9 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         (tmp / "requirements.txt").write_text(_requirements())
         doc_dir = tmp / "doc"
         doc_dir.mkdir()
-        (doc_dir / "index.html").write_text(documentation_html(ident, n_robots, variables, defaults))
+        (doc_dir / "index.html").write_text(documentation_html(
+            ident, n_robots, variables, defaults,
+            **({} if start_scenario is None else {"starts": f"scenario {start_scenario.name}"})))
         raw = tmp / "raw.fmu"
         _run_pythonfmu(script, raw, [tmp / package_name, tmp / "defaults.json", tmp / "requirements.txt"], doc_dir, package_name, ident)
         final = tmp / "final.fmu"
@@ -327,7 +329,8 @@ fmi2SetupExperiment (finite start time) and fmi2EnterInitializationMode only onc
 fmi2ExitInitializationMode checks the parameters: fmi2Error naming the first bad one, and the instance stays in
 initialisation mode to be corrected. Then fmi2DoStep(t, h) needs t = the end of the previous step (the start time
 first), h &gt; 0 and finite, and at most 10<sup>7</sup> RK4 steps of simulation.step per call; anything else is
-fmi2Error and changes nothing. Parameters are fixed after initialisation; inputs may change before any step.
+fmi2Error and changes nothing. Parameters of variability "tunable" (the gains) may be set between steps and act
+from the next step; the other parameters are fixed after initialisation; inputs may change before any step.
 fmi2Terminate only after initialisation; after it only gets, FMU states, fmi2Reset and fmi2FreeInstance.</li>
 <li><b>Failures</b>: an illegal call returns fmi2Error (never fmi2Fatal) and leaves the instance as it was.
 A diverging step returns fmi2Discard; further steps are fmi2Error, while fmi2SetFMUstate to an earlier state or
@@ -343,9 +346,10 @@ and give the same numbers as one instance alone.</li>
 </ul>"""
 
 
-def documentation_html(ident, n_robots, variables, defaults, host_needs: str | None = None) -> str:
+def documentation_html(ident, n_robots, variables, defaults, host_needs: str | None = None,
+                       starts: str = "the paper's ring (sec. IV-A)") -> str:
     """The FMU's documentation/index.html; ``host_needs`` is the HTML of its "What the host
-    machine needs" list (default: the Python runtime's)."""
+    machine needs" list (default: the Python runtime's); ``starts`` what the start values are."""
     rows = []
     for vr, v in enumerate(variables):
         start = defaults.get(v.name, v.start)
@@ -364,6 +368,15 @@ by default the one recorded at build time in <code>resources/python_env.json</co
 environment variables <code>REGIONFORM_LIBPYTHON</code> (path of libpython3.x.so), <code>REGIONFORM_PYTHONHOME</code>
 (the interpreter's prefix) and <code>REGIONFORM_PYTHONPATH</code> (extra folders holding numpy and scipy, separated
 by <code>:</code>). When Python cannot start, fmi2Instantiate logs what it tried and returns NULL.</li>"""
+    hold = """<p>The external reference (reference.use_external) is a second-order hold: from the communication point
+t_c the region reference is x_o(t) = x + vx (t - t_c) + ax (t - t_c)^2 / 2, exact for motion of constant
+acceleration.</p>
+"""
+    if any(v.name == "reference.derivatives" for v in variables):
+        hold = hold.replace("</p>", """ A host that connects only reference.x and reference.y sets reference.derivatives = 1:
+the velocity and acceleration then come from the quadratic through the positions at the last three communication
+points (the line through two at the second, zero at the first), so the controller keeps its feed-forward x_o' and
+x_o'' (eqs. 14-15).</p>""")
     return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{ident}</title>
 <style>body{{font-family:sans-serif;max-width:70em;margin:auto}} td,th{{border-bottom:1px solid #ccc;padding:2px 6px}}</style>
@@ -371,7 +384,7 @@ by <code>:</code>). When Python cannot start, fmi2Instantiate logs what it tried
 <h1>{ident}: region following formation control, {n_robots} robots</h1>
 <p>FMI 2.0 co-simulation FMU of the controller of Cheah, Hou and Slotine, "Region following formation control
 for multi-robot systems" (eqs. 1-20): {n_robots} fully actuated point-mass robots move as a group inside a moving
-region while keeping a minimum distance r from each other. Start values reproduce the paper's ring (sec. IV-A).</p>
+region while keeping a minimum distance r from each other. Start values reproduce {html.escape(starts)}.</p>
 <h2>What the host machine needs</h2>
 <ul>
 {host_needs}
@@ -386,13 +399,8 @@ k_ij, k_l, alpha, gamma, L, adapt, max_speed and the groups' gains) may be set b
 step on; the FMU state carries them, so replays stay bit-identical. Each communication step is split into
 ceil(h / simulation.step) equal RK4 steps. A diverging run (a robot faster than simulation.max_speed, or a state
 that is not finite) returns fmi2Discard from fmi2DoStep with a message naming time and robot; the outputs then hold
-the state at the start of that step, the time fmi2GetRealStatus(fmi2LastSuccessfulTime) reports.</p>
-<p>The external reference (reference.use_external) is a second-order hold: from the communication point t_c the
-region reference is x_o(t) = x + vx (t - t_c) + ax (t - t_c)^2 / 2, exact for motion of constant acceleration. A host
-that connects only reference.x and reference.y sets reference.derivatives = 1: the velocity and acceleration then
-come from the quadratic through the positions at the last three communication points (the line through two at the
-second, zero at the first), so the controller keeps its feed-forward x_o' and x_o'' (eqs. 14-15).</p>
-<p>Outputs have no direct feedthrough (ModelStructure lists them with dependencies=""). The FMU supports
+the state at the time fmi2GetRealStatus(fmi2LastSuccessfulTime) reports.</p>
+{hold}<p>Outputs have no direct feedthrough (ModelStructure lists them with dependencies=""). The FMU supports
 fmi2GetFMUstate/SetFMUstate and serialisation (replays are bit-identical), fmi2Reset and variable communication
 step sizes. Units are SI with their BaseUnit; angles carry the rad exponent (deg = pi/180 rad).</p>
 <h2>Robots leaving and joining</h2>
