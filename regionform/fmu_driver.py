@@ -54,10 +54,15 @@ def start_values_for(scenario, model_description, values=None) -> dict:
 class FMUInstance:
     """One FMI 2.0 co-simulation instance through fmpy's FMU2Slave: unpacked, instantiated
     with ``start_values`` (name -> value) set before initialisation, initialised at
-    ``start_time``; :meth:`get_values` / :meth:`set_values` by variable name."""
+    ``start_time``; :meth:`get_values` / :meth:`set_values` by variable name.
+
+    ``stay_in_initialization``: leave the instance in Initialization Mode until the first
+    :meth:`do_step`, so that a master's first exchange of inputs at the start time still acts
+    on the start state (FMI 2.0 outputs are defined there); ``validate`` names outputs read
+    once before returning, which makes the FMU report a bad parameter here."""
 
     def __init__(self, fmu_path, start_values: dict, start_time: float, instance_name: str = "regionform",
-                 model_description=None):
+                 model_description=None, *, stay_in_initialization: bool = False, validate=()):
         from fmpy import extract
         from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
@@ -69,6 +74,7 @@ class FMUInstance:
         self.fmu = None
         self._instantiated = False
         self._fatal = False
+        self._initializing = False  # in Initialization Mode (see stay_in_initialization)
         try:
             self.unzip_dir = extract(str(fmu_path))
         except Exception as exc:  # zipfile and OS errors: a broken file, not a bug of ours
@@ -106,7 +112,11 @@ class FMUInstance:
             self._set_values(start_values)
             self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time))
             self._call("enterInitializationMode", self.fmu.enterInitializationMode)
-            self._call("exitInitializationMode", self.fmu.exitInitializationMode)
+            self._initializing = True
+            if validate:
+                self._call("initialization", lambda: self.get_values(list(validate)))
+            if not stay_in_initialization:
+                self._leave_initialization()
         except BaseException:
             self.close()
             raise
@@ -174,7 +184,13 @@ class FMUInstance:
             raise FMUError(f"the FMU has no Real, Integer or Boolean variable '{missing[0]}'")
         return [out[n] for n in names]
 
+    def _leave_initialization(self) -> None:
+        self._call("exitInitializationMode", self.fmu.exitInitializationMode)
+        self._initializing = False
+
     def do_step(self, t: float, h: float) -> None:
+        if self._initializing:
+            self._leave_initialization()
         try:
             self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
         except Exception as exc:
@@ -246,7 +262,10 @@ class FMUDriver(FMUInstance):
             raise ScenarioError(f"{fmu_path} has no variable '{missing}' for this scenario (built by another "
                                 "regionform version, or for another model?); omit --fmu to build the right one",
                                 source=getattr(scenario, "source", None))
-        super().__init__(fmu_path, {**values, **(start_values or {})}, scenario.start_time, "regionform", md)
+        # In Initialization Mode until the first step: a master coupling other FMUs exchanges
+        # their values at the start time first; the metrics read once name a bad parameter now.
+        super().__init__(fmu_path, {**values, **(start_values or {})}, scenario.start_time, "regionform", md,
+                         stay_in_initialization=True, validate=("n_active",))
         n, dim = scenario.n_robots, scenario.model.dim
         axes = ("x", "y", "z")[:dim]
         self._pos_vr = [self.vr[f"robot[{i}].{a}"] for i in range(1, n + 1) for a in axes]

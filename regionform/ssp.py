@@ -25,6 +25,7 @@ from xml.etree import ElementTree as ET
 
 from .cosim import Component, Connection, System
 from .errors import RegionformError
+from .fmi_units import UNIT_DEFINITIONS, base_unit_attributes
 from .results import atomic_write
 
 NS = {
@@ -96,7 +97,8 @@ def system_structure(system: System, descriptions: dict) -> bytes:
         unit_defs = ET.SubElement(root, _q("ssd", "Units"))
         for unit in units:
             u = ET.SubElement(unit_defs, _q("ssc", "Unit"), name=unit)
-            ET.SubElement(u, _q("ssc", "BaseUnit"))
+            # the SI exponents of regionform's units (regionform.fmi_units), as in the FMUs
+            ET.SubElement(u, _q("ssc", "BaseUnit"), base_unit_attributes(unit) if unit in UNIT_DEFINITIONS else {})
     experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"), startTime=repr(float(system.start_time)),
                                **({"stopTime": repr(float(system.stop_time))} if system.stop_time is not None else {}))
     if system.step is not None:

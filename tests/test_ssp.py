@@ -198,10 +198,9 @@ def test_user_ssp_with_a_foreign_leader_runs_like_a_line_path(workdir, fmu9):
     user, by_path = load_result("user"), load_result("line")
     assert np.allclose(user.reference, np.array(start) + np.outer(user.time, velocity), atol=1e-12)
     assert np.abs(user.positions - by_path.positions).max() < 1e-9
-    assert np.abs(user.metrics["V"] - by_path.metrics["V"])[1:].max() < 1e-9
-    # at t0 the FMU's V (eq. 22) is computed before any reference input arrives, on its static
-    # path: s = v - x_r' lacks the leader's velocity there, 1/2 m |v_o|^2 for each of 9 robots
-    assert by_path.metrics["V"][0] - user.metrics["V"][0] == pytest.approx(9 * 0.5 * (0.4**2 + 0.3**2), rel=1e-12)
+    # also at t0: the swarm FMU is still in Initialization Mode when the master passes it the
+    # leader's start values, and its V (eq. 22) there uses them (s = v - x_r' with the leader's v_o)
+    assert np.abs(user.metrics["V"] - by_path.metrics["V"]).max() < 1e-9
     assert line.raw["path"]["kind"] == "line"
 
 
