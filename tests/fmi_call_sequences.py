@@ -56,13 +56,14 @@ class Variable:
     type: str
     causality: str
     start: object
+    variability: str = "fixed"
 
 
 def read_variables(fmu_dir: Path) -> tuple[dict, list[Variable]]:
     from fmpy import read_model_description
 
     md = read_model_description(str(fmu_dir))
-    variables = [Variable(v.valueReference, v.name, v.type, v.causality, _start(v.type, v.start))
+    variables = [Variable(v.valueReference, v.name, v.type, v.causality, _start(v.type, v.start), v.variability)
                  for v in md.modelVariables]
     return {"guid": md.guid, "model_identifier": md.coSimulation.modelIdentifier}, variables
 
@@ -150,8 +151,8 @@ class Sequence:
                     for value, x in zip(values, chosen))
         refs = [x.vr for x in chosen]
         causalities = {x.causality for x in chosen}
-        if v.phase == "terminated" or "output" in causalities or (
-                v.phase == "stepping" and "parameter" in causalities):
+        fixed = any(x.causality == "parameter" and x.variability != "tunable" for x in chosen)
+        if v.phase == "terminated" or "output" in causalities or (v.phase == "stepping" and fixed):
             expected = "error"
         else:
             expected = "ok"
