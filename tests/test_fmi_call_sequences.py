@@ -13,7 +13,7 @@ import pytest
 
 import fmi_call_sequences as fcs
 from native_host import hostlib
-from regionform.fmu_build import build_fmu, fmu_guid
+from regionform.fmu_build import build_fmu
 from regionform.fmu_state import StateLayout, state_to_bytes
 
 CI_SEEDS = range(16)  # about 30 s on 2 cores; the script runs any number
@@ -41,7 +41,7 @@ def runtime_dir(runtime_fmu, tmp_path_factory):
 def foreign_blob(tmp_path_factory):
     """A well-formed state of another build (9 robots, another model identifier)."""
     ident = "regionform_n9_0000000000"
-    layout = StateLayout(guid=fmu_guid(ident), model_identifier=ident, n_robots=9, dim=2, dof=2, n_params=2,
+    layout = StateLayout(guid="7d0f0c3e-5a4b-4c2e-9f1a-000000000009", model_identifier=ident, n_robots=9, dim=2, dof=2, n_params=2,
                          value_counts=(3, 1, 1))
     state = {"values": [np.zeros(3), np.zeros(1, dtype=np.int32), np.zeros(1, dtype=bool)],
              "phase": "instantiated", "start_time": 0.0, "failed": None, "stale": False, "engine": None}
