@@ -228,11 +228,12 @@ class __CLASS_NAME__(Fmi2Slave):
         if self._phase != "instantiated":
             raise RegionformError(f"fmi2EnterInitializationMode called in state '{self._phase}'")
         self._phase = "initialization"
+        self._initial_dirty = True
 
     def exit_initialization_mode(self):
         if self._phase != "initialization":
             raise RegionformError(f"fmi2ExitInitializationMode called in state '{self._phase}'")
-        if self._initial_dirty:
+        if self._initial_dirty or self._engine is None:
             self._initial_outputs()
         self.log(f"the swarm steps on the {self._engine.kernel_name} path", Fmi2Status.ok)
         self._phase = "stepping"
@@ -395,7 +396,7 @@ class __CLASS_NAME__(Fmi2Slave):
         self._stale = state["stale"]
         self._engine = engine
         self._reference_samples = list(state.get("reference_samples", ()))
-        self._initial_dirty = self._phase == "initialization"
+        self._initial_dirty = self._phase == "initialization" or engine is None
         self._retune = False
         if reused:  # its gains may lag the values set since it last stepped: the state's own
             self._apply_tunables()

@@ -141,7 +141,8 @@ def test_the_layout_is_the_documented_prefix_then_the_header():
     members = len(pairs.get_state()["members"])
     arrays = (8 + 7 * 8 + 3 * 4 + 2                                     # start time, variable values
               + 8 + n * (2 * layout.dof + layout.n_params) * 8 + n + 8  # time, q, v, theta_hat, active, builds
-              + 2 * 4 * len(pairs.i) + members * (4 + 8 * layout.dim))  # pair list, members, positions
+              + 2 * 4 * len(pairs.i) + members * (4 + 8 * layout.dim)  # pair list, members, positions
+              + 1 + 2 * (8 + 8 * layout.dim))                           # two reference samples
     assert len(blob) == 24 + header_size(layout) + arrays
 
 
