@@ -144,28 +144,26 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
     for n in range(n_robots):
         g = group_of[n]
         kp, alpha, gamma, adapt = scalars[g, 0], scalars[g, 2], scalars[g, 3], scalars[g, 5]
-        xo, vo, ao = xo_all[g], vo_all[g], ao_all[g]
-        offsets, linear, constants, kl = offsets_all[g], linear_all[g], constants_all[g], kl_all[g]
-        ks, gain, group_hess = ks_all[g], gain_all[g], stage_hess[g]
+        # plain indexing, no per-robot views: a view per robot costs more than its arithmetic here
         # the carrier: v_o, a_o, or w(x, t) and dw/dt of the moving frame (motion.MotionFrame)
         for c in range(dim):
-            rel[c] = x[n, c] - xo[c]
-            rel_vel[c] = vel[n, c] - vo[c]
+            rel[c] = x[n, c] - xo_all[g, c]
+            rel_vel[c] = vel[n, c] - vo_all[g, c]
         if moving:
             for c in range(2):
                 spin_rel = rel[0] * frame[_SPIN + 2 * c] + rel[1] * frame[_SPIN + 2 * c + 1]
-                carrier[c] = vo[c] + (spin_rel + growth * rel[c])
+                carrier[c] = vo_all[g, c] + (spin_rel + growth * rel[c])
             for c in range(2):
                 spin_rate_rel = rel[0] * frame[_SPIN_RATE + 2 * c] + rel[1] * frame[_SPIN_RATE + 2 * c + 1]
                 spin_rel_vel = rel_vel[0] * frame[_SPIN + 2 * c] + rel_vel[1] * frame[_SPIN + 2 * c + 1]
-                carrier_rate[c] = ao[c] + (((spin_rate_rel + spin_rel_vel) + growth_rate * rel[c])
+                carrier_rate[c] = ao_all[g, c] + (((spin_rate_rel + spin_rel_vel) + growth_rate * rel[c])
                                            + growth * rel_vel[c])
             for c in range(2):
                 local[c] = (rel[0] * frame[_R + c] + rel[1] * frame[_R + 2 + c]) / s
         else:
             for c in range(dim):
-                carrier[c] = vo[c]
-                carrier_rate[c] = ao[c]
+                carrier[c] = vo_all[g, c]
+                carrier_rate[c] = ao_all[g, c]
         for c in range(dim):
             dv[c] = vel[n, c] - carrier[c]
             xi[c] = 0.0
@@ -175,18 +173,18 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
             # eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A (in the region's frame)
             for c in range(dim):
                 if moving:
-                    local_d = local[c] - offsets[m, c]
+                    local_d = local[c] - offsets_all[g, m, c]
                 else:
-                    local_d = x[n, c] - (xo[c] + offsets[m, c])
+                    local_d = x[n, c] - (xo_all[g, c] + offsets_all[g, m, c])
                 rel[c] = local_d  # rel is free once the carrier is known
             f = 0.0
             for c in range(dim):
                 acc = 0.0
                 for k in range(dim):
                     acc += rel[k] * hessians[g, m, k, c]
-                grad0[c] = acc + linear[m, c]
-                f += (grad0[c] + linear[m, c]) * rel[c]
-            f = 0.5 * f + constants[m]
+                grad0[c] = acc + linear_all[g, m, c]
+                f += (grad0[c] + linear_all[g, m, c]) * rel[c]
+            f = 0.5 * f + constants_all[g, m]
             if moving:
                 for c in range(2):
                     grad[c] = (grad0[0] * frame[_R + 2 * c] + grad0[1] * frame[_R + 2 * c + 1]) / s
@@ -195,7 +193,7 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
                     grad[c] = grad0[c]
             if record:
                 f_out[n, m] = f
-            w = kl[m] * max(f, 0.0)
+            w = kl_all[g, m] * max(f, 0.0)
             # eq. 8 and eqs. 31-32 (fdot switches off with the constraint)
             fdot = 0.0
             if f > 0.0:
@@ -204,11 +202,11 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
             for c in range(dim):
                 acc = 0.0
                 for k in range(dim):
-                    acc += group_hess[m, c, k] * dv[k]
+                    acc += stage_hess[g, m, c, k] * dv[k]
                 hdv[c] = acc
             for c in range(dim):
                 xi[c] += w * grad[c]
-                rate_a[c] += (kl[m] * fdot) * grad[c]
+                rate_a[c] += (kl_all[g, m] * fdot) * grad[c]
                 rate_b[c] += w * hdv[c]
         # eqs. 14-16, then eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18) and eq. 1
         s_dot_xr_ddot = 0.0
@@ -224,7 +222,7 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
             sliding = vel[n, c] - xr_dot
             if record:
                 s_out[n, c] = sliding
-            u = -ks[c] * sliding + (th[n, 0] * xr_ddot + th[n, 1] * xr_dot)
+            u = -ks_all[g, c] * sliding + (th[n, 0] * xr_ddot + th[n, 1] * xr_dot)
             u -= kp * (alpha * xi[c] + gamma * rho)
             kq[n, c] = vel[n, c]
             kv[n, c] = (u - theta[n, 1] * vel[n, c]) / theta[n, 0]
@@ -232,8 +230,8 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
             s_dot_xr_dot += xr_dot * sliding
         # eq. 20: theta_hat' = -L Y^T s
         if adapt != 0.0:
-            kt[n, 0] = -gain[0] * s_dot_xr_ddot
-            kt[n, 1] = -gain[1] * s_dot_xr_dot
+            kt[n, 0] = -gain_all[g, 0] * s_dot_xr_ddot
+            kt[n, 1] = -gain_all[g, 1] * s_dot_xr_dot
         else:
             kt[n, 0] = 0.0
             kt[n, 1] = 0.0
