@@ -25,17 +25,16 @@ def frame_rows(motion, times) -> np.ndarray:
     The same floats as motion.RegionMotion.frame: R(theta) from math.cos / math.sin,
     Omega = omega J, Omega' = omega' J, s'/s and (s'/s)' = s''/s - (s'/s)^2.
     """
-    flat = np.asarray(times, dtype=float).ravel()
-    rows = np.empty((len(flat), 15))
-    for k, t in enumerate(flat.tolist()):
+    rows = []
+    for t in np.asarray(times, dtype=float).ravel().tolist():
         theta, omega, omega_dot = motion.angle(t)
         s, s_dot, s_ddot = motion.scale(t)
         c, sn = math.cos(theta), math.sin(theta)
         growth = s_dot / s
-        rows[k] = (c, -sn, sn, c, s, omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0,
-                   omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
-                   growth, s_ddot / s - growth * growth)
-    return rows.reshape(np.shape(times) + (15,))
+        rows.append((c, -sn, sn, c, s, omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0,
+                     omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
+                     growth, s_ddot / s - growth * growth))
+    return np.array(rows, dtype=float).reshape(np.shape(times) + (15,))
 
 
 def _point_mass_reason(model) -> str | None:

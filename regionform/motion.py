@@ -138,6 +138,13 @@ def is_plain_frame(rotation, scale) -> bool:
     return rotation is None or np.array_equal(rotation, np.eye(len(rotation)))
 
 
+def _det(r: np.ndarray) -> float:
+    """det R, written out in the plane (np.linalg.det's call overhead dominates a 2 x 2 matrix)."""
+    if r.shape == (2, 2):
+        return float(r[0, 0] * r[1, 1] - r[0, 1] * r[1, 0])
+    return float(np.linalg.det(r))
+
+
 def checked_frame(rotation, scale, dim: int):
     """Validated (R, s): R a (dim, dim) rotation matrix (or None: I), s > 0 and finite."""
     if isinstance(scale, (bool, np.bool_)) or not isinstance(scale, numbers.Real) or not (math.isfinite(scale) and scale > 0):
@@ -149,7 +156,7 @@ def checked_frame(rotation, scale, dim: int):
     except (TypeError, ValueError):
         raise ParameterError("rotation", f"must be a {dim} x {dim} rotation matrix, got {rotation!r}") from None
     # called in every right-hand side evaluation: a cheap test (finite, orthonormal, det > 0)
-    if r.shape != (dim, dim) or not float(np.max(np.abs(r.T @ r - np.eye(dim)))) <= 1e-9 or np.linalg.det(r) <= 0.0:
+    if r.shape != (dim, dim) or not float(np.max(np.abs(r.T @ r - np.eye(dim)))) <= 1e-9 or _det(r) <= 0.0:
         raise ParameterError("rotation", f"must be a {dim} x {dim} rotation matrix (R^T R = I, det R = 1), got {rotation!r}")
     return r, float(scale)
 
