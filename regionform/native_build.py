@@ -46,11 +46,10 @@ LOG_CATEGORIES = {
     "logAll": "Log all messages.",
 }
 
-# Variables of the Python FMU the native runtime leaves out: [[groups]], rotating / scaling
-# regions and differencing of the external reference (reference.derivatives). A scenario needing them is refused before building (unsupported_key).
+# Variables of the Python FMU the native runtime leaves out: [[groups]] and rotating / scaling
+# regions. A scenario needing them is refused before building (unsupported_key).
 _NOT_COVERED = re.compile(
     r"^(groups\.|group\[|controller\.inter_group_|robot\[\d+\]\.group$|region\.rotation\.|region\.scale\."
-    r"|reference\.derivatives$"
     r"|reference\.(use_external_motion|angle|omega|omega_dot|scale|scale_rate|scale_accel)$)")
 _AXIS = {"x": 0, "y": 1}
 _SCALARS = {

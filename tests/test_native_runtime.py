@@ -614,28 +614,12 @@ def _differenced(samples):
     return d2 + dd * (t2 - t1), 2.0 * dd
 
 
-def test_reference_from_differenced_positions(tmp_path, monkeypatch):
+def test_reference_from_differenced_positions(small_native_fmu):
     """reference.derivatives = 1: a host gives positions only; x_o' and x_o'' come from the
     quadratic through the last three - as an engine fed with those derivatives computes."""
-    import dataclasses
-
     from regionform.engine import Engine
 
-    table = native_build.native_variables
-    if "reference.derivatives" in {v.name for v in table(1)}:
-        monkeypatch.setattr(native_build, "native_variables", table)
-    else:  # the Python FMU's table without the parameter yet: add it as that table declares it
-        def with_derivatives(n_robots):
-            variables = table(n_robots)
-            at = next(k for k, v in enumerate(variables) if v.causality == "input")
-            template = variables[0]
-            return [*variables[:at], dataclasses.replace(template, name="reference.derivatives", type="Integer",
-                                                         start=0, unit="", description="1: differenced"),
-                    *variables[at:]]
-
-        monkeypatch.setattr(native_build, "native_variables", with_derivatives)
-    fmu = native_build.build_native_fmu(20, tmp_path / "differenced.fmu")
-    instance = Instance(fmu, {"reference.derivatives": 1})
+    instance = Instance(small_native_fmu, {"reference.derivatives": 1})
     instance.fmu.exitInitializationMode()
     engine = Engine(load_scenario("ring", overrides={"robots.count": 20}))
     samples = []
@@ -654,3 +638,19 @@ def test_reference_from_differenced_positions(tmp_path, monkeypatch):
     instance.fmu.setFMUstate(state)
     np.testing.assert_array_equal(_run(instance, 30, 5, h=0.02), first)
     instance.close()
+
+
+def test_differenced_reference_matches_the_python_fmu(small_native_fmu, small_python_fmu):
+    runs = []
+    for fmu in (small_native_fmu, small_python_fmu):
+        instance = Instance(fmu, {"reference.derivatives": 1})
+        instance.fmu.exitInitializationMode()
+        rows = []
+        for k in range(30):
+            t = k * 0.02
+            instance.set({"reference.use_external": k >= 3, "reference.x": np.cos(t), "reference.y": 0.5 * t})
+            instance.fmu.doStep(t, 0.02)
+            rows.append(instance.outputs())
+        runs.append(np.array(rows))
+        instance.close()
+    assert _relative_deviation(runs[0], runs[1]) <= 1e-9
