@@ -208,6 +208,9 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
                 xi[c] += w * grad[c]
                 rate_a[c] += (kl_all[g, m] * fdot) * grad[c]
                 rate_b[c] += w * hdv[c]
+        if record:  # a smaller group's padding: inactive and satisfied (regionform.groups.PADDED_OBJECTIVE)
+            for m in range(n_objectives[g], f_out.shape[1]):
+                f_out[n, m] = -1.0
         # eqs. 14-16, then eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18) and eq. 1
         s_dot_xr_ddot = 0.0
         s_dot_xr_dot = 0.0
@@ -357,6 +360,15 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_o
     return value, n_inside, nearest2
 
 
+@_jit
+def _terms(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
+           hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess, scratch, f_out, s_out):
+    """f (N, M) and s (N, dim) at one instant, x_o etc. (G, dim): what the metrics of several groups read."""
+    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
+         linear, constants, kl, ks, gain, scalars, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS],
+         work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True)
+
+
 class FramePointMassKernel:
     """The compiled path for one engine: constants and buffers, reused.
 
@@ -437,6 +449,16 @@ class FramePointMassKernel:
             self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s, float(screen),
             self._near)
         return float(value), int(n_inside), float(nearest2), self._near.copy()
+
+
+    def terms(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j):
+        """(f (N, M), s (N, dim)) of a translating region at one instant, x_o etc. (G, dim)."""
+        self._buffers(len(q))
+        xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
+        _terms(q, v, th, theta, xo, vo, ao, frame_row(None), False, pair_i, pair_j, self.group_of, self.n_objectives,
+               self.inter, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
+               self.scalars, self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s)
+        return self._f.copy(), self._s.copy()
 
 
 def _per_group(samples, dim: int) -> np.ndarray:

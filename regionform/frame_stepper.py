@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 
-from .steppers import CompiledStepper, RK4Stepper
+from .steppers import CompiledStepper
+from .swarm import swarm_metrics
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
@@ -91,7 +92,7 @@ class FrameCompiledStepper(CompiledStepper):
 class GroupsCompiledStepper(FrameCompiledStepper):
     """Several groups (regionform.groups) in the same kernel: each robot follows its group's
     x_o, region and gains, pairs use r_ij, k_ij of their group or the inter-group ones. Measuring
-    stays numpy's (V with per-pair weights, inter_group_rate), once per output point."""
+    reads f and s from the kernel (V with per-pair weights and inter_group_rate as numpy's)."""
 
     @staticmethod
     def unsupported_reason(engine) -> str | None:
@@ -117,10 +118,22 @@ class GroupsCompiledStepper(FrameCompiledStepper):
             inter=(swarm.groups.inter_r, swarm.groups.inter_kij))
 
     def _stage_inputs(self, engine, times) -> tuple:
-        self._kernel.group_of = np.ascontiguousarray(engine.swarm.groups.group_of[engine.members], dtype=np.intp)
+        self._use_members(engine)
         samples = [group.frames.reference_samples(times) for group in engine.swarm.members]
         xo, vo, ao = (np.stack([sample[k] for sample in samples], axis=-2) for k in range(3))
         return xo, vo, ao, np.empty(np.shape(times) + (0,))
 
+    def _use_members(self, engine) -> None:
+        self._kernel.group_of = np.ascontiguousarray(engine.swarm.groups.group_of[engine.members], dtype=np.intp)
+
     def measure(self, engine, q, v, th, theta) -> dict:
-        return RK4Stepper.measure(self, engine, q, v, th, theta)
+        """swarm.swarm_metrics (V with per-pair weights, inter_group_rate) on f and s from the kernel."""
+        self._use_members(engine)
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        xo, vo, ao = engine.swarm.references(engine.time)
+        pairs, view = engine.pairs, engine.swarm_view()
+        f, s = self._kernel.terms(q, v, th, theta, xo, vo, ao, pairs.i, pairs.j)
+        r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
+        details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
+                   "k_pair": k_pair}
+        return swarm_metrics(engine.model, view, pairs, q, theta, th, details)
