@@ -23,6 +23,7 @@ starts inactive, at its start position), unless an entry position is given.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from .controller import Gains
 from .errors import DivergenceError, RegionformError
 from .metrics import empty_metrics
 from .neighbours import VerletPairs
-from .steppers import CompiledStepper, RK4Stepper, select_stepper
+from .steppers import RK4Stepper, select_stepper
 from .swarm import closed_loop, swarm_structure
 
 # Relative tolerance when counting internal steps in a communication step: fmpy passes
@@ -53,9 +54,12 @@ def kernels_compile_first(scenario, backend: str, runtime: str = "python") -> bo
 
     if (backend == "fmu" and runtime == "native") or not kernels.AVAILABLE or kernels.requested_kernel() == "numpy":
         return False
-    if not isinstance(Engine(scenario)._stepper, CompiledStepper):  # the same choice the run makes
+    # The stepper the run will choose; a compiled one holds its kernel, whose module
+    # (kernels.py, frame_kernels.py or unicycle_kernels.py) has the numba functions to compile.
+    kernel = getattr(Engine(scenario)._stepper, "_kernel", None)
+    if kernel is None:
         return False
-    return kernels.compile_pending(stable_copy=backend == "fmu")
+    return kernels.compile_pending(stable_copy=backend == "fmu", module=sys.modules[type(kernel).__module__])
 
 
 def gains_of(scenario) -> Gains:

@@ -356,18 +356,23 @@ class PointMassKernel:
 
 # ----------------------------------------------------------------------------- FMU cache
 
-def compile_pending(stable_copy: bool = False) -> bool:
-    """True when the next run's first kernel call compiles (no usable on-disk cache; ~15 s, once).
+def compile_pending(stable_copy: bool = False, module=None) -> bool:
+    """True when the next run's first call into ``module``'s kernels (default this module; or
+    one of :data:`COMPANIONS`) compiles: no usable on-disk cache, ~15 s, once.
 
     ``stable_copy``: the copy an FMU loads (:func:`use_stable_copy`), whose cache lives beside
-    it; otherwise this module's own. Reads numba's cache index only; never compiles.
+    it; otherwise the module's own. Reads numba's cache index only; never compiles.
     """
     if not AVAILABLE:
         return False
+    module = module if module is not None else sys.modules[__name__]
     try:
-        files = [f._cache._cache_file for f in (_advance, _metrics)]
+        files = [f._cache._cache_file for f in vars(module).values()
+                 if hasattr(f, "py_func") and hasattr(f, "_cache") and f.__module__ == module.__name__]
+        if not files:
+            return False
         if stable_copy:
-            folder = stable_source_path().parent / "__pycache__"
+            folder = stable_source_path(source=Path(module.__file__)).parent / "__pycache__"
             return not all((folder / Path(f._index_name).name).is_file() for f in files)
         return not all(f._load_index() for f in files)  # empty when missing or stale
     except (AttributeError, OSError):  # numba's internals moved: say nothing rather than something wrong

@@ -270,21 +270,25 @@ def test_the_first_run_that_compiles_the_kernels_says_so_once(tmp_path):
 
 
 def test_an_fmu_run_checks_the_kernel_cache_the_fmu_uses(tmp_path, monkeypatch):
-    from regionform import kernels
+    """The FMU loads stable copies of the kernel files: their caches decide, one per kernel file
+    (kernels.py for the ring, frame_kernels.py for a rotating region)."""
+    from regionform import frame_kernels, kernels
     from regionform.engine import kernels_compile_first
 
-    sc = ring_scenario(9)
     monkeypatch.setenv("REGIONFORM_CACHE_DIR", str(tmp_path))
-    assert kernels_compile_first(sc, "fmu")  # nothing cached here yet
-    folder = kernels.stable_source_path().parent / "__pycache__"
+    ring, rotating = ring_scenario(9), load_scenario("rotating_ellipse")
+    assert kernels_compile_first(ring, "fmu") and kernels_compile_first(rotating, "fmu")  # nothing cached here yet
+    folder = kernels.stable_source_path(source=Path(kernels.__file__)).parent / "__pycache__"
     folder.mkdir(parents=True)
-    for f in (kernels._advance, kernels._metrics):
-        (folder / Path(f._cache._cache_file._index_name).name).write_bytes(b"")
-    assert not kernels_compile_first(sc, "fmu")
-    assert not kernels_compile_first(load_scenario("rotating_ellipse"), "fmu")  # numpy path: nothing to compile
+    for f in vars(kernels).values():
+        if hasattr(f, "py_func") and hasattr(f, "_cache"):
+            (folder / Path(f._cache._cache_file._index_name).name).write_bytes(b"")
+    assert not kernels_compile_first(ring, "fmu")
+    assert kernels_compile_first(rotating, "fmu")  # its kernels are frame_kernels.py's, still not cached
+    assert kernels.compile_pending(stable_copy=True, module=frame_kernels)
+    assert not kernels_compile_first(ring, "fmu", runtime="native")  # C: nothing to compile
     monkeypatch.setenv("REGIONFORM_KERNEL", "numpy")
-    monkeypatch.setenv("REGIONFORM_CACHE_DIR", str(tmp_path / "empty"))
-    assert not kernels_compile_first(sc, "fmu")
+    assert not kernels_compile_first(rotating, "fmu")
 
 
 # ------------------------------------------------------------------------ the command line
