@@ -481,12 +481,17 @@ def test_campaign_figures_colour_by_the_other_parameter_with_units_and_no_wall_t
     assert [p.name for p in written] == ["controller.kp.png", "controller.kij.png"]
     kp_figure = figures[0]
     panels = [ax for ax in kp_figure.axes if ax.get_visible() and ax.axison]
-    assert {ax.get_xlabel() for ax in panels} == {"controller.kp [1/s]"}
+    from regionform.dynamics import make_model
+    from regionform.fmi_variables import fmu_variables
+
+    units = {v.name: v.unit for v in fmu_variables(1, make_model("point_mass"))}  # what the FMU declares
+    assert units["controller.kp"] and units["controller.kij"]
+    assert {ax.get_xlabel() for ax in panels} == {f"controller.kp [{units['controller.kp']}]"}
     ylabels = [ax.get_ylabel() for ax in panels]
     assert "convergence time [s]" in ylabels and "final min spacing [m]" in ylabels
     assert not any("wall" in y for y in ylabels)
     (legend,) = kp_figure.legends
-    assert legend.get_title().get_text() == "controller.kij [1/m^3]"
+    assert legend.get_title().get_text() == f"controller.kij [{units['controller.kij']}]"
     assert [t.get_text() for t in legend.get_texts()] == ["25.0", "50.0"]
     points = panels[0].collections[0]
     colours = {tuple(c) for c in points.get_facecolors()}
