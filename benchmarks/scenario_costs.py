@@ -2,7 +2,7 @@
 
     python benchmarks/scenario_costs.py              # 1 s of each scenario beyond a 0.2 s start
     python benchmarks/scenario_costs.py --span 3 --json costs.json
-    REGIONFORM_KERNEL=numpy python benchmarks/scenario_costs.py   # the numpy path, for comparison
+    python benchmarks/scenario_costs.py --numpy      # also the numpy path of each, same run
 
 Each scenario runs in-process (``regionform.simulate(..., "engine")``, every output point
 measured) twice: to ``--start`` and to ``--start + --span`` seconds; the difference of the two
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -27,6 +28,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 from run import machine_info  # noqa: E402  (benchmarks/run.py)
 
 import regionform  # noqa: E402
+from regionform import kernels  # noqa: E402
 from regionform.engine import Engine  # noqa: E402
 from regionform.scenario import load_scenario  # noqa: E402
 
@@ -37,7 +39,8 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in (REPO / "scenarios").glob("*.toml"))
 
 
-def wall(name: str, stop: float) -> float:
+def wall(name: str, stop: float, kernel: str = "auto") -> float:
+    os.environ[kernels.KERNEL_ENV] = kernel  # read when simulate() builds its engine
     scenario = load_scenario(name, overrides={"simulation.stop_time": stop})
     started = time.perf_counter()
     result = regionform.simulate(scenario, "engine")
@@ -53,6 +56,7 @@ def main(argv=None) -> int:
     parser.add_argument("--span", type=float, default=1.0, help="simulated seconds the long run adds")
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--only", nargs="*", help="scenario names (default: every shipped one)")
+    parser.add_argument("--numpy", action="store_true", help="also time REGIONFORM_KERNEL=numpy, alternating")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     names = args.only or shipped_scenarios()
@@ -61,19 +65,28 @@ def main(argv=None) -> int:
     rows = {}
     for name in names:
         scenario = load_scenario(name)
-        rows[name] = {"robots": scenario.n_robots, "path": Engine(scenario).kernel_name, "cost": float("inf")}
+        rows[name] = {"robots": scenario.n_robots, "path": Engine(scenario).kernel_name, "cost": float("inf"),
+                      "numpy_cost": float("inf")}
         wall(name, args.start)  # warm numba's cache and the imports
+    paths = [("auto", "cost")] + ([("numpy", "numpy_cost")] if args.numpy else [])
     for _ in range(args.repeat):
         for name in names:
-            short, long = wall(name, args.start), wall(name, args.start + args.span)
-            cost = max(long - short, 0.0) / args.span / rows[name]["robots"]
-            rows[name]["cost"] = min(rows[name]["cost"], cost)
+            for kernel, key in paths:
+                short, long = wall(name, args.start, kernel), wall(name, args.start + args.span, kernel)
+                cost = max(long - short, 0.0) / args.span / rows[name]["robots"]
+                rows[name][key] = min(rows[name][key], cost)
+    os.environ.pop(kernels.KERNEL_ENV, None)
     ring = rows["ring"]["cost"]
-    print(f"{'scenario':22} {'robots':>6} {'path':>6} {'ms / robot / sim s':>19} {'vs ring':>8}")
+    extra = f" {'numpy ms':>9} {'speed-up':>8}" if args.numpy else ""
+    print(f"{'scenario':22} {'robots':>6} {'path':>6} {'ms / robot / sim s':>19} {'vs ring':>8}{extra}")
     for name, row in rows.items():
         row["ratio"] = row["cost"] / ring
         flag = "" if row["ratio"] <= TARGET else "  > 2x"
-        print(f"{name:22} {row['robots']:6d} {row['path']:>6} {1e3 * row['cost']:19.3f} {row['ratio']:7.2f}x{flag}")
+        extra = f" {1e3 * row['numpy_cost']:9.3f} {row['numpy_cost'] / row['cost']:7.1f}x" if args.numpy else ""
+        print(f"{name:22} {row['robots']:6d} {row['path']:>6} {1e3 * row['cost']:19.3f} {row['ratio']:7.2f}x{extra}{flag}")
+    if not args.numpy:
+        for row in rows.values():
+            del row["numpy_cost"]  # not measured
     worst = max(row["ratio"] for row in rows.values())
     print(f"worst ratio {worst:.2f}x (target <= {TARGET:g}x)")
     if args.json:
