@@ -80,6 +80,7 @@ _HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) i
 _METRIC = np.zeros(len(_VARIABLES), dtype=bool)
 _METRIC[[_VR[n] for n in METRIC_NAMES]] = True
 _PARAMETER_SLOTS = [_SLOT[(_KIND == k) & _PARAMETER] for k in range(3)]  # per value type
+_TUNABLE_SLOTS = [_SLOT[(_KIND == k) & _TUNABLE] for k in range(3)]
 _STATE_LAYOUT = fmu_state.StateLayout(
     guid=GUID, model_identifier="__CLASS_NAME__", n_robots=N_ROBOTS, dim=_DIM, dof=_MODEL.dof,
     n_params=len(_MODEL.param_names), value_counts=tuple(int(np.count_nonzero(_KIND == k)) for k in range(3)),
@@ -136,6 +137,7 @@ class __CLASS_NAME__(Fmi2Slave):
         self._stale = False  # the metric outputs lag the engine's state (see _measure)
         self._initial_dirty = True  # Initialization Mode: the outputs lag the values set since
         self._retune = False  # a tunable parameter was set: applied at the next step
+        self._applied_tunables = None  # the tunable values the engine uses
         self._reference_samples = []  # (t, reference position) at the last communication points
 
     # ---- declarations: pythonfmu reads start values through these -----------------
@@ -248,6 +250,7 @@ class __CLASS_NAME__(Fmi2Slave):
             self.log(f"invalid parameters: {exc}", Fmi2Status.error)
             raise
         self._engine = engine
+        self._applied_tunables = self._tunable_values()
         self._reference_samples = []
         self._apply_reference_inputs(self._start_time)
         self._initial_dirty = False
@@ -285,10 +288,19 @@ class __CLASS_NAME__(Fmi2Slave):
                 self.log(message, Fmi2Status.error)
                 raise RegionformError(message) from None
 
+    def _tunable_values(self):
+        return [self._values[k][slots].copy() for k, slots in enumerate(_TUNABLE_SLOTS)]
+
     def _apply_tunables(self):
-        """Gains set since the last step act from this step on (Engine.retune)."""
+        """Gains set since the last step act from this step on (Engine.retune); values equal to
+        those the engine has leave it as it is."""
+        now = self._tunable_values()
+        if self._applied_tunables is not None and all(np.array_equal(a, b) for a, b in zip(now, self._applied_tunables)):
+            self._retune = False
+            return
         try:
             self._engine.retune(self._scenario())
+            self._applied_tunables = now
         except RegionformError as exc:
             self.log(f"invalid parameters: {exc}", Fmi2Status.error)
             raise
@@ -395,6 +407,8 @@ class __CLASS_NAME__(Fmi2Slave):
         self._failed = state["failed"]
         self._stale = state["stale"]
         self._engine = engine
+        if engine is not None and not reused:  # built from the state's own values
+            self._applied_tunables = self._tunable_values()
         self._reference_samples = list(state.get("reference_samples", ()))
         self._initial_dirty = self._phase == "initialization" or engine is None
         self._retune = False
