@@ -32,7 +32,7 @@ from __PACKAGE__.metrics import COUNT_METRICS, METRIC_NAMES, REAL_METRICS  # noq
 from __PACKAGE__.errors import RegionformError  # noqa: E402
 from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS, differenced_hold  # noqa: E402
 from __PACKAGE__.scenario import parse_scenario  # noqa: E402
-from __PACKAGE__.dynamics import make_model  # noqa: E402
+from __PACKAGE__.robot_registry import make_model  # noqa: E402
 from __PACKAGE__ import fmu_state  # noqa: E402
 
 _TYPES = {"Real": (Real, 0), "Integer": (Integer, 1), "Boolean": (Boolean, 2)}

@@ -9,20 +9,7 @@ The math (regions, paths, dynamics, controller, engine) is plain numpy/scipy; th
 the fmpy master are layers around it.
 """
 
-__version__ = "0.1.0"
-
+from .version import __version__  # noqa: F401
 from .errors import DivergenceError, FMUError, ParameterError, RegionformError, ScenarioError  # noqa: F401
-
-
-def load_scenario(source, overrides=None):
-    """Load a scenario by file path or by name (see :mod:`regionform.scenario`)."""
-    from .scenario import load_scenario as _load
-
-    return _load(source, overrides=overrides)
-
-
-def simulate(scenario, backend="engine", *, fmu_path=None, progress=False):
-    """Run a scenario on the in-process ``engine`` or on the ``fmu``; returns a Result."""
-    from .master import simulate as _simulate
-
-    return _simulate(scenario, backend, fmu_path=fmu_path, progress=progress)
+from .scenario import load_scenario  # noqa: F401  a scenario by file path or by name
+from .master import simulate  # noqa: F401  run a scenario on the in-process engine or the FMU

@@ -456,7 +456,7 @@ def add_parser(sub) -> None:
 
 
 def cmd_campaign(args) -> int:
-    from .cli import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST
+    from .errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST
 
     if args.scheduler is not None and args.workers is not None:
         print("regionform: --workers only applies without --scheduler", file=sys.stderr)

@@ -14,10 +14,8 @@ import signal
 import sys
 from pathlib import Path
 
-from .errors import DivergenceError, FMUError, RegionformError, ScenarioError
-
-EXIT_MISMATCH, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_FMU, EXIT_SCHEDULER_LOST = 1, 2, 3, 4, 5
-EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # what a shell reports for a program killed by SIGPIPE
+from .errors import (EXIT_BROKEN_PIPE, EXIT_FMU, EXIT_INCOMPLETE, EXIT_INPUT, EXIT_MISMATCH,  # noqa: F401
+                     EXIT_SCHEDULER_LOST, DivergenceError, FMUError, RegionformError, ScenarioError)
 
 
 class _DefaultsHelpFormatter(argparse.HelpFormatter):
@@ -283,7 +281,7 @@ def cmd_scenarios(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from .version import __version__
 
     p = _ArgumentParser(prog="regionform", description="Region following formation control: FMU, master, results.",
                         epilog=__doc__.split("\n\n")[1].replace("``", ""))  # this module's exit statuses

@@ -23,7 +23,9 @@ from pathlib import Path
 
 from .errors import RegionformError
 from .metrics import METRIC_NAMES
-from .results import atomic_write_text
+from .master import simulate
+from .results import atomic_write_text, write_csv
+from .scenario import load_scenario
 
 # Signals kept in the reference: the swarm-level outputs and a few robots' positions. All
 # 100 robots would make a 40 MB file of signals no checker needs to see individually.
@@ -49,7 +51,7 @@ def platform() -> str:
 
 
 def model_folder(out, model: str) -> Path:
-    from . import __version__
+    from .version import __version__
 
     return Path(out) / "fmus" / "2.0" / "cs" / platform() / TOOL / __version__ / model
 
@@ -71,7 +73,7 @@ def _write_reference(path: Path, cols, table) -> tuple[Path, int]:
 
 
 def write_cross_check(out, scenarios=("ring", "crescent"), backend: str = "fmu") -> list[Path]:
-    from . import __version__
+    from .version import __version__
     from .fmu_build import build_fmu
     from .master import simulate
     from .scenario import load_scenario

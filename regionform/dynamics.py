@@ -13,8 +13,9 @@ A robot has ``dof`` generalised coordinates; the first ``dim`` = 2 are its posit
 the plane, the only ones the region and the spacing act on. Shapes: q, v (= q'), u, xr',
 xr'', s are (N, dof), theta is (N, p) with columns in the order of ``param_names``.
 
-Models (``make_model(name)``): ``point_mass`` (the paper's robots) and ``vessel``
-(Fossen's 3-DOF surface vessel, the paper's ref. [17]).
+Models: ``point_mass`` (the paper's robots), ``vessel`` (Fossen's 3-DOF surface vessel,
+the paper's ref. [17]) and ``point_mass_3d``; regionform.robot_registry is their registry
+(``make_model(name)``).
 
 The hot paths (``accel``, ``y_theta``, ``y_transpose_s``) never build Y or a matrix:
 they run 4 times per RK4 step.
@@ -74,17 +75,14 @@ class DynamicsModel:
     ``param_names`` (columns of theta) with ``_defaults`` (the value of each parameter when a
     key is not given) and ``_signs`` (``"positive"`` or ``"nonnegative"`` per parameter),
     ``kinematic`` (True: no eq. 1, no velocity state; the stored state is what the model's
-    own stepper integrates) and ``stepper`` (None: the engine's RK4 or compiled stepper; else
-    the class of the model's own, see regionform.steppers; ``compiled_stepper``, when
-    present, returns the class of its compiled version). Models of eq. 1 implement the
-    dynamics below.
+    own stepper, listed in regionform.stepper_registry.KINEMATIC_STEPPERS, integrates). Models of
+    eq. 1 implement the dynamics below.
     """
 
     name: str = ""
     dof: int = 0
     dim: int = 2
     kinematic: bool = False
-    stepper = None
     param_names: tuple[str, ...] = ()
     _defaults = MappingProxyType({})
     _signs = MappingProxyType({})
@@ -411,30 +409,3 @@ class PointMass3DModel(PointMassModel):
     name = "point_mass_3d"
     dof = 3
     dim = 3
-
-
-_MODEL_CLASSES = {"point_mass": PointMassModel, "vessel": VesselModel}
-MODELS: tuple[str, ...] = tuple(_MODEL_CLASSES)
-# Point masses in space are not among the planar MODELS either.
-_MODEL_CLASSES["point_mass_3d"] = PointMass3DModel
-MODELS_3D: tuple[str, ...] = ("point_mass_3d",)
-# The kinematic unicycle (regionform.unicycle) has no eq. 1, so it is not
-# one of MODELS; make_model imports it on demand (neither module needs the other at import).
-KINEMATIC_MODELS: tuple[str, ...] = ("unicycle",)
-
-
-def make_model(name: str) -> DynamicsModel:
-    """The dynamics model called ``name`` (one of :data:`MODELS`).
-
-    Raises :class:`ParameterError` with key ``"name"`` for an unknown name.
-    """
-    if name in KINEMATIC_MODELS:
-        from .unicycle import UnicycleModel
-
-        return UnicycleModel()
-    if not isinstance(name, str) or name not in _MODEL_CLASSES:
-        raise ParameterError(
-            "name", f"unknown dynamics model {name!r} (choose one of {', '.join(MODELS + MODELS_3D + KINEMATIC_MODELS)})"
-            + did_you_mean(name, MODELS + MODELS_3D + KINEMATIC_MODELS)
-        )
-    return _MODEL_CLASSES[name]()

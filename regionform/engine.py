@@ -23,7 +23,6 @@ starts inactive, at its start position), unless an entry position is given.
 from __future__ import annotations
 
 import math
-import sys
 
 import numpy as np
 
@@ -31,7 +30,8 @@ from .controller import Gains
 from .errors import DivergenceError, RegionformError
 from .metrics import empty_metrics
 from .neighbours import VerletPairs
-from .steppers import RK4Stepper, select_stepper
+from .stepper_registry import select_stepper
+from .steppers import RK4Stepper, compiles_first
 from .swarm import closed_loop, swarm_structure
 
 # Relative tolerance when counting internal steps in a communication step: fmpy passes
@@ -50,16 +50,9 @@ def substep_count(interval: float, step: float) -> int:
 def kernels_compile_first(scenario, backend: str, runtime: str = "python") -> bool:
     """True when running ``scenario`` on ``backend`` will first compile the numba kernels
     (never for the native FMU runtime, which is C)."""
-    from . import kernels
-
-    if (backend == "fmu" and runtime == "native") or not kernels.AVAILABLE or kernels.requested_kernel() == "numpy":
+    if backend == "fmu" and runtime == "native":
         return False
-    # The stepper the run will choose; a compiled one holds its kernel, whose module
-    # (kernels.py, frame_kernels.py or unicycle_kernels.py) has the numba functions to compile.
-    kernel = getattr(Engine(scenario)._stepper, "_kernel", None)
-    if kernel is None:
-        return False
-    return kernels.compile_pending(stable_copy=backend == "fmu", module=sys.modules[type(kernel).__module__])
+    return compiles_first(Engine(scenario).stepper, stable_copy=backend == "fmu")  # the same choice the run makes
 
 
 def gains_of(scenario) -> Gains:

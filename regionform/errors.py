@@ -7,6 +7,8 @@ into one line on stderr and a non-zero exit status. Anything else escaping is a 
 
 from __future__ import annotations
 
+import signal
+
 
 class RegionformError(Exception):
     """Base class of every error this package raises on purpose."""
@@ -49,6 +51,13 @@ class DivergenceError(RegionformError):
 
 class FMUError(RegionformError):
     """Building, loading or stepping the FMU failed."""
+
+
+# Exit codes of the command line (and of campaign runs): compare mismatch, bad input, a run
+# that stopped early, an FMU failure, a lost dask scheduler, and what a shell reports for a
+# program killed by SIGPIPE.
+EXIT_MISMATCH, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_FMU, EXIT_SCHEDULER_LOST = 1, 2, 3, 4, 5
+EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE
 
 
 def closest_match(word, known):

@@ -15,47 +15,30 @@ from dataclasses import dataclass
 
 from .fmi_groups import group_parameters
 from .fmi_units import ADAPTATION_GAIN_UNITS, GAIN_UNITS, PARAMETER_UNITS, ks_unit
+from .motion import LAW_KEYS, ROTATION_FMI_CODES, SCALE_FMI_CODES
+from .path_registry import PATH_REGISTRY
+from .shape_registry import SHAPE_REGISTRY
 
-SHAPE_CODES = {"ring": 1, "crescent": 2, "circle": 3, "ellipse": 4, "rectangle": 5, "square": 6, "triangle": 7, "polygon": 8}
-SHAPE_KEYS = {
-    "ring": ("r1", "r2", "center"),
-    "crescent": ("r1", "r2", "offset"),
-    "circle": ("radius", "center"),
-    "ellipse": ("a", "b", "angle", "center"),
-    "rectangle": ("width", "height", "angle", "center"),
-    "square": ("side", "angle"),
-    "triangle": ("vertices",),
-    "polygon": ("vertices",),
-}
-PATH_CODES = {"paper": 1, "static": 2, "line": 3, "circle": 4, "waypoints": 6}
+# The enumerations and keys of FMU parameters, generated from the registries of region
+# shapes, path kinds and frame motions (each entry there carries its FMI code).
+SHAPE_CODES = {n: e.fmi_code for n, e in SHAPE_REGISTRY.items() if e.dim == 2 and e.fmi_code is not None}
+SHAPE_KEYS = {n: e.keys for n, e in SHAPE_REGISTRY.items() if e.fmi_code is not None}
+PATH_CODES = {n: e.fmi_code for n, e in PATH_REGISTRY.items() if 2 in e.dims}
 # path.waypoint[k].t/.x/.y, k = 1..MAX_WAYPOINTS: a waypoint path's knots (times, not speed)
 MAX_WAYPOINTS = 16
 # FMUs built for 3-D robots (--dim 3) use these codes and keys instead
-SHAPE_CODES_3D = {"sphere": 11, "spherical_shell": 12, "ellipsoid": 13, "box": 14, "cylinder": 15}
-SHAPE_KEYS.update({
-    "sphere": ("radius", "center"),
-    "spherical_shell": ("r1", "r2", "center"),
-    "ellipsoid": ("a", "b", "c", "yaw", "pitch", "roll", "center"),
-    "box": ("width", "depth", "height", "yaw", "pitch", "roll", "center"),
-    "cylinder": ("radius", "height", "center"),
-})
+SHAPE_CODES_3D = {n: e.fmi_code for n, e in SHAPE_REGISTRY.items() if e.dim == 3 and e.fmi_code is not None}
 REGION_SCALARS_3D = ("r1", "r2", "radius", "a", "b", "c", "width", "depth", "height", "yaw", "pitch", "roll")
-PATH_CODES_3D = {"static": 2, "line": 3, "helix": 5}
+PATH_CODES_3D = {n: e.fmi_code for n, e in PATH_REGISTRY.items() if 3 in e.dims}
 AXES = ("x", "y", "z")
-PATH_KEYS = {
-    "paper": ("start",),
-    "static": ("position",),
-    "line": ("start", "velocity"),
-    "circle": ("center", "radius", "period", "phase", "clockwise"),
-    "waypoints": ("points", "times"),
-    "helix": ("center", "radius", "period", "climb", "phase", "clockwise"),
-}
+# a waypoint path's speed becomes knot times in the FMU (path.waypoint[k].t)
+PATH_KEYS = {n: tuple(k for k in e.keys if k != "speed") for n, e in PATH_REGISTRY.items()}
 # A rotating / scaling region (regionform.motion): kind codes, 0 = no such motion. Waypoint
 # motions (tables of times and values) have no scalar form.
-ROTATION_CODES = {"rate": 1, "sinusoid": 2}
-SCALE_CODES = {"exponential": 1, "sinusoid": 2}
-MOTION_KEYS = {"rate": ("rate", "start"), "exponential": ("rate",),
-               "sinusoid": ("amplitude", "period", "phase", "mean")}
+ROTATION_CODES = {n: code for n, code in ROTATION_FMI_CODES.items() if code is not None}
+SCALE_CODES = {n: code for n, code in SCALE_FMI_CODES.items() if code is not None}
+MOTION_KEYS = {n: required + optional for n, (required, optional) in LAW_KEYS.items()
+               if ROTATION_FMI_CODES.get(n) is not None or SCALE_FMI_CODES.get(n) is not None}
 MAX_VERTICES = 8
 # reference.derivatives: where the external reference's velocity and acceleration come from
 REFERENCE_DERIVATIVE_CODES = {"given": 0, "differenced": 1}
@@ -147,7 +130,7 @@ def fmu_variables(n_robots: int, model, *, groups: bool = False) -> list[Variabl
     par("reference.derivatives", "", "what the region follows while reference.use_external is true: "
         + _enum_doc(REFERENCE_DERIVATIVE_CODES) + " (see reference.x)", "Integer", 0,
         **_code_range(REFERENCE_DERIVATIVE_CODES))
-    kinematic = getattr(model, "kinematic", False)
+    kinematic = model.kinematic
     for i in range(1, n_robots + 1):
         for axis in axes:
             par(f"robot[{i}].{axis}0", "m", f"initial {axis} of robot {i}")

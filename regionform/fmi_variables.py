@@ -179,7 +179,7 @@ def parameters_from_scenario(scenario) -> dict:
         else:
             values[f"path.{key}"] = float(x)
 
-    if model.dof != model.dim and not getattr(model, "kinematic", False):
+    if model.dof != model.dim and not model.kinematic:
         raise RegionformError(f"robots.model: '{model.name}' is not available in the FMU yet; use --backend engine")
     pos = scenario.initial_positions
     for i in range(scenario.n_robots):
@@ -187,7 +187,7 @@ def parameters_from_scenario(scenario) -> dict:
         values.update({f"robot[{n}].{axis}0": float(pos[i, k]) for k, axis in enumerate(axes)})
         values.update({f"robot[{n}].{axis}_entry": math.nan for axis in axes})  # no entry: rejoin where it left
         values[f"robot[{n}].active"] = bool(scenario.initially_active[i])
-        if getattr(model, "kinematic", False):
+        if model.kinematic:
             values[f"robot[{n}].heading0"] = float(np.degrees(pos[i, model.dim]))
         for k, pname in enumerate(model.param_names):
             values[f"robot[{n}].{pname}"] = float(scenario.theta[i, k])
@@ -205,7 +205,7 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
     theta = {pn: [float(values[f"robot[{i}].{pn}"]) for i in range(1, n_robots + 1)] for pn in params}
     hat0 = [[float(values[f"robot[{i}].{pn}_hat0"]) for pn in params] for i in range(1, n_robots + 1)]
     step = float(values["simulation.step"])
-    if getattr(model, "kinematic", False):  # unicycles: start headings (deg), one per robot
+    if model.kinematic:  # unicycles: start headings (deg), one per robot
         theta["heading"] = [float(values[f"robot[{i}].heading0"]) for i in range(1, n_robots + 1)]
     return add_groups({
         "name": "fmu",
@@ -287,7 +287,7 @@ def _kl_for(region: dict, values) -> list[float]:
     """k_l for as many objectives as the region has (an invalid region keeps one value, so
     that the scenario validation reports the region's own error)."""
     from .errors import ParameterError
-    from .regions import make_region
+    from .shape_registry import make_region
 
     params = {k: v for k, v in region.items() if k not in ("shape", "rotation", "scale")}
     try:

@@ -132,7 +132,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         return build_native_fmu(n_robots, output)
     if native is None:
         native = _native_default()
-    from .dynamics import make_model
+    from .robot_registry import make_model
     from .fmi_groups import mirror_top_level
     from .fmi_variables import fmu_variables, parameters_from_scenario
     from .model_description import model_description_xml

@@ -9,7 +9,8 @@ Keys (default in brackets)::
               acceptance_radius [0.3] (m, > 0)   loop [true]: start over after the last waypoint
               step [1e-3] (s, > 0): the leader's internal RK4 step
 
-The leader is the C FMU of :mod:`regionform.leader_fmu` (a unicycle). Its outputs x, y, vx,
+The leader is the C FMU of :mod:`regionform.leader_fmu` (a unicycle), which also builds the
+two-FMU system (``leader_system``). Its outputs x, y, vx,
 vy, ax, ay drive the swarm FMU's ``reference.*`` inputs (with ``reference.use_external``
 on), so the region's reference point x_o is the leader: the paper's eqs. 14-15 take x_o' and
 x_o'' from its velocity and acceleration. Such a scenario has no ``[path]``: the region
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .leader_fmu import MAX_WAYPOINTS, REFERENCE_CONNECTIONS
+MAX_WAYPOINTS = 16  # waypoint slots of the leader FMU (regionform.leader_fmu)
 
 LEADER_KEYS = ("waypoints", "start", "heading", "speed", "cruise_speed", "speed_time_constant", "turn_gain",
                "max_turn_rate", "acceptance_radius", "loop", "step")
@@ -83,25 +84,3 @@ def check_leader_fits(chk, leader, dim: int, groups) -> None:
         chk.fail("leader", f"the leader drives in the plane; these robots move in {dim}-D")
     if groups is not None:
         chk.fail("leader", "a leader steers one region; [[groups]] each follow their own path")
-
-
-def leader_system(scenario, fmu_path=None, *, dist=None, runtime: str = "python", swarm_fmu: bool = True):
-    """The two-FMU system of a scenario with a [leader]: components swarm and leader, and the
-    connections leader.x -> swarm.reference.x, ... (see :mod:`regionform.cosim`).
-    ``swarm_fmu`` false: the swarm runs in-process (engine backend) and has no FMU."""
-    from .cosim import Component, Connection, System
-    from .fmu_build import ensure_fmu
-    from .fmu_driver import read_fmu_description, start_values_for
-    from .leader_fmu import ensure_leader_fmu
-
-    leader = scenario.leader
-    swarm = Component("swarm", None, {"reference.use_external": True})
-    if swarm_fmu:
-        swarm.fmu = fmu_path or ensure_fmu(scenario.n_robots, scenario.model.name, dist, quiet=False, runtime=runtime)
-        swarm.start_values = {**start_values_for(scenario, read_fmu_description(swarm.fmu)), **swarm.start_values}
-    components = [swarm,
-                  Component("leader", ensure_leader_fmu(dist), dict(leader.start_values))]
-    connections = [Connection("leader", out, "swarm", inp) for out, inp in REFERENCE_CONNECTIONS]
-    return System(scenario.name, components, connections, scenario.start_time, scenario.stop_time,
-                  scenario.output_interval, scenario.description)
-

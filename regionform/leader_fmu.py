@@ -20,9 +20,9 @@ from xml.etree import ElementTree as ET
 
 from .errors import FMUError
 from .fmi_variables import Variable
+from .leader import MAX_WAYPOINTS
 from .results import atomic_write
 
-MAX_WAYPOINTS = 16
 BUILD_VERSION = "1"
 
 
@@ -203,3 +203,23 @@ def ensure_leader_fmu(dist: Path | None = None) -> Path:
     """The leader FMU in ``dist`` (default ./dist), built if missing or stale."""
     path = Path(dist or Path.cwd() / "dist") / f"{leader_identifier()}.fmu"
     return path if path.exists() else build_leader_fmu(path)
+
+
+def leader_system(scenario, fmu_path=None, *, dist=None, runtime: str = "python", swarm_fmu: bool = True):
+    """The two-FMU system of a scenario with a [leader]: components swarm and leader, and the
+    connections leader.x -> swarm.reference.x, ... (see :mod:`regionform.cosim`).
+    ``swarm_fmu`` false: the swarm runs in-process (engine backend) and has no FMU."""
+    from .cosim import Component, Connection, System
+    from .fmu_build import ensure_fmu
+    from .fmu_driver import read_fmu_description, start_values_for
+
+    leader = scenario.leader
+    swarm = Component("swarm", None, {"reference.use_external": True})
+    if swarm_fmu:
+        swarm.fmu = fmu_path or ensure_fmu(scenario.n_robots, scenario.model.name, dist, quiet=False, runtime=runtime)
+        swarm.start_values = {**start_values_for(scenario, read_fmu_description(swarm.fmu)), **swarm.start_values}
+    components = [swarm,
+                  Component("leader", ensure_leader_fmu(dist), dict(leader.start_values))]
+    connections = [Connection("leader", out, "swarm", inp) for out, inp in REFERENCE_CONNECTIONS]
+    return System(scenario.name, components, connections, scenario.start_time, scenario.stop_time,
+                  scenario.output_interval, scenario.description)

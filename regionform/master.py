@@ -18,8 +18,10 @@ import numpy as np
 
 from .engine import Engine
 from .errors import DivergenceError, RegionformError
+from .fmu_driver import FMUDriver
 from .metrics import METRIC_NAMES
 from .results import Result
+from .scenario import load_scenario
 
 BACKENDS = ("fmu", "engine")
 TIME_TOLERANCE = 1e-9  # relative to the output interval
@@ -124,8 +126,6 @@ def make_driver(scenario, backend: str, fmu_path=None, runtime: str = "python"):
             raise RegionformError("--runtime only applies to the fmu backend")
         return EngineDriver(scenario)
     if backend == "fmu":
-        from .fmu_driver import FMUDriver
-
         return FMUDriver(scenario, fmu_path, runtime=runtime)
     raise RegionformError(f"unknown backend '{backend}': choose one of {', '.join(BACKENDS)}")
 
@@ -147,8 +147,6 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     output point with ``status = "incomplete"`` and a message naming time (and robot).
     """
     if isinstance(scenario, (str,)) or hasattr(scenario, "__fspath__"):
-        from .scenario import load_scenario
-
         scenario = load_scenario(scenario)
     started = wallclock.perf_counter()
     points, is_output = communication_points(scenario)
@@ -164,7 +162,7 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     active = np.array(scenario.initially_active, dtype=bool)
     status, message, recorded = "complete", None, 0
     if system is None and getattr(scenario, "leader", None) is not None:
-        from .leader import leader_system
+        from .leader_fmu import leader_system
 
         system = leader_system(scenario, fmu_path, runtime=runtime, swarm_fmu=backend == "fmu")
     coupling = _coupling(system, backend)

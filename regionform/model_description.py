@@ -32,7 +32,7 @@ DEFAULT_EXPERIMENT = {"startTime": "0", "stopTime": "20", "stepSize": "0.01"}
 
 
 def generation_tool(note: str = "") -> str:
-    from . import __version__
+    from .version import __version__
 
     return f"regionform {__version__}" + (f" {note}" if note else "")
 

@@ -38,11 +38,16 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import ParameterError, did_you_mean
-from .paths import _real, make_path  # one scalar check for paths and motions
+from .paths import _real  # one scalar check for paths and motions
+from .path_registry import make_path
 
-ROTATION_KINDS = ("rate", "sinusoid", "waypoints")
-SCALE_KINDS = ("exponential", "sinusoid", "waypoints")
-_KEYS = {  # kind -> (required, optional)
+# The frame-motion registry: kind -> the FMU's region.rotation.kind / region.scale.kind Integer
+# (0 there = no such motion); None: no scalar form (waypoint tables of times and values).
+ROTATION_FMI_CODES = {"rate": 1, "sinusoid": 2, "waypoints": None}
+SCALE_FMI_CODES = {"exponential": 1, "sinusoid": 2, "waypoints": None}
+ROTATION_KINDS = tuple(ROTATION_FMI_CODES)
+SCALE_KINDS = tuple(SCALE_FMI_CODES)
+LAW_KEYS = {  # kind -> (required, optional)
     "rate": (("rate",), ("start",)),
     "exponential": (("rate",), ()),
     "sinusoid": (("amplitude", "period"), ("phase", "mean")),
@@ -206,7 +211,7 @@ def _table(which, table, kinds):
     if kind not in kinds:
         hint = did_you_mean(kind, kinds)
         raise ParameterError(f"{which}.kind", f"unknown kind {kind!r} (choose one of {', '.join(kinds)}){hint}")
-    required, optional = _KEYS[kind]
+    required, optional = LAW_KEYS[kind]
     allowed = ("kind",) + required + optional
     for key in table:
         if key not in allowed:

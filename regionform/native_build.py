@@ -117,7 +117,7 @@ def c_sources(sources_dir: Path) -> tuple[list[Path], list[Path]]:
 
 def native_variables(n_robots: int) -> list:
     """The Python FMU's variable table for planar point masses, less what the runtime lacks."""
-    from .dynamics import make_model
+    from .robot_registry import make_model
     from .fmi_variables import fmu_variables
 
     return [v for v in fmu_variables(n_robots, make_model("point_mass")) if not _NOT_COVERED.match(v.name)]

@@ -4,7 +4,8 @@ The region objectives f_l(x - x_o(t)) move with x_o(t); the controller also need
 x_o' (eq. 14) and x_o'' (eq. 15). Every path returns all three in closed form, so the
 controller never differentiates numerically.
 
-Kinds (``make_path(kind, **params)``):
+Kinds (``path_registry.make_path(kind, **params)`` builds every kind; the 3-D ones live in
+regionform.paths3d):
 
 ``paper``
     x_o = start + (t/2, 2 sin(t/2)), the path of the paper's sec. IV. Key: ``start``
@@ -54,10 +55,14 @@ import numpy as np
 
 from .errors import ParameterError, did_you_mean
 
-PATHS: tuple[str, ...] = ("paper", "static", "line", "circle", "waypoints")
-# 3-D reference paths: make_path(..., dim=3) builds these and 3-D static / line
-PATHS_3D: tuple[str, ...] = ("helix",)
-_SPATIAL = ("static", "line", "helix")
+PATH_KEYS = {  # kind -> (allowed keys, required keys)
+    "paper": (("start",), ()),
+    "static": (("position",), ()),
+    "line": (("start", "velocity"), ("start", "velocity")),
+    "circle": (("center", "radius", "period", "phase", "clockwise"), ("center", "radius", "period")),
+    "waypoints": (("points", "times", "speed"), ("points",)),
+}
+PATHS: tuple[str, ...] = tuple(PATH_KEYS)
 
 _DIM = 2
 
@@ -117,7 +122,7 @@ def _check_keys(kind: str, params: dict, allowed: tuple[str, ...], required: tup
 
 
 def _rebuild_path(kind: str, params: dict) -> "Path":
-    return make_path(kind, **params)
+    return PLANAR_PATH_BUILDERS[kind](params)
 
 
 class Path:
@@ -338,26 +343,25 @@ class _WaypointPath(Path):
 
 
 def _build_paper(params):
-    _check_keys("paper", params, ("start",), ())
+    _check_keys("paper", params, *PATH_KEYS["paper"])
     return _PaperPath(_vector("start", params.get("start", (0.0, 0.0))))
 
 
 def _build_static(params):
-    _check_keys("static", params, ("position",), ())
+    _check_keys("static", params, *PATH_KEYS["static"])
     position = _vector("position", params.get("position", (0.0, 0.0)))
     return _LinePath("static", {"position": list(position)}, position, (0.0, 0.0))
 
 
 def _build_line(params):
-    _check_keys("line", params, ("start", "velocity"), ("start", "velocity"))
+    _check_keys("line", params, *PATH_KEYS["line"])
     start = _vector("start", params["start"])
     velocity = _vector("velocity", params["velocity"])
     return _LinePath("line", {"start": list(start), "velocity": list(velocity)}, start, velocity)
 
 
 def _build_circle(params):
-    _check_keys("circle", params, ("center", "radius", "period", "phase", "clockwise"),
-                ("center", "radius", "period"))
+    _check_keys("circle", params, *PATH_KEYS["circle"])
     center = _vector("center", params["center"])
     radius = _real("radius", params["radius"], positive=True)
     period = _real("period", params["period"], positive=True)
@@ -369,7 +373,7 @@ def _build_circle(params):
 
 
 def _build_waypoints(params):
-    _check_keys("waypoints", params, ("points", "times", "speed"), ("points",))
+    _check_keys("waypoints", params, *PATH_KEYS["waypoints"])
     points = _real_array("points", params["points"], "a list of [x, y] points")
     if points.ndim != 2 or points.shape[1] != _DIM:
         raise ParameterError("points", f"must be a list of [x, y] points, got shape {points.shape}")
@@ -404,146 +408,10 @@ def _build_waypoints(params):
     return _WaypointPath(normalised, points, times)
 
 
-_BUILDERS = {
+PLANAR_PATH_BUILDERS = {
     "paper": _build_paper,
     "static": _build_static,
     "line": _build_line,
     "circle": _build_circle,
     "waypoints": _build_waypoints,
 }
-
-
-def make_path(kind: str, *, dim: int = 2, **params) -> Path:
-    """Build the reference path x_o(t) of the given ``kind`` (one of :data:`PATHS`).
-
-    ``dim = 3`` (robots in space) builds ``static`` and ``line`` from 3-vectors and allows
-    ``helix`` (:data:`PATHS_3D`); the planar kinds are refused there, and the helix in the plane.
-
-    Raises :class:`ParameterError` naming the offending key: ``kind`` for an unknown
-    kind, the key itself for an unknown, missing or invalid parameter.
-    """
-    if not isinstance(kind, str) or kind not in PATHS + PATHS_3D:
-        raise ParameterError(
-            "kind", f"unknown path kind {kind!r} (choose one of {', '.join(PATHS + PATHS_3D)})"
-            + did_you_mean(kind, PATHS + PATHS_3D)
-        )
-    if isinstance(dim, bool) or dim not in (2, 3):
-        raise ParameterError("dim", f"must be 2 or 3, got {dim!r}")
-    if (dim == 3) != (kind in PATHS_3D) and kind not in ("static", "line"):
-        where = "3-D only (dim = 3, robots in space)" if kind in PATHS_3D else "planar only"
-        raise ParameterError("kind", f"the {kind!r} path is {where} (3-D paths: {', '.join(_SPATIAL)})")
-    return (_BUILDERS_3D if dim == 3 else _BUILDERS)[kind](params)
-
-
-# ----------------------------------------------------------------------------- 3-D paths
-
-
-def _vector3(key: str, value) -> tuple[float, float, float]:
-    array = _real_array(key, value, "a list of 3 numbers [x, y, z]")
-    if array.shape != (3,):
-        raise ParameterError(key, f"must be a list of 3 numbers [x, y, z], got {value!r}")
-    return float(array[0]), float(array[1]), float(array[2])
-
-
-def _rows3(values):
-    out = np.array(values)
-    return out[0:3], out[3:6], out[6:9]
-
-
-def _rebuild_path_3d(kind: str, params: dict) -> "Path":
-    return make_path(kind, dim=3, **params)
-
-
-class _Line3DPath(Path):
-    """x_o = start + velocity t in space; ``static`` with zero velocity."""
-
-    __slots__ = ("_start", "_velocity")
-    dim = 3
-
-    def __reduce__(self):
-        return (_rebuild_path_3d, (self._kind, self.params))
-
-    def __init__(self, kind, params, start, velocity):
-        super().__init__(kind, params)
-        object.__setattr__(self, "_start", tuple(start))
-        object.__setattr__(self, "_velocity", tuple(velocity))
-
-    def __call__(self, t):
-        t = float(t)
-        (x, y, z), (vx, vy, vz) = self._start, self._velocity
-        return _rows3((x + vx * t, y + vy * t, z + vz * t, vx, vy, vz, 0.0, 0.0, 0.0))
-
-    def _sample(self, t):
-        velocity = np.array(self._velocity)
-        position = np.array(self._start) + t[:, None] * velocity
-        return position, np.broadcast_to(velocity, position.shape).copy(), np.zeros_like(position)
-
-
-class _HelixPath(Path):
-    """x_o = center + (R cos phi, R sin phi, climb t), phi = phase + sign 2 pi t / period.
-
-    The paper's path climbs through the plane at a constant rate; the helix is its 3-D
-    counterpart with a curvature that never vanishes (the region always turns).
-    """
-
-    __slots__ = ("_center", "_radius", "_phase", "_rate", "_climb")
-    dim = 3
-
-    def __reduce__(self):
-        return (_rebuild_path_3d, (self._kind, self.params))
-
-    def __init__(self, center, radius, period, climb, phase_degrees, clockwise):
-        params = {"center": list(center), "radius": radius, "period": period, "climb": climb,
-                  "phase": phase_degrees, "clockwise": clockwise}
-        super().__init__("helix", params)
-        object.__setattr__(self, "_center", tuple(center))
-        object.__setattr__(self, "_radius", radius)
-        object.__setattr__(self, "_phase", math.radians(phase_degrees))
-        object.__setattr__(self, "_rate", (-1.0 if clockwise else 1.0) * 2.0 * math.pi / period)
-        object.__setattr__(self, "_climb", climb)
-
-    def __call__(self, t):
-        t = float(t)
-        angle = self._phase + self._rate * t
-        rc, rs, w = self._radius * math.cos(angle), self._radius * math.sin(angle), self._rate
-        cx, cy, cz = self._center
-        return _rows3((cx + rc, cy + rs, cz + self._climb * t, -w * rs, w * rc, self._climb,
-                       -w * w * rc, -w * w * rs, 0.0))
-
-    def _sample(self, t):
-        angle = self._phase + self._rate * t
-        rc, rs, w = self._radius * np.cos(angle), self._radius * np.sin(angle), self._rate
-        cx, cy, cz = self._center
-        position = np.column_stack((cx + rc, cy + rs, cz + self._climb * t))
-        velocity = np.column_stack((-w * rs, w * rc, np.full_like(t, self._climb)))
-        acceleration = np.column_stack((-w * w * rc, -w * w * rs, np.zeros_like(t)))
-        return position, velocity, acceleration
-
-
-def _build_helix(params):
-    _check_keys("helix", params, ("center", "radius", "period", "climb", "phase", "clockwise"),
-                ("center", "radius", "period"))
-    center = _vector3("center", params["center"])
-    radius = _real("radius", params["radius"], positive=True)
-    period = _real("period", params["period"], positive=True)
-    climb = _real("climb", params.get("climb", 0.0))
-    phase = _real("phase", params.get("phase", 0.0))
-    clockwise = params.get("clockwise", False)
-    if not isinstance(clockwise, (bool, np.bool_)):
-        raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")
-    return _HelixPath(center, radius, period, climb, phase, bool(clockwise))
-
-
-def _build_static_3d(params):
-    _check_keys("static", params, ("position",), ())
-    position = _vector3("position", params.get("position", (0.0, 0.0, 0.0)))
-    return _Line3DPath("static", {"position": list(position)}, position, (0.0, 0.0, 0.0))
-
-
-def _build_line_3d(params):
-    _check_keys("line", params, ("start", "velocity"), ("start", "velocity"))
-    start, velocity = _vector3("start", params["start"]), _vector3("velocity", params["velocity"])
-    return _Line3DPath("line", {"start": list(start), "velocity": list(velocity)}, start, velocity)
-
-
-_BUILDERS_3D = {"static": _build_static_3d, "line": _build_line_3d, "helix": _build_helix}

@@ -3,7 +3,7 @@
 A region is M objective functions, each with a constant offset c_l from the region's moving
 reference point x_o(t), so x_ol = x_o + c_l and x_ol' = x_o' (eq. 3). The engine needs, per
 robot and objective, f_l, grad f_l and the Hessian (eqs. 8, 31-32): :meth:`Region.evaluate`.
-Arrays are (N, dim); only dim = 2 is built, but every shape comes from ``dim``.
+Arrays are (N, dim). The planar shapes are built here, the 3-D ones in regionform.regions3d.
 
 Scaling. Circles use the paper's functions (units m^2): inside |d|^2 - R^2, outside R^2 - |d|^2.
 An ellipse uses a b ((u/a)^2 + (v/b)^2 - 1) with (u, v) the rotated coordinates, which equals
@@ -38,24 +38,10 @@ import numpy as np
 
 from .errors import ParameterError, closest_match
 from .motion import checked_frame as _frame, is_plain_frame as _is_plain_frame
-from .region_geometry import (
-    DIM,
-    _clip,
-    _Discs,
-    _Ellipse,
-    _ellipse_distance,
-    _feasible,
-    _grid,
-    _Polygon,
-    _polygon_area,
-    _polygon_centroid,
-    _Primitives,
-    _rotate,
-)
+from .region_geometry import (DIM, _clip, _Discs, _Ellipse, _ellipse_distance, _feasible, _grid, _Polygon,
+                              _polygon_area, _polygon_centroid, _Primitives, _rotate)
 
 SHAPES = ("ring", "crescent", "circle", "ellipse", "rectangle", "square", "triangle", "polygon", "primitives")
-# 3-D shapes: built by regionform.regions3d, for robots with dim = 3
-SHAPES_3D = ("sphere", "spherical_shell", "ellipsoid", "box", "cylinder")
 PRIMITIVE_KINDS = ("circle_inside", "circle_outside", "ellipse", "half_plane")
 _EMPTY_GRID = 201
 _HUGE = 1e6
@@ -484,7 +470,7 @@ def _build_primitives(p):
     return Region("primitives", params, objectives, _Primitives(objectives, lo, hi, grid[inside][np.argmax(depth)]))
 
 
-_SPECS = {
+PLANAR_SHAPE_SPECS = {  # shape -> (required keys, optional keys, builder)
     "ring": (("r1", "r2"), ("center",), _build_ring),
     "crescent": (("r1", "r2", "offset"), (), _build_crescent),
     "circle": (("radius",), ("center",), _build_circle),
@@ -497,16 +483,8 @@ _SPECS = {
 }
 
 
-def make_region(shape: str, **params) -> Region:
-    """The region ``shape`` (one of :data:`SHAPES` or :data:`SHAPES_3D`) with its keys; raises ParameterError(key, message)."""
-    if isinstance(shape, str) and shape in SHAPES_3D:
-        from .regions3d import make_region_3d  # imports this module: loaded on first use
-
-        return make_region_3d(shape, **params)
-    if not isinstance(shape, str) or shape not in _SPECS:
-        close = closest_match(shape, SHAPES + SHAPES_3D)
-        hint = f"did you mean {close!r}? " if close is not None else ""
-        raise ParameterError("shape", f"unknown shape {shape!r}; {hint}(known: {', '.join(SHAPES + SHAPES_3D)})")
-    required, optional, build = _SPECS[shape]
+def make_planar_region(shape: str, **params) -> Region:
+    """The planar region ``shape`` (one of :data:`SHAPES`); raises ParameterError(key, message)."""
+    required, optional, build = PLANAR_SHAPE_SPECS[shape]
     _check_keys(params, required, optional)
     return build(params)

@@ -4,7 +4,7 @@ Each region is, as in the plane, an intersection of objectives f_l(x - x_o) <= 0
 every one quadratic or linear in d = x - x_o - c_l: f = d^T A d + b.d + c, so grad f =
 2 A d + b and hess f = 2 A are closed form and :class:`regionform.regions.Region` evaluates
 them unchanged (its evaluate() takes its dimension from the objectives' offsets). Built by
-:func:`regionform.regions.make_region`, which hands the shapes of ``SHAPES_3D`` to
+:func:`regionform.shape_registry.make_region`, which hands the shapes of ``SHAPES_3D`` to
 :func:`make_region_3d`.
 
 Scaling follows the planar shapes (units m^2), so gains tuned on the paper's ring carry over:
@@ -52,6 +52,7 @@ SHAPE_KEYS_3D = {  # shape -> (required, optional)
     "box": (("width", "depth", "height"), ("yaw", "pitch", "roll", "center")),
     "cylinder": (("radius", "height"), ("center",)),
 }
+SHAPES_3D = tuple(SHAPE_KEYS_3D)
 _NEWTON_STEPS = 80
 _GOLDEN = math.pi * (3.0 - math.sqrt(5.0))
 

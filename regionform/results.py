@@ -13,6 +13,7 @@ import numpy as np
 
 from .errors import RegionformError
 from .metrics import METRIC_NAMES, convergence_times, converged_mask, lyapunov_event_changes, lyapunov_increase
+from .scenario import parse_scenario
 
 AXES = ("x", "y", "z")
 
@@ -223,8 +224,6 @@ def write_csv(path, columns, table) -> Path:
 
 def load_result(location) -> Result:
     """Read back a result folder (``result.csv`` + ``summary.json``) written by ``regionform run``."""
-    from .scenario import parse_scenario
-
     location = Path(location)
     folder = location.parent if location.suffix == ".csv" else location
     csv_path = location if location.suffix == ".csv" else folder / "result.csv"

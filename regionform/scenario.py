@@ -71,21 +71,20 @@ from typing import Any, Mapping
 import numpy as np
 
 from . import package_data
-from .dynamics import KINEMATIC_MODELS, MODELS, MODELS_3D, make_model
+from .robot_registry import KINEMATIC_MODELS, MODELS, MODELS_3D, make_model
 from .errors import ScenarioError, did_you_mean
-from .paths import PATHS, PATHS_3D, make_path
-from .regions import SHAPES, SHAPES_3D, make_region
+from .path_registry import PATHS, PATHS_3D, make_path
+from .shape_registry import SHAPES, SHAPES_3D, make_region
 from .motion import make_motion
-from .groups import default_initial, default_sections, parse_groups
+from .scenario_groups import default_initial, default_sections, parse_groups
 from .leader import LEADER_KEYS, check_leader_fits, parse_leader
-from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list, check_top_level
+from .scenario_checks import _REQUIRED, _Checker, _describe, _is_list, check_top_level, demand_warnings, factory_section
 from .starts import _INITIAL_KEYS, MAX_COORDINATE, MIN_SEPARATION, _initial_positions  # noqa: F401
 
 __all__ = ["Event", "Scenario", "load_scenario", "parse_scenario", "scenario_path", "list_scenarios",
            "apply_overrides"]
 
 MAX_ROBOTS = 10_000_000  # no policy (the master checks FMU capacity): beyond it the arrays exhaust memory
-DEMAND_WARNING = 50.0    # m/s; measured: starts this far from the region blow up
 
 _SECTIONS = {
     "simulation": ("start_time", "stop_time", "output_interval", "step", "max_speed"),
@@ -256,22 +255,6 @@ def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
     return result
 
 
-def _demand_warnings(region, kl, alpha, x, x_o, robots, when: str, frame=None) -> list[str]:
-    """A warning when alpha |dxi| (eq. 8: dxi = sum_l k_l max(0, f_l) grad f_l) exceeds 50 m/s."""
-    rotation, scale = (None, 1.0) if frame is None else (frame.rotation, frame.scale)
-    with np.errstate(all="ignore"):  # absurdly far starts overflow to inf: still a warning
-        f, grad, _ = region.evaluate(x, np.asarray(x_o, float), rotation, scale)
-        demand = alpha * np.linalg.norm(np.einsum("nm,nmd->nd", kl * np.maximum(0.0, f), grad), axis=1)
-    demand = np.where(np.isnan(demand), np.inf, demand)
-    fast = np.flatnonzero(demand > DEMAND_WARNING)
-    if not fast.size:
-        return []
-    worst = fast[np.argmax(demand[fast])]
-    return [f"{when}: robot {robots[worst] + 1} (worst of {fast.size}) starts with a region demand alpha |dxi| = "
-            f"{demand[worst]:.4g} m/s > {DEMAND_WARNING:g} m/s; runs started this far from the region diverge "
-            f": start the robots nearer to it"]
-
-
 # ----------------------------------------------------------------------------- sections
 
 def _simulation(chk, doc, warnings):
@@ -416,20 +399,10 @@ def _events(chk, doc, n, start, stop, dim, active, region, kl, alpha, path, warn
         state[list(ev.leave)], state[list(ev.join)] = False, True
         if ev.join_positions is not None:
             x_o = chk.position(path, t, dim)
-            warnings += _demand_warnings(region, kl, alpha, ev.join_positions, x_o, ev.join, f"{key} (t = {t:g})")
+            warnings += demand_warnings(region, kl, alpha, ev.join_positions, x_o, ev.join, f"{key} (t = {t:g})")
     raw = [{"time": ev.time, "leave": [j + 1 for j in ev.leave], "join": [j + 1 for j in ev.join],
             **({"at": ev.join_positions.tolist()} if ev.join_positions is not None else {})} for _, _, ev in events]
     return tuple(ev for _, _, ev in events), raw
-
-
-def _factory_section(chk, doc, section, name_key, options, default, factory):
-    """region / path: a name plus free keys handed to the factory; raw = what it reports back."""
-    table = chk.table(doc.get(section), section, None, required=default is None)
-    name = chk.choice(table.get(name_key, default), f"{section}.{name_key}", options)
-    params = {k: chk.plain(v, f"{section}.{k}") for k, v in table.items() if k != name_key}
-    built = chk.build(factory, section, name, **params)
-    reported = getattr(built, "params", None)
-    return built, {name_key: name, **(reported if isinstance(reported, dict) else params)}
 
 
 _MOTION_KEYS = ("rotation", "scale")
@@ -446,7 +419,7 @@ def _region_section(chk, doc):
     if isinstance(table, Mapping):
         tables = {k: chk.plain(table[k], f"region.{k}") for k in _MOTION_KEYS if k in table}
         doc = {**doc, "region": {k: v for k, v in table.items() if k not in _MOTION_KEYS}}
-    region, raw = _factory_section(chk, doc, "region", "shape", SHAPES + SHAPES_3D, None, make_region)
+    region, raw = factory_section(chk, doc, "region", "shape", SHAPES + SHAPES_3D, None, make_region)
     if not tables:
         return region, None, raw
     motion = chk.build(make_motion, "region", **tables)
@@ -487,7 +460,7 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
     rob = chk.table(doc.get("robots"), "robots", _SECTIONS["robots"], required=True)
     n, model, theta, raw["robots"] = _robots(chk, rob)
     dim, dof = int(model.dim), int(model.dof)
-    path, raw["path"] = _factory_section(chk, doc, "path", "kind", PATHS + PATHS_3D, "static",
+    path, raw["path"] = factory_section(chk, doc, "path", "kind", PATHS + PATHS_3D, "static",
                                          functools.partial(make_path, dim=dim))  # 3-vectors for 3-D robots
     region, motion, raw["region"] = _region_section(chk, doc)
     _check_dimensions(chk, dim, model.name, path, region, motion)
@@ -514,7 +487,7 @@ def parse_scenario(document: Mapping, *, source: str = "<dict>", base_dir: Path 
         raw["leader"] = leader.raw
     met = chk.table(doc.get("metrics"), "metrics", _SECTIONS["metrics"])
     raw["metrics"] = tol = {k: chk.number(met, k, "metrics", 0.02, nonnegative=True) for k in _SECTIONS["metrics"]}
-    warnings += group_warnings if groups is not None else _demand_warnings(
+    warnings += group_warnings if groups is not None else demand_warnings(
         region, gains["kl"], gains["alpha"], xy[active], x_start, np.flatnonzero(active),
         "start", None if motion is None else motion.frame(sim["start_time"]))
     arrays = dict(theta=theta, initial_positions=positions, initial_velocities=np.zeros((n, dof)),

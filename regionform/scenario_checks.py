@@ -11,6 +11,7 @@ import numpy as np
 from .errors import ParameterError, ScenarioError, closest_match, did_you_mean
 
 _REQUIRED = object()
+DEMAND_WARNING = 50.0    # m/s; measured: starts this far from the region blow up
 
 
 
@@ -206,3 +207,31 @@ def check_top_level(document: Mapping, keys, sections, array_sections, source: s
             raise ScenarioError(f"unknown section {_section_name(name, array)}{hint} (sections: {listed})",
                                 source=source)
         raise ScenarioError(f"unknown key{did_you_mean(name, keys)}", source=source, key=name)
+
+
+# ----------------------------------------------------------------------------- shared by scenarios and [[groups]]
+
+def factory_section(chk, doc, section, name_key, options, default, factory):
+    """region / path: a name plus free keys handed to the factory; raw = what it reports back."""
+    table = chk.table(doc.get(section), section, None, required=default is None)
+    name = chk.choice(table.get(name_key, default), f"{section}.{name_key}", options)
+    params = {k: chk.plain(v, f"{section}.{k}") for k, v in table.items() if k != name_key}
+    built = chk.build(factory, section, name, **params)
+    reported = getattr(built, "params", None)
+    return built, {name_key: name, **(reported if isinstance(reported, dict) else params)}
+
+
+def demand_warnings(region, kl, alpha, x, x_o, robots, when: str, frame=None) -> list[str]:
+    """A warning when alpha |dxi| (eq. 8: dxi = sum_l k_l max(0, f_l) grad f_l) exceeds 50 m/s."""
+    rotation, scale = (None, 1.0) if frame is None else (frame.rotation, frame.scale)
+    with np.errstate(all="ignore"):  # absurdly far starts overflow to inf: still a warning
+        f, grad, _ = region.evaluate(x, np.asarray(x_o, float), rotation, scale)
+        demand = alpha * np.linalg.norm(np.einsum("nm,nmd->nd", kl * np.maximum(0.0, f), grad), axis=1)
+    demand = np.where(np.isnan(demand), np.inf, demand)
+    fast = np.flatnonzero(demand > DEMAND_WARNING)
+    if not fast.size:
+        return []
+    worst = fast[np.argmax(demand[fast])]
+    return [f"{when}: robot {robots[worst] + 1} (worst of {fast.size}) starts with a region demand alpha |dxi| = "
+            f"{demand[worst]:.4g} m/s > {DEMAND_WARNING:g} m/s; runs started this far from the region diverge "
+            f": start the robots nearer to it"]

@@ -256,7 +256,7 @@ def scenario_system(scenario, fmu_path=None, runtime: str = "python") -> System:
     """The system of a scenario: the swarm FMU alone, or with its [leader] (regionform.leader)."""
     from .fmu_build import ensure_fmu
     from .fmu_driver import read_fmu_description, start_values_for
-    from .leader import leader_system
+    from .leader_fmu import leader_system
 
     if scenario.events:
         raise RegionformError("events: robots joining or leaving have no SSP form (the master applies them "
@@ -288,7 +288,7 @@ def swarm_component(system: System, path) -> tuple:
 
 def swarm_scenario(system: System, component, md, *, stop_time=None, step=None):
     """The scenario a swarm component of an SSP runs: its FMU's start values, then its bindings."""
-    from .dynamics import make_model
+    from .robot_registry import make_model
     from .fmi_variables import document_from_parameters, fmu_variables
     from .fmu_driver import robot_capacity
     from .scenario import parse_scenario

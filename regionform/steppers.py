@@ -15,18 +15,21 @@ A stepper implements
 ``measure(engine, q, v, theta_hat, theta)``
     the metrics (metrics.METRIC_NAMES) of the active robots, the pair list up to date.
 
-Two steppers live here: :class:`RK4Stepper` (numpy, every swarm) and :class:`CompiledStepper`
-(the numba point-mass kernel of regionform.kernels, a standalone file the FMU loads by path).
-A robot model that is not eq. 1 brings its own (``model.stepper``, e.g. the unicycle's).
+Here: :class:`RK4Stepper` (numpy, every swarm) and :class:`CompiledStepper` (the numba
+point-mass kernel of regionform.kernels, a standalone file the FMU loads by path), and the
+loop every compiled stepper drives its kernel with. The compiled path of moving regions,
+3-D point masses and groups is regionform.frame_stepper, the unicycle's are regionform.unicycle_control
+and regionform.unicycle_stepper; regionform.stepper_registry chooses.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
-from .errors import DivergenceError, ParameterError, did_you_mean
+from .errors import DivergenceError
 from .swarm import VIOLATION_SCREEN, swarm_metrics
 from .neighbours import nearest_spacing
 
@@ -185,31 +188,13 @@ class CompiledStepper(RK4Stepper):
         }
 
 
-def select_stepper(engine):
-    """The stepper of an engine: the model's own, else the compiled path when it can run the
-    swarm, else numpy RK4. ``REGIONFORM_KERNEL=numpy|numba`` forces a path; numba then fails
-    loudly if it cannot run."""
+def compiles_first(stepper, *, stable_copy: bool) -> bool:
+    """True when ``stepper`` is a compiled one whose kernels numba has not yet compiled (and
+    cached): its first step then waits for the compiler. A compiled stepper holds its kernel,
+    whose module (kernels.py, frame_kernels.py or unicycle_kernels.py) has the numba functions."""
+    kernel = getattr(stepper, "_kernel", None)
+    if kernel is None:
+        return False
     from . import kernels
 
-    wanted = kernels.requested_kernel()
-    if wanted not in kernels.KERNEL_CHOICES:
-        hint = did_you_mean(wanted, kernels.KERNEL_CHOICES)
-        raise ParameterError(kernels.KERNEL_ENV, f"must be one of {', '.join(kernels.KERNEL_CHOICES)}, got {wanted!r}{hint}")
-    if wanted == "numpy":
-        return engine.model.stepper() if engine.model.stepper is not None else RK4Stepper()
-    from .frame_stepper import FrameCompiledStepper, GroupsCompiledStepper  # moving regions, 3-D, groups
-
-    reason = CompiledStepper.unsupported_reason(engine)
-    compiled = CompiledStepper
-    for candidate in (FrameCompiledStepper, GroupsCompiledStepper):
-        if reason is not None and candidate.unsupported_reason(engine) is None:
-            reason, compiled = None, candidate
-    if reason is not None and wanted == "numba" and engine.model.stepper is None:
-        raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
-    if engine.model.stepper is not None:
-        own = getattr(engine.model, "compiled_stepper", None)
-        own_reason = "the model has no compiled path" if own is None else own().unsupported_reason(engine)
-        if own_reason is not None and wanted == "numba":
-            raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {own_reason}")
-        return own()(engine) if own_reason is None else engine.model.stepper()
-    return compiled(engine) if reason is None else RK4Stepper()
+    return kernels.compile_pending(stable_copy=stable_copy, module=sys.modules[type(kernel).__module__])

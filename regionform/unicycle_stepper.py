@@ -12,7 +12,8 @@ import numpy as np
 
 from .frame_stepper import frame_rows
 from .steppers import run_compiled_steps
-from .unicycle import UnicycleStepper, _record, pose_from_point, refresh_point_velocity, speed_limit
+from .unicycle import pose_from_point
+from .unicycle_control import UnicycleStepper, _record, refresh_point_velocity, speed_limit
 
 
 class UnicycleCompiledStepper(UnicycleStepper):

@@ -17,11 +17,11 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from regionform.dynamics import make_model
+from regionform.robot_registry import make_model
 from regionform.errors import ParameterError, ScenarioError
 from regionform.master import simulate
-from regionform.paths import make_path
-from regionform.regions import SHAPES_3D, make_region
+from regionform.path_registry import make_path
+from regionform.shape_registry import SHAPES_3D, make_region
 from regionform.regions3d import projected_outline
 from regionform.scenario import load_scenario, parse_scenario
 

@@ -24,10 +24,10 @@ from regionform.controller import (
     region_terms,
     spacing_terms,
 )
-from regionform.dynamics import make_model
+from regionform.robot_registry import make_model
 from regionform.engine import Engine
-from regionform.paths import make_path
-from regionform.regions import make_region
+from regionform.path_registry import make_path
+from regionform.shape_registry import make_region
 from regionform.scenario import parse_scenario
 
 # Shapes with several objectives, offsets (crescent), rotations and half-planes (square, triangle).

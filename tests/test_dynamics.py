@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from regionform.dynamics import MODELS, DynamicsModel, make_model
+from regionform.dynamics import DynamicsModel
+from regionform.robot_registry import MODELS, make_model
 from regionform.errors import ParameterError
 
 value = st.floats(-3.0, 3.0, allow_nan=False)

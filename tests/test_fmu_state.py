@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from regionform import fmu_state
-from regionform.dynamics import make_model
+from regionform.robot_registry import make_model
 from regionform.engine import Engine
 from regionform.fmu_state import FMUStateError, StateLayout, state_from_bytes, state_to_bytes
 from regionform.scenario import load_scenario
@@ -249,7 +249,7 @@ def test_a_huge_announced_count_is_refused_before_allocating(ring_blob):
 
 
 def test_every_model_the_fmu_builds_has_a_layout():
-    from regionform.dynamics import KINEMATIC_MODELS, MODELS, MODELS_3D
+    from regionform.robot_registry import KINEMATIC_MODELS, MODELS, MODELS_3D
 
     for model in MODELS + MODELS_3D + KINEMATIC_MODELS:
         dyn = make_model(model)

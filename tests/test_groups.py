@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from regionform import fmi_variables as fv
 from regionform.controller import spacing_terms
-from regionform.dynamics import make_model
+from regionform.robot_registry import make_model
 from regionform.engine import Engine
 from regionform.errors import ParameterError, RegionformError, ScenarioError
 from regionform.groups import pair_spacing_terms, separation

@@ -212,7 +212,7 @@ def test_falls_back_when_numba_is_missing_or_model_unsupported(monkeypatch):
         Engine(scenario)
     monkeypatch.undo()
     if kernels.AVAILABLE:
-        from regionform.dynamics import make_model
+        from regionform.robot_registry import make_model
 
         region = load_scenario("ring", overrides={"robots.count": 4}).region
         assert kernels.unsupported_reason(make_model("point_mass"), region) is None

@@ -20,7 +20,7 @@ from regionform.controller import scaling_rate
 from regionform.engine import Engine
 from regionform.errors import ParameterError, RegionformError, ScenarioError
 from regionform.motion import RegionMotion, make_motion
-from regionform.regions import make_region
+from regionform.shape_registry import make_region
 from regionform.scenario import load_scenario, parse_scenario
 
 SKEW = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -359,7 +359,7 @@ def test_v_rise_under_scaling_never_exceeds_the_integrated_bound():
 # ----------------------------------------------------------------------------- the FMU
 
 def test_fmu_parameters_round_trip_and_waypoints_are_refused():
-    from regionform.dynamics import make_model
+    from regionform.robot_registry import make_model
 
     for name, overrides in (("rotating_ellipse", {}), ("breathing_ring", {}),
                             ("rotating_ellipse", {"region.rotation": ROTATIONS[1], "region.scale": SCALES[0]})):

@@ -336,7 +336,7 @@ def test_info_lists_the_inputs_and_the_documentation_describes_them(fmu9, capsys
 
 
 def test_the_inputs_are_declared_for_planar_fmus_only():
-    from regionform.dynamics import make_model
+    from regionform.robot_registry import make_model
 
     for model, present in (("point_mass", True), ("unicycle", True), ("point_mass_3d", False)):
         names = {v.name: v for v in fv.fmu_variables(2, make_model(model))}

@@ -25,8 +25,8 @@ from regionform.errors import ParameterError, RegionformError
 from regionform.fmi_variables import (MAX_OBJECTIVES, MAX_VERTICES, MAX_WAYPOINTS, PATH_CODES, SHAPE_CODES,
                                       region_and_path)
 from regionform.kernels import quadratic_forms
-from regionform.paths import make_path
-from regionform.regions import make_region
+from regionform.path_registry import make_path
+from regionform.shape_registry import make_region
 from regionform.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent

@@ -11,7 +11,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from regionform.errors import ParameterError
-from regionform.paths import PATHS, Path, make_path
+from regionform.paths import Path
+from regionform.path_registry import PATHS, make_path
 
 coordinate = st.floats(-10.0, 10.0, allow_nan=False)
 point = st.tuples(coordinate, coordinate).map(list)

@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 from regionform.errors import ParameterError
-from regionform.regions import SHAPES, Objective, Region, make_region
+from regionform.regions import Objective, Region
+from regionform.shape_registry import SHAPES, make_region
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 MEDIUM = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])

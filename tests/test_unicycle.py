@@ -16,8 +16,8 @@ from regionform.engine import Engine
 from regionform.errors import ParameterError, ScenarioError
 from regionform.master import simulate
 from regionform.scenario import load_scenario
-from regionform.unicycle import (UnicycleModel, point_from_pose, pose_from_point, potential_rate,
-                                 saturation_factor, wheel_speeds)
+from regionform.unicycle import UnicycleModel, point_from_pose, pose_from_point, saturation_factor, wheel_speeds
+from regionform.unicycle_control import potential_rate
 
 STATIC = {"path": {"kind": "static", "position": [0.0, 0.0]}}
 finite = st.floats(-5.0, 5.0, allow_nan=False)

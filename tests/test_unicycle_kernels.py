@@ -87,7 +87,7 @@ def test_unicycle_divergence_is_reported_alike(monkeypatch):
 
 
 def test_without_numba_the_unicycles_run_on_numpy_and_numba_is_refused(monkeypatch):
-    from regionform.unicycle import UnicycleStepper
+    from regionform.unicycle_control import UnicycleStepper
 
     monkeypatch.setattr(kernels, "AVAILABLE", False)
     scenario = load_scenario("unicycle_ring")

@@ -2,7 +2,7 @@
  *
  * Every function mirrors one of regionform's Python library, in the same order of
  * operations, so the objectives agree bit for bit and the distances to round-off:
- *   rf_region_build      regionform.regions.make_region (_build_* and the objectives
+ *   rf_region_build      regionform.regions.make_planar_region (_build_* and the objectives
  *                        _circle, _ellipse, _half_plane, _polygon_region, _convex_polygon)
  *   rf_region_distance   regionform.regions.Region.distance with the geometries of
  *                        regionform.region_geometry (_Discs, _Ellipse, _Polygon)

@@ -1,6 +1,6 @@
 /* Reference paths x_o(t) of the desired region (Cheah, Hou, Slotine, sec. III, eqs. 3-7;
  * x_o' and x_o'' feed eqs. 14-15), mirroring regionform.paths in the same order of operations:
- *   rf_path_build    regionform.paths.make_path (_build_paper, _build_static, _build_line,
+ *   rf_path_build    regionform.path_registry.make_path (_build_paper, _build_static, _build_line,
  *                    _build_circle, _build_waypoints with the times already known) and
  *                    scipy's CubicSpline(times, points, bc_type="clamped")
  *   rf_path_sample   Path.__call__ of _PaperPath, _LinePath, _CirclePath, _WaypointPath

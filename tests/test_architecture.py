@@ -1,0 +1,167 @@
+"""The package's shape, read from its source with ast: which module imports which (imports
+inside functions included), import cycles, what the engine may import, module sizes.
+
+The engine's loop names no feature: robot models, swarm structures, frame sources and
+steppers plug in through interfaces (regionform.dynamics, swarm, frames, steppers), so the
+engine module must not import a feature module by name.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parent.parent / "regionform"
+
+# What the engine module may import: the interfaces and the core it is built from.
+ENGINE_IMPORTS = {"controller", "errors", "metrics", "neighbours", "steppers", "stepper_registry", "swarm"}
+FEATURE_MODULES = {"groups", "unicycle", "unicycle_control", "unicycle_stepper", "motion", "frames", "kernels",
+                   "frame_kernels", "frame_stepper", "unicycle_kernels", "regions", "regions3d", "shape_registry", "paths",
+                   "path_registry", "dynamics", "robot_registry", "scenario"}
+# Imports that still close a cycle, each inside a function (the test fails on any other cycle):
+# the group parameters call back into the FMU codec, the Python FMU build hands the native
+# runtime's build back to the shared finishing, and a dask worker calls back into the campaign.
+EDGES_TO_CUT = {("fmi_groups", "fmi_variables"), ("fmi_groups", "fmi_table"), ("native_build", "fmu_build"),
+                ("campaign_dask", "campaign")}
+# The layers, in the order imports may run (a module imports from its own layer or earlier
+# ones); the engine and the scenario sit side by side and never import each other.
+LAYERS = {
+    "base": {"errors", "version", "metrics", "package_data"},
+    "geometry, motion, robots": {"regions", "regions3d", "region_geometry", "shape_registry", "paths", "paths3d",
+                                 "path_registry", "motion", "frames", "dynamics", "unicycle", "robot_registry"},
+    "control": {"controller", "neighbours", "swarm", "groups", "unicycle_control"},
+    "engine": {"engine", "steppers", "stepper_registry", "kernels", "frame_stepper", "frame_kernels", "unicycle_stepper",
+               "unicycle_kernels"},
+    "scenario": {"scenario", "scenario_checks", "starts", "scenario_groups", "leader"},
+    "fmi": {"fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_build", "native_build",
+            "fmu_state", "fmu_driver"},
+    "sim": {"master", "results", "result_folder", "cosim", "ssp", "leader_fmu"},
+    "analysis, campaign": {"plots", "animation", "compare", "crosscheck", "campaign", "campaign_dask", "campaign_plots"},
+    "cli": {"cli", "__main__", ""},  # "" is the package's __init__
+}
+SIDE_BY_SIDE = ("engine", "scenario")
+MAX_LINES = 500
+
+
+def _modules() -> dict[str, Path]:
+    found = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if "__pycache__" in path.parts:
+            continue
+        parts = path.relative_to(PACKAGE).with_suffix("").parts
+        name = ".".join(parts[:-1]) if parts[-1] == "__init__" else ".".join(parts)
+        found[name] = path
+    return found
+
+
+def _imports(path: Path, name: str, modules) -> set[str]:
+    """Package modules ``name`` imports anywhere in its source (top level and inside functions)."""
+    package = name.rpartition(".")[0] if path.name != "__init__.py" else name
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".") if package else []
+                base = base[: len(base) - node.level + 1] if node.level > 1 else base
+                stem = ".".join(base + ([node.module] if node.module else []))
+            elif (node.module or "").startswith("regionform."):
+                stem = node.module[len("regionform."):]
+            elif node.module == "regionform":
+                stem = ""
+            else:
+                continue
+            for alias in node.names:
+                full = f"{stem}.{alias.name}" if stem else alias.name
+                target = full if full in modules else stem
+                if target in modules and target != name:
+                    out.add(target)
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("regionform."):
+                    target = alias.name[len("regionform."):]
+                    if target in modules and target != name:
+                        out.add(target)
+    return out
+
+
+def _graph():
+    modules = _modules()
+    return {name: _imports(path, name, modules) for name, path in modules.items()}
+
+
+def _cycles(graph) -> list[frozenset]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = set()
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.add(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(frozenset(component))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_import_parser_sees_imports_inside_functions():
+    graph = _graph()
+    assert "kernels" in graph["steppers"]  # imported inside functions only (numba is optional)
+    assert {"controller", "swarm", "steppers"} <= graph["engine"]
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [frozenset("abc")]
+
+
+def test_no_import_cycle_beyond_the_edges_still_to_cut():
+    graph = _graph()
+    for module, target in EDGES_TO_CUT:
+        assert target in graph[module], f"{module} no longer imports {target}: drop it from EDGES_TO_CUT"
+        graph[module] = graph[module] - {target}
+    cycles = _cycles(graph)
+    assert not cycles, f"import cycles: {[sorted(c) for c in cycles]}"
+
+
+def test_every_module_has_a_layer():
+    placed = set().union(*LAYERS.values())
+    assert set(_modules()) <= placed, sorted(set(_modules()) - placed)
+
+
+def test_imports_run_one_way_through_the_layers():
+    rank = {m: k for k, modules in enumerate(LAYERS.values()) for m in modules}
+    layer = {m: name for name, modules in LAYERS.items() for m in modules}
+    backwards = []
+    for module, imported in _graph().items():
+        for target in imported:
+            across = {layer[module], layer[target]} == set(SIDE_BY_SIDE)
+            if rank[target] > rank[module] or across:
+                backwards.append(f"{module} ({layer[module]}) imports {target} ({layer[target]})")
+    assert not backwards, backwards
+
+
+def test_the_engine_imports_no_feature_module():
+    imported = _graph()["engine"]
+    assert not imported & FEATURE_MODULES, sorted(imported & FEATURE_MODULES)
+    assert imported <= ENGINE_IMPORTS, sorted(imported - ENGINE_IMPORTS)
+
+
+@pytest.mark.parametrize("name", sorted(_modules()))
+def test_no_module_over_the_size_limit(name):
+    lines = len(_modules()[name].read_text(encoding="utf-8").splitlines())
+    assert lines <= MAX_LINES, f"regionform/{name}.py has {lines} lines"
