@@ -89,7 +89,7 @@ def parameter_label(key: str) -> str:
 def _fmu_units() -> dict:
     global _UNITS
     if _UNITS is None:
-        from .dynamics import make_model
+        from .robot_registry import make_model
         from .fmi_variables import fmu_variables
 
         _UNITS = {v.name: v.unit for v in fmu_variables(1, make_model("point_mass")) if v.unit and v.unit != "1"}

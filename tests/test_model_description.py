@@ -134,7 +134,7 @@ def test_the_gain_units_make_the_control_law_and_v_dimensionally_consistent():
         assert _dimension((unit, 2), (fmi_units.ADAPTATION_GAIN_UNITS[name], -1)) == JOULE, name
     assert _dimension((g["alpha"], 1), (g["kp"], 1), (g["kl"], 1), ("m", 4)) == JOULE
     assert _dimension((g["gamma"], 1), (g["kp"], 1), (g["kij"], 1), ("m", 4)) == JOULE
-    from regionform.dynamics import make_model
+    from regionform.robot_registry import make_model
 
     declared = {v.name: v.unit for v in fv.fmu_variables(2, make_model("point_mass"))}
     assert _dimension((declared["V"], 1)) == JOULE and declared["controller.kp"] == g["kp"]
