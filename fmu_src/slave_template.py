@@ -10,6 +10,7 @@ from a scenario document that the ordinary scenario validation checks.
 import importlib
 import json
 import os
+import sys
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -102,6 +103,25 @@ def _kernel_notice():
 _KERNEL_NOTICE = _kernel_notice()
 
 
+def _follow_this_extraction(resources):
+    """Let this build's package find its not-yet-imported modules in this FMU's resources.
+
+    The package is imported once per process, from the first extraction of the FMU. Hosts
+    such as fmpy's simulate_fmu delete that folder when its run ends, so a later instance of
+    the same build (extracted elsewhere) must not look for lazily imported modules there.
+    """
+    if not resources:
+        return
+    root = os.path.join(resources, "__PACKAGE__")
+    for name, module in list(sys.modules.items()):
+        if name != "__PACKAGE__" and not name.startswith("__PACKAGE__."):
+            continue
+        search = getattr(module, "__path__", None)
+        folder = os.path.join(root, *name.split(".")[1:])
+        if search is not None and folder not in search and os.path.isdir(folder):
+            search.insert(0, folder)
+
+
 class __CLASS_NAME__(Fmi2Slave):
 
     author = "regionform"
@@ -109,6 +129,7 @@ class __CLASS_NAME__(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        _follow_this_extraction(kwargs.get("resources"))
         self.guid = GUID
         self.log(*_KERNEL_NOTICE)
         self._values = [np.zeros(int(np.count_nonzero(_KIND == k)), dtype=t) for k, t in enumerate((float, np.int32, bool))]

@@ -16,6 +16,8 @@ import gc
 import math
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -339,3 +341,31 @@ def test_200_life_cycles_leak_no_memory_and_no_temporary_folders(native_fmu, unz
     assert list(private_tmp.iterdir()) == []
     assert _our_extract_folders(cycler.identifier) == extracted_before
     assert [m for status, m in cycler.messages if status >= 3] == []
+
+
+SECOND_EXTRACTION = """
+import os
+import sys
+from fmpy import simulate_fmu
+from regionform.fmi_variables import parameters_from_scenario
+from regionform.scenario import load_scenario
+
+fmu = sys.argv[1]
+os.environ["REGIONFORM_KERNEL"] = "numpy"  # the first instance imports no compiled stepper
+simulate_fmu(fmu, stop_time=0.05)  # the ring: extracted, run, and its folder deleted
+del os.environ["REGIONFORM_KERNEL"]
+values = parameters_from_scenario(load_scenario("rotating_ellipse", overrides={"robots.count": 9}))
+result = simulate_fmu(fmu, stop_time=0.05, start_values=values, output=["V"])
+print(repr(float(result["V"][-1])))
+"""
+
+
+def test_a_second_extraction_of_the_same_fmu_runs_after_the_first_was_deleted(fmu9, tmp_path):
+    """fmpy deletes an FMU's folder after each simulate_fmu; the build's package, imported once per
+    process from the first folder, must then import what it had not needed yet (the moving-region
+    stepper) from the second."""
+    script = tmp_path / "twice.py"
+    script.write_text(SECOND_EXTRACTION)
+    done = subprocess.run([sys.executable, str(script), str(fmu9)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert math.isfinite(float(done.stdout.strip().splitlines()[-1]))
