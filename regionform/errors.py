@@ -7,7 +7,11 @@ into one line on stderr and a non-zero exit status. Anything else escaping is a 
 
 from __future__ import annotations
 
+import math
+import numbers
 import signal
+
+import numpy as np
 
 
 class RegionformError(Exception):
@@ -72,3 +76,18 @@ def did_you_mean(word, known) -> str:
     """``"; did you mean 'x'?"`` for the closest of ``known`` to ``word``, or ``""``."""
     close = closest_match(word, known)
     return f"; did you mean {close!r}?" if close is not None else ""
+
+
+def finite_number(key: str, value, *, positive: bool = False) -> float:
+    """``value`` as a float, or a ParameterError naming ``key``: a real number (not a bool, which
+    would hide a typo such as ``radius = true``), finite, and > 0 when ``positive``. The one
+    check of scalar parameters of regions and frames (the native runtime words its errors alike)."""
+    real = isinstance(value, numbers.Real) or (isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf")
+    if isinstance(value, (bool, np.bool_)) or not real:
+        raise ParameterError(key, f"must be a number, got {type(value).__name__} {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(key, f"must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ParameterError(key, f"must be > 0, got {value:g}")
+    return value

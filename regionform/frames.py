@@ -17,13 +17,11 @@ frame the objectives are evaluated in (eq. 3, moved) and Omega - (s'/s) I (eqs. 
 
 from __future__ import annotations
 
-import math
-import numbers
 from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ParameterError, RegionformError, did_you_mean
+from .errors import ParameterError, RegionformError, did_you_mean, finite_number
 from .motion import EXTERNAL_MOTION_INPUTS, ExtrapolatedMotion
 
 __all__ = ["Carriers", "RegionFrames", "EXTERNAL_MOTION_INPUTS"]
@@ -122,12 +120,10 @@ class RegionFrames:
             raise RegionformError("an external region motion is planar only (rotating and scaling regions are 2-D)")
         defaults = {"angle": 0.0, "omega": 0.0, "omega_dot": 0.0, "scale": 1.0, "scale_rate": 0.0, "scale_accel": 0.0}
         values = {key: inputs.get(key, default) for key, default in defaults.items()}
-        for key, value in values.items():
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-                raise ParameterError(key, f"must be a finite number, got {value!r}")
+        values = {key: finite_number(key, value) for key, value in values.items()}
         if not values["scale"] > 0.0:
             raise ParameterError("scale", f"must be > 0 (the region's size factor), got {values['scale']!r}")
-        self.use_external_motion((time, *(float(x) for x in values.values())))
+        self.use_external_motion((time, *values.values()))
 
     def use_external_motion(self, inputs) -> None:
         """Switch to the host's motion of ``inputs`` (t_c, angle, ..., scale_accel), or back (None)."""

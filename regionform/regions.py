@@ -37,6 +37,7 @@ import numbers
 import numpy as np
 
 from .errors import ParameterError, closest_match
+from .errors import finite_number as _number
 from .motion import checked_frame as _frame, is_plain_frame as _is_plain_frame
 from .region_geometry import (DIM, _clip, _Discs, _Ellipse, _ellipse_distance, _feasible, _grid, _Polygon,
                               _polygon_area, _polygon_centroid, _Primitives, _rotate)
@@ -263,18 +264,6 @@ def _points(x, dim: int, name: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- validation
-
-def _number(key: str, value, *, positive: bool = False) -> float:
-    real = isinstance(value, numbers.Real) or (isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf")
-    if isinstance(value, (bool, np.bool_)) or not real:
-        raise ParameterError(key, f"must be a number, got {type(value).__name__} {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ParameterError(key, f"must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ParameterError(key, f"must be > 0, got {value:g}")
-    return value
-
 
 def _vector(key: str, value, dim: int = DIM) -> np.ndarray:
     try:
