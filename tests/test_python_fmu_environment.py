@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from packaging.requirements import Requirement
 
+from fmi_hosts import host_unavailable
 from native_host import hostlib
 
 OUTPUTS = ["robot[1].x", "V"]
@@ -141,7 +142,8 @@ def test_no_numba_is_a_warning(fmu_dir, host, tmp_path):
 
 
 def test_the_recorded_home_is_used_only_with_the_recorded_libpython(fmu_dir, host, tmp_path):
-    assert DEBIAN_LIBPYTHON.is_file(), f"{DEBIAN_LIBPYTHON} missing (.ci/run installs Debian's libpython)"
+    if not DEBIAN_LIBPYTHON.is_file():  # the fallback this test needs besides the recorded one
+        host_unavailable(f"{DEBIAN_LIBPYTHON} is missing (Debian's libpython{sys.version_info[0]}.{sys.version_info[1]})")
     recorded = json.loads((fmu_dir / "resources" / "python_env.json").read_text())
     moved = changed_environment(fmu_dir, tmp_path, libpython="/nonexistent/libpython.so.1.0")
     done = run(moved, host)
