@@ -118,9 +118,9 @@ class _Discs:
             self.c2 = np.asarray(c2, float)
             gap = float(np.linalg.norm(self.c2 - self.c1))
             if abs(r1 - r2) < gap < r1 + r2:
-                along = (gap**2 + r1**2 - r2**2) / (2 * gap)
+                along = (gap * gap + r1 * r1 - r2 * r2) / (2 * gap)  # products, as the C runtime
                 axis = (self.c2 - self.c1) / gap
-                base, side = self.c1 + along * axis, math.sqrt(max(r1**2 - along**2, 0.0)) * np.array([-axis[1], axis[0]])
+                base, side = self.c1 + along * axis, math.sqrt(max(r1 * r1 - along * along, 0.0)) * np.array([-axis[1], axis[0]])
                 self.crossings = np.array([base + side, base - side])
 
     def distance(self, p):

@@ -127,13 +127,15 @@ class Objective:
 
 def _circle(kind: str, radius: float, center) -> Objective:
     sign = 1.0 if kind == "circle_inside" else -1.0  # outside: R^2 - |d|^2, the paper's ring f1
-    return Objective(kind, center, sign * np.eye(DIM), np.zeros(DIM), -sign * radius**2, (radius,))
+    # squares as products, never ``**2``: a float's ** goes through libm's pow, which is not
+    # always correctly rounded, and the native runtime (C) must find the same constants
+    return Objective(kind, center, sign * np.eye(DIM), np.zeros(DIM), -sign * (radius * radius), (radius,))
 
 
 def _ellipse(a: float, b: float, angle_deg: float, center) -> Objective:
     phi = math.radians(angle_deg)
     axes = _rotate(np.eye(DIM), phi).T  # columns: the rotated semi-axis directions
-    matrix = a * b * axes @ np.diag([1 / a**2, 1 / b**2]) @ axes.T
+    matrix = a * b * axes @ np.diag([1 / (a * a), 1 / (b * b)]) @ axes.T
     return Objective("ellipse", center, matrix, np.zeros(DIM), -a * b, (a, b, phi))
 
 
