@@ -53,23 +53,33 @@ def _unit(v) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- outlines
 
-def _feasible(objectives, skip: int, points, tol: float) -> np.ndarray:
+def _feasible(objectives, skip: int, points, tol: float, by_distance: bool = False) -> np.ndarray:
+    """Points with f <= tol (or, ``by_distance``, no farther than tol from the set) for every
+    objective but objective ``skip``."""
     ok = np.ones(len(points), dtype=bool)
     for k, obj in enumerate(objectives):
         if k != skip:
-            ok &= obj.value(points - obj.offset) <= tol
+            d = points - obj.offset
+            ok &= (obj.set_distance(d) if by_distance else obj.value(d)) <= tol
     return ok
 
 
 def _trace_outline(objectives, lo, hi, n_points: int) -> list[np.ndarray]:
     """Closed boundary polylines of the intersection, from the pieces of every zero set f_l = 0
-    that satisfy the other objectives; piece ends are bisected onto the corners, then chained."""
-    tol = 1e-10 * max(float(np.max(hi - lo)), 1.0) ** 2
+    that satisfy the other objectives; piece ends are bisected onto the corners, then chained.
+
+    A point counts as satisfying an objective within a *distance* of its set, small against the
+    box: a tolerance on f itself would be a distance of tol / |grad f|, large for a small circle
+    (|grad f| = 2 R), and a corner between nearly parallel edges would slide along the edge by
+    that distance over the sine of their angle. The slack only absorbs rounding where two
+    zero sets coincide or touch.
+    """
+    reach = 1e-12 * float(np.max(hi - lo))
     loops, arcs = [], []
     for l, obj in enumerate(objectives):
         points_at, t0, t1, periodic = obj.curve(lo, hi)
         t = np.linspace(t0, t1, n_points, endpoint=not periodic)
-        ok = _feasible(objectives, l, points_at(t), tol)
+        ok = _feasible(objectives, l, points_at(t), reach, by_distance=True)
         if not ok.any():
             continue
         if periodic and ok.all():
@@ -85,7 +95,7 @@ def _trace_outline(objectives, lo, hi, n_points: int) -> list[np.ndarray]:
         outside = np.concatenate([t[np.maximum(starts - 1, 0)], t[np.minimum(stops + 1, len(t) - 1)]])
         for _ in range(_BISECTION_STEPS):
             mid = 0.5 * (inside + outside)
-            good = _feasible(objectives, l, points_at(mid), tol)
+            good = _feasible(objectives, l, points_at(mid), reach, by_distance=True)
             inside, outside = np.where(good, mid, inside), np.where(good, outside, mid)
         ends = points_at(inside)
         for k, (i, j) in enumerate(zip(starts, stops)):

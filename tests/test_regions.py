@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
@@ -423,8 +423,24 @@ def test_paper_crescent_force_can_push_away_near_a_horn_tip():
 
 # ----------------------------------------------------------------------------- outline, area, box, interior
 
+# a 15-degree tip between half-planes: a corner found within a tolerance on f slides along the edge
+SHARP_TIP = make_region("primitives", objectives=[
+    dict(kind="half_plane", normal=[1.0, 0.0], point=[1.0, 0.0]),
+    dict(kind="half_plane", normal=[-0.13052619222005138, 0.9914448613738105], point=[-0.13052619222005138, 0.9914448613738105]),
+    dict(kind="half_plane", normal=[-0.1305261922200525, -0.9914448613738103], point=[-0.1305261922200525, -0.9914448613738103])],
+    scale=1.0)
+# a small hole on an edge (|grad f| = 2 R = 0.25) of a triangle whose box comes from clipping a huge box
+SMALL_HOLE = make_region("primitives", objectives=[
+    dict(kind="half_plane", normal=[1.0, 0.0], point=[1.0, 0.0]),
+    dict(kind="half_plane", normal=[-0.4999999999999998, 0.8660254037844387], point=[-0.4999999999999998, 0.8660254037844387]),
+    dict(kind="half_plane", normal=[-0.5000000000000004, -0.8660254037844384], point=[-0.5000000000000004, -0.8660254037844384]),
+    dict(kind="circle_outside", radius=0.125, center=[1.0, 0.0])], scale=1.0)
+
+
 @FAST
 @given(regions(), vec(2.0))
+@example(SHARP_TIP, [0.0, 0.0])
+@example(SMALL_HOLE, [0.0, 0.0])
 def test_outline_lies_on_the_boundary(region, x_o):
     loops = region.outline(x_o, n_points=120)
     assert loops
