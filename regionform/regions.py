@@ -426,6 +426,16 @@ def _primitive(index: int, table, scale: float):
     return _circle(kind, radius, center), dict(kind=kind, radius=radius, center=center.tolist())
 
 
+def _clipped_box(objectives, lo, hi) -> np.ndarray:
+    """The box [lo, hi] clipped by every half-plane objective: a convex polygon, maybe empty."""
+    poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]) if np.all(lo < hi) else np.zeros((0, DIM))
+    for o in objectives:
+        if o.kind == "half_plane" and len(poly):
+            normal = np.array(o.geometry[:2])
+            poly = _clip(poly, normal, float(normal @ o.offset))
+    return poly
+
+
 def _build_primitives(p):
     scale = _number("scale", p.get("scale", 1.0), positive=True)
     tables = p["objectives"]
@@ -438,16 +448,17 @@ def _build_primitives(p):
     huge = _HUGE * max([scale] + [float(np.max(np.abs(o.offset))) + 1.0 for o in objectives])
     lo = np.max([b[0] for b in bounded], axis=0) if bounded else np.full(DIM, -huge)
     hi = np.min([b[1] for b in bounded], axis=0) if bounded else np.full(DIM, huge)
-    poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]) if np.all(lo < hi) else np.zeros((0, DIM))
-    for o in objectives:
-        if o.kind == "half_plane" and len(poly):
-            normal = np.array(o.geometry[:2])
-            poly = _clip(poly, normal, float(normal @ o.offset))
+    poly = _clipped_box(objectives, lo, hi)
     if len(poly) < 3:
         raise ParameterError("objectives", "the intersection is empty (the bounded objectives and half-planes do not meet)")
-    if not bounded and np.max(np.abs(poly)) >= 0.5 * huge:
-        raise ParameterError("objectives", "the intersection is unbounded; add a circle_inside, an ellipse or half-planes "
-                                           "that close it")
+    if not bounded:
+        if np.max(np.abs(poly)) >= 0.5 * huge:
+            raise ParameterError("objectives", "the intersection is unbounded; add a circle_inside, an ellipse or "
+                                               "half-planes that close it")
+        # clipping the huge box rounds its vertices to ~1e-16 * huge, 1e-10 of a unit region: clip
+        # again a box just round the result, so the bounding box is exact to the region's own size
+        margin = 1e-6 * float(np.max(np.ptp(poly, axis=0)))
+        poly = _clipped_box(objectives, poly.min(axis=0) - margin, poly.max(axis=0) + margin)
     lo, hi = poly.min(axis=0), poly.max(axis=0)
     grid = _grid(lo, hi, _EMPTY_GRID)
     inside = _feasible(objectives, -1, grid, 0.0)

@@ -497,6 +497,23 @@ def test_known_areas():
     assert len(make_region("ring", r1=0.8, r2=1.7).outline([0, 0])) == 2
 
 
+@FAST
+@given(convex_vertices())
+def test_primitives_box_of_half_planes_is_the_polygons_vertex_box(vertices):
+    """Half-planes through a convex polygon's edges: the box is the vertices' box to rounding
+    (not to the rounding of the huge box the intersection is first clipped from)."""
+    v = np.array(vertices)
+    (ax, ay), (bx, by) = v[1] - v[0], v[2] - v[1]
+    if ax * by - ay * bx < 0:  # clockwise
+        v = v[::-1]
+    edges = np.roll(v, -1, axis=0) - v
+    tables = [dict(kind="half_plane", normal=[e[1], -e[0]], point=p.tolist()) for e, p in zip(edges, v)]
+    lo, hi = make_region("primitives", objectives=tables).bounding_box([0.0, 0.0])
+    size = float(np.max(np.ptp(v, axis=0)))
+    np.testing.assert_allclose(lo, v.min(axis=0), rtol=0, atol=1e-13 * size)
+    np.testing.assert_allclose(hi, v.max(axis=0), rtol=0, atol=1e-13 * size)
+
+
 def test_crescent_box_drops_extremes_the_hole_removes():
     lo, hi = make_region("crescent", r1=1.0, r2=1.0, offset=[1.0, 0.0]).bounding_box([1.0, 2.0])
     np.testing.assert_allclose(lo, [0.0, 1.0])
