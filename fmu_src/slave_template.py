@@ -347,8 +347,9 @@ class __CLASS_NAME__(Fmi2Slave):
             # fmi2Discard: the outputs hold the state at fmi2LastSuccessfulTime, this step's start
             engine.q, engine.v, engine.theta_hat = start
             engine.time = current_time
-            self._failed = f"{exc}; the outputs hold the state at t = {current_time:.6g} s (fmi2LastSuccessfulTime)"
+            self._failed = str(exc)  # the engine's words, as the native runtime and the in-process run give them
             self._publish()
+            self.log(f"the outputs hold the state at t = {current_time:.6g} s (fmi2LastSuccessfulTime)")
             self.log(self._failed, Fmi2Status.discard)
             return False
         except RegionformError as exc:  # e.g. the host's reference.scale would reach 0 within this step

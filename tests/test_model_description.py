@@ -402,7 +402,10 @@ def test_a_divergence_is_a_discard_with_outputs_at_the_last_successful_time(fmu9
     assert status == 2  # fmi2Discard
     assert handle.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(k * H, abs=1e-15)
     np.testing.assert_array_equal(handle.outputs(), before)  # the state at that time
-    assert re.search(r"diverged at t = [0-9.e+-]+ s \(robot 1\).*fmi2LastSuccessfulTime", handle.errors())
+    # the discard says what the engine says (as the native runtime and an in-process run); a line
+    # of its own says which state the outputs hold
+    assert re.fullmatch(r"simulation diverged at t = [0-9.e+-]+ s \(robot 1\).*", handle.errors().splitlines()[-1])
+    assert f"the outputs hold the state at t = {k * H:.6g} s (fmi2LastSuccessfulTime)" in [m for _, m in handle.messages]
 
 
 def test_group_gains_describe_themselves_and_start_at_the_swarms_values(small_fmus):

@@ -481,8 +481,8 @@ def test_campaign_figures_colour_by_the_other_parameter_with_units_and_no_wall_t
     assert [p.name for p in written] == ["controller.kp.png", "controller.kij.png"]
     kp_figure = figures[0]
     panels = [ax for ax in kp_figure.axes if ax.get_visible() and ax.axison]
-    from regionform.dynamics import make_model
     from regionform.fmi_variables import fmu_variables
+    from regionform.robot_registry import make_model
 
     units = {v.name: v.unit for v in fmu_variables(1, make_model("point_mass"))}  # what the FMU declares
     assert units["controller.kp"] and units["controller.kij"]
