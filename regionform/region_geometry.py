@@ -36,7 +36,9 @@ def _ellipse_distance(u, v, a: float, b: float) -> np.ndarray:
         pa, pb = t + a2, t + b2
         F = au2 / pa**2 + bv2 / pb**2 - 1.0
         dF = -2.0 * (au2 / pa**3 + bv2 / pb**3)
-        step = np.divide(F, dF, out=np.zeros_like(F), where=dF < 0)
+        # at t = 0 with F <= 0 (inside) the step would only push t below 0, and F / dF overflows
+        # for points ~1e-155 from the centre: leave those at 0 without dividing
+        step = np.divide(F, dF, out=np.zeros_like(F), where=(dF < 0) & ((t > 0) | (F > 0)))
         t = np.maximum(0.0, t - step)
         if np.all(np.abs(step) <= 1e-15 * (t + a2 + b2)):
             break

@@ -292,6 +292,18 @@ def test_contains_is_distance_zero(region, seed, x_o):
     assert np.array_equal(inside, np.all(region.evaluate(x, x_o)[0] <= 0, axis=1))
 
 
+@pytest.mark.parametrize("shape", ["ellipse", "primitives"])
+def test_ellipse_distance_near_the_centre_is_zero_without_overflow(shape):
+    """A Newton step F / dF overflows where (a u)^2 is subnormal; inside points need no step."""
+    region = (make_region("ellipse", a=2.0, b=0.5) if shape == "ellipse" else
+              make_region("primitives", objectives=[dict(kind="ellipse", a=2.0, b=0.5)]))
+    x = np.array([[u, u] for u in (0.0, 1e-170, 1e-160, 1e-155, 1e-150, 0.3)])
+    with np.errstate(all="raise", under="ignore"):
+        dist = region.distance(x, np.zeros(2))
+    np.testing.assert_array_equal(dist, 0.0)
+    assert region.distance(np.array([[3.0, 0.0]]), np.zeros(2))[0] == pytest.approx(1.0)
+
+
 @FAST
 @given(regions(EXACT_SHAPES), st.integers(0, 2**32 - 1))
 def test_exact_distance_against_dense_boundary(region, seed):
