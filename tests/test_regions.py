@@ -378,6 +378,10 @@ def test_ellipse_distance_newton_against_brute_force(a, b, angle):
 
 @FAST
 @given(regions(), st.integers(0, 2**32 - 1), vec(2.0), num(0.2, 5.0))
+@example(make_region("primitives", objectives=[
+    dict(kind="ellipse", a=2.0, b=0.5, angle=0.0, center=[0.0, 0.0]),
+    dict(kind="half_plane", normal=[0.8775825618903728, 0.479425538604203], point=[0.8775825618903728, 0.479425538604203])],
+    scale=1.0), 0, [0.0, 0.0], 1.0)
 def test_region_force_zero_inside_and_pulls_in_outside(region, seed, x_o, kl):
     rng = np.random.default_rng(seed)
     x = sample_points(region, x_o, rng, n=200, spread=1.6)
@@ -398,9 +402,12 @@ def test_region_force_zero_inside_and_pulls_in_outside(region, seed, x_o, kl):
     moved = x - step * dxi / norm[:, None]
     assert np.all(penalty(region, moved, x_o, kl) < penalty(region, x, x_o, kl))
     before, after = region.distance(x, x_o), region.distance(moved, x_o)
-    convex = all(o.kind in ("circle_inside", "ellipse", "half_plane") for o in region.objectives)
     # distance falls along -dxi where P_G is convex (then grad P . (nearest - x) <= -P < 0), and
-    # wherever a single objective is violated and (ring/primitives) its own nearest point counts
+    # wherever a single objective is violated and (ring/primitives) its own nearest point counts.
+    # The convex argument is about the exact distance: primitives' distance is the largest
+    # per-objective distance, a lower bound (documented), which can rise where several are violated
+    convex = region.shape != "primitives" and all(o.kind in ("circle_inside", "ellipse", "half_plane")
+                                                  for o in region.objectives)
     single = np.sum(f > 0, axis=1) == 1
     if region.shape == "crescent":  # one violated circle: falls unless the nearest point is a horn tip
         tips = boundary_tips(region, x_o)
