@@ -172,7 +172,10 @@ def plot_snapshots_3d(result, path, count: int = 4, times=None) -> Path:
     view.set_xlabel("x [m]")
     view.set_ylabel("y [m]")
     view.set_zlabel("z [m]")
-    view.set_title(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
+    # a smaller box inside its axes: constrained layout does not see a 3-D view's tick labels,
+    # which otherwise run into the next panel's axis label
+    view.set_box_aspect(None, zoom=0.82)
+    fig.suptitle(f"{sc.name}: {result.n_robots} robots, region '{sc.region.shape}'")
     return _save(fig, path)
 
 
