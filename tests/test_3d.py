@@ -455,3 +455,25 @@ def test_fmu_parameters_of_3d_scenarios():
     sc = parse_scenario(doc_3d())  # a path kind without a 3-D FMU code is refused, naming the key
     with pytest.raises(RegionformError, match="path.kind"):
         parameters_from_scenario(dataclasses.replace(sc, raw=dict(sc.raw, path={"kind": "paper", "start": [0, 0]})))
+
+
+def test_the_snapshot_figure_keeps_its_title_and_labels_apart(tmp_path, monkeypatch):
+    """The 3-D view's labels must not run into the next panel, and the title must lie inside the figure."""
+    from pathlib import Path
+
+    from regionform import plots
+
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or Path(path))
+    plots.plot_snapshots_3d(simulate(small_3d_scenario(**{"simulation.stop_time": 0.2}), "engine"), tmp_path / "s.png")
+    (fig,) = figures
+    renderer = fig.canvas.get_renderer()
+    fig.canvas.draw()
+    whole = fig.bbox
+    titles = [t for t in [fig._suptitle, *(ax.title for ax in fig.axes)] if t is not None and t.get_text()]
+    assert any("sphere_shell_3d" in t.get_text() for t in titles)
+    for title in titles:
+        box = title.get_window_extent(renderer)
+        assert whole.x0 <= box.x0 and box.x1 <= whole.x1, title.get_text()
+    view, first_plane = fig.axes[0], fig.axes[1]
+    assert view.get_tightbbox(renderer).x1 <= first_plane.get_tightbbox(renderer).x0
