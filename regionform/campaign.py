@@ -41,11 +41,9 @@ import itertools
 import json
 import math
 import numbers
-import os
 import re
 import shutil
 import sys
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,8 +51,9 @@ import numpy as np
 
 from . import package_data
 from .campaign_dask import SchedulerLost, run_pending
-from .campaign_plots import METRICS, RESULT_STATUSES, plot_campaign, failed_row, finished_on_disk, summary_frame, summary_row, write_summary
-from .errors import ParameterError, RegionformError, ScenarioError, did_you_mean
+from .campaign_task import canonical_json, execute_run  # noqa: F401 - execute_run: the worker task, public here too
+from .campaign_plots import METRICS, RESULT_STATUSES, plot_campaign, finished_on_disk, summary_frame, write_summary
+from .errors import ParameterError, ScenarioError, did_you_mean
 from .scenario import read_toml_file
 
 __all__ = ["RunSpec", "Sweep", "load_sweep", "run", "add_parser", "METRICS", "SchedulerLost"]
@@ -96,10 +95,6 @@ class Sweep:
 
 def _is_number(value) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-def _canonical(value) -> str:
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 def _resolve_base(value, sweep_path: Path) -> Path:
@@ -256,7 +251,7 @@ def load_sweep(source) -> Sweep:
         try:
             scenario = parse_scenario(document, source=str(base), base_dir=base.parent)
         except ScenarioError as exc:  # a bad value, or a combination that does not work: name the run
-            what = ", ".join(f"{k} = {_canonical(v)}" for k, v in varied.items())
+            what = ", ".join(f"{k} = {canonical_json(v)}" for k, v in varied.items())
             if exc.key in overrides:
                 raise ScenarioError(f"{exc.message} (run {number}: {what})", source=where,
                                     key=label(exc.key, case)) from None
@@ -264,8 +259,8 @@ def load_sweep(source) -> Sweep:
                                 key=f"cases[{case}]" if case else None) from None
         for w in scenario.warnings:
             scenario_warnings.setdefault(w, []).append(number)
-        raw = json.loads(_canonical(scenario.raw))
-        digest = hashlib.sha256(_canonical(raw).encode()).hexdigest()
+        raw = json.loads(canonical_json(scenario.raw))
+        digest = hashlib.sha256(canonical_json(raw).encode()).hexdigest()
         if digest in seen:
             warnings.append(f"run {number} is the same scenario as run {seen[digest]}: run once")
             continue
@@ -278,95 +273,6 @@ def load_sweep(source) -> Sweep:
     return Sweep(name=doc.get("name") or path.stem, description=doc.get("description", ""), source=where,
                  base=str(base), base_dir=str(base.parent), varied_keys=tuple(varied_keys), runs=tuple(runs),
                  warnings=tuple(warnings))
-
-
-# ----------------------------------------------------------------------------- the task a worker runs
-
-_WORKER_FMUS: dict = {}  # (robots, model, folder) -> FMU path: each worker builds or finds it once
-
-
-def _journal(out: Path, event: str, run_id: str, **extra) -> None:
-    """One JSON line per event in DIR/runs.log; a single O_APPEND write, so lines never interleave."""
-    try:
-        from distributed import get_worker
-
-        worker = get_worker().address
-    except (ImportError, ValueError):
-        worker = None
-    line = _canonical({"event": event, "run_id": run_id, "pid": os.getpid(), "worker": worker, **extra}) + "\n"
-    fd = os.open(out / "runs.log", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    try:
-        os.write(fd, line.encode())
-    finally:
-        os.close(fd)
-
-
-def _worker_fmu(n_robots: int, model: str, folder: Path, groups: bool = False) -> Path:
-    """Build or reuse the FMU of this size (with group parameters when ``groups``); a lock file
-    serialises builds across processes."""
-    key = (n_robots, model, str(folder), groups)
-    if key not in _WORKER_FMUS:
-        from .fmu_build import ensure_fmu
-
-        folder.mkdir(parents=True, exist_ok=True)
-        with open(folder / f".build-{model}-{n_robots}{'-groups' if groups else ''}.lock", "w") as lock:
-            try:
-                import fcntl
-
-                fcntl.flock(lock, fcntl.LOCK_EX)  # released if the process dies: no stale locks
-            except ImportError:  # no flock (Windows): build_fmu still replaces the file atomically
-                pass
-            _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder, groups=groups)
-    return _WORKER_FMUS[key]
-
-
-def execute_run(task: dict) -> dict:
-    """Run one scenario and write ``runs/<run_id>/``; the dask task. Never raises: a failure is a row.
-
-    ``task``: run_id, raw (the scenario document), source, base_dir, out, backend, fmu_dir.
-    Idempotent: a run already in place is read back, not computed again.
-    """
-    out, run_id = Path(task["out"]), task["run_id"]
-    final = out / "runs" / run_id
-    try:
-        if (final / "summary.json").is_file():
-            _journal(out, "skip", run_id)
-            return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
-        _journal(out, "start", run_id)
-        from .master import simulate
-        from .scenario import parse_scenario
-
-        scenario = parse_scenario(task["raw"], source=task["source"], base_dir=Path(task["base_dir"]))
-        fmu_path = None
-        if task["backend"] == "fmu":
-            fmu_path = _worker_fmu(scenario.n_robots, scenario.model.name, Path(task["fmu_dir"]),
-                                   getattr(scenario, "groups", None) is not None)
-        result = simulate(scenario, task["backend"], fmu_path=fmu_path)
-        if result.status != "complete" and str(result.message).startswith("interrupted"):
-            raise RegionformError(result.message)  # not a result: the next campaign runs it again
-        result.extra.update(run_id=run_id, overrides=task.get("overrides", {}))
-        staging = out / "runs" / f".tmp-{run_id}-{uuid.uuid4().hex[:8]}"
-        result.write_csv(staging / "result.csv")
-        result.write_summary(staging / "summary.json")
-        try:
-            os.rename(staging, final)
-        except OSError:  # another attempt got there first (a retry after a lost worker): keep that one
-            shutil.rmtree(staging, ignore_errors=True)
-            if not (final / "summary.json").is_file():
-                raise
-            # dask runs a task at least once: a worker the scheduler wrongly took for dead may
-            # finish after the retry. Only the attempt whose folder was kept counts as "finish".
-            _journal(out, "duplicate", run_id)
-        else:
-            _journal(out, "finish", run_id)
-        return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
-    except Exception as exc:  # one failed run must not stop the campaign: report it in its row
-        error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, RegionformError) else str(exc)
-        try:
-            _journal(out, "fail", run_id, error=error)
-        except OSError:
-            pass
-        return failed_row(error)
 
 
 # ----------------------------------------------------------------------------- the campaign (client side)

@@ -17,6 +17,7 @@ from concurrent.futures import CancelledError
 from pathlib import Path
 
 from .campaign_plots import failed_row, summary_frame, write_summary
+from .campaign_task import execute_run
 from .errors import RegionformError
 
 SUMMARY_REFRESH_SECONDS = 1.0  # summary.csv is rewritten at most this often while runs finish
@@ -119,8 +120,6 @@ def run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, sched
     finished are in ``rows`` and on disk, the others are not run.
     """
     from distributed import wait
-
-    from .campaign import execute_run
 
     client, to_close = start_client(client, scheduler, workers)
     address = getattr(getattr(client, "scheduler", None), "address", None) or scheduler

@@ -1,0 +1,107 @@
+"""The task a dask worker runs for one campaign run: simulate the scenario, write its folder.
+
+regionform.campaign (the client side) and regionform.campaign_dask (the scheduling) both
+import :func:`execute_run` from here, so neither imports the other back.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+from .campaign_plots import failed_row, summary_row
+from .errors import RegionformError
+
+_WORKER_FMUS: dict = {}  # (robots, model, folder) -> FMU path: each worker builds or finds it once
+
+
+def canonical_json(value) -> str:
+    """``value`` as JSON with sorted keys and no spaces (the same document gives the same text)."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _journal(out: Path, event: str, run_id: str, **extra) -> None:
+    """One JSON line per event in DIR/runs.log; a single O_APPEND write, so lines never interleave."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker().address
+    except (ImportError, ValueError):
+        worker = None
+    line = canonical_json({"event": event, "run_id": run_id, "pid": os.getpid(), "worker": worker, **extra}) + "\n"
+    fd = os.open(out / "runs.log", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, line.encode())
+    finally:
+        os.close(fd)
+
+
+def _worker_fmu(n_robots: int, model: str, folder: Path, groups: bool = False) -> Path:
+    """Build or reuse the FMU of this size (with group parameters when ``groups``); a lock file
+    serialises builds across processes."""
+    key = (n_robots, model, str(folder), groups)
+    if key not in _WORKER_FMUS:
+        from .fmu_build import ensure_fmu
+
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / f".build-{model}-{n_robots}{'-groups' if groups else ''}.lock", "w") as lock:
+            try:
+                import fcntl
+
+                fcntl.flock(lock, fcntl.LOCK_EX)  # released if the process dies: no stale locks
+            except ImportError:  # no flock (Windows): build_fmu still replaces the file atomically
+                pass
+            _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder, groups=groups)
+    return _WORKER_FMUS[key]
+
+
+def execute_run(task: dict) -> dict:
+    """Run one scenario and write ``runs/<run_id>/``; the dask task. Never raises: a failure is a row.
+
+    ``task``: run_id, raw (the scenario document), source, base_dir, out, backend, fmu_dir.
+    Idempotent: a run already in place is read back, not computed again.
+    """
+    out, run_id = Path(task["out"]), task["run_id"]
+    final = out / "runs" / run_id
+    try:
+        if (final / "summary.json").is_file():
+            _journal(out, "skip", run_id)
+            return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
+        _journal(out, "start", run_id)
+        from .master import simulate
+        from .scenario import parse_scenario
+
+        scenario = parse_scenario(task["raw"], source=task["source"], base_dir=Path(task["base_dir"]))
+        fmu_path = None
+        if task["backend"] == "fmu":
+            fmu_path = _worker_fmu(scenario.n_robots, scenario.model.name, Path(task["fmu_dir"]),
+                                   getattr(scenario, "groups", None) is not None)
+        result = simulate(scenario, task["backend"], fmu_path=fmu_path)
+        if result.status != "complete" and str(result.message).startswith("interrupted"):
+            raise RegionformError(result.message)  # not a result: the next campaign runs it again
+        result.extra.update(run_id=run_id, overrides=task.get("overrides", {}))
+        staging = out / "runs" / f".tmp-{run_id}-{uuid.uuid4().hex[:8]}"
+        result.write_csv(staging / "result.csv")
+        result.write_summary(staging / "summary.json")
+        try:
+            os.rename(staging, final)
+        except OSError:  # another attempt got there first (a retry after a lost worker): keep that one
+            shutil.rmtree(staging, ignore_errors=True)
+            if not (final / "summary.json").is_file():
+                raise
+            # dask runs a task at least once: a worker the scheduler wrongly took for dead may
+            # finish after the retry. Only the attempt whose folder was kept counts as "finish".
+            _journal(out, "duplicate", run_id)
+        else:
+            _journal(out, "finish", run_id)
+        return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
+    except Exception as exc:  # one failed run must not stop the campaign: report it in its row
+        error = f"{type(exc).__name__}: {exc}" if not isinstance(exc, RegionformError) else str(exc)
+        try:
+            _journal(out, "fail", run_id, error=error)
+        except OSError:
+            pass
+        return failed_row(error)
