@@ -151,7 +151,7 @@ def model_description(ident: str, guid: str) -> bytes:
 
 
 def _source() -> Path:
-    from .fmu_build import _fmu_src_dir
+    from .fmu_files import _fmu_src_dir
 
     return _fmu_src_dir() / "leader" / "leader.c"
 

@@ -3,7 +3,7 @@
 The FMU's variables are the Python FMU's (:func:`regionform.fmi_variables.fmu_variables`),
 less what the native runtime does not cover (groups, rotating and scaling regions); its
 modelDescription and documentation come from the same code as the Python build
-(:func:`regionform.model_description.model_description_xml`, ``fmu_build.documentation_html``). From that
+(:func:`regionform.model_description.model_description_xml`, ``fmu_files.documentation_html``). From that
 table this module generates ``rf_model_data.c``: one row per value reference with the engine
 field it maps to (the field codes are read from ``rf_model.h``, never copied), the names and
 the start values. The C sources go into the FMU's ``sources/`` folder and are declared in
@@ -91,7 +91,7 @@ _VARIABILITIES = {"fixed": 0, "tunable": 1, "discrete": 2, "continuous": 3}
 
 def model_dir() -> Path:
     """fmu_src/native_model (installed: regionform/_fmu_src/native_model)."""
-    from .fmu_build import _fmu_src_dir
+    from .fmu_files import _fmu_src_dir
 
     return _fmu_src_dir() / "native_model"
 
@@ -262,7 +262,7 @@ def compile_win64_library(sources_dir: Path, output: Path) -> Path | None:
 
 def build_native_fmu(n_robots: int, output=None) -> Path:
     """Build the native FMU for ``n_robots`` robots; ``output`` a .fmu path or a folder (default dist/)."""
-    from .fmu_build import default_values, documentation_html, install_fmu_file, model_identifier
+    from .fmu_files import default_values, documentation_html, install_fmu_file, model_identifier
     from .model_description import model_description_xml
 
     if not isinstance(n_robots, int) or isinstance(n_robots, bool) or n_robots < 1:

@@ -21,9 +21,8 @@ FEATURE_MODULES = {"groups", "unicycle", "unicycle_control", "unicycle_stepper",
                    "frame_kernels", "frame_stepper", "unicycle_kernels", "regions", "regions3d", "shape_registry", "paths",
                    "path_registry", "dynamics", "robot_registry", "scenario"}
 # Imports that still close a cycle, each inside a function (the test fails on any other cycle):
-# the group parameters call back into the FMU codec, and the Python FMU build hands the native
-# runtime's build back to the shared finishing.
-EDGES_TO_CUT = {("fmi_groups", "fmi_variables"), ("fmi_groups", "fmi_table"), ("native_build", "fmu_build")}
+# the group parameters call back into the FMU codec.
+EDGES_TO_CUT = {("fmi_groups", "fmi_variables"), ("fmi_groups", "fmi_table")}
 # The layers, in the order imports may run (a module imports from its own layer or earlier
 # ones); the engine and the scenario sit side by side and never import each other.
 LAYERS = {
@@ -34,8 +33,8 @@ LAYERS = {
     "engine": {"engine", "steppers", "stepper_registry", "kernels", "frame_stepper", "frame_kernels", "unicycle_stepper",
                "unicycle_kernels"},
     "scenario": {"scenario", "scenario_checks", "starts", "scenario_groups", "leader"},
-    "fmi": {"fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_build", "native_build",
-            "fmu_state", "fmu_driver"},
+    "fmi": {"fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_files", "fmu_build",
+            "native_build", "fmu_state", "fmu_driver"},
     "sim": {"master", "results", "result_folder", "cosim", "ssp", "leader_fmu"},
     "analysis, campaign": {"plots", "animation", "compare", "crosscheck", "campaign", "campaign_dask", "campaign_task",
                            "campaign_plots"},
