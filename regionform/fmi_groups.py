@@ -4,14 +4,18 @@ An FMU holds up to :data:`MAX_GROUPS` groups: ``groups.count`` (0 = the plain, u
 swarm), ``robot[i].group`` (1-based), ``controller.inter_group_r|kij`` and, per group g,
 ``group[g].region.*`` and ``group[g].path.*`` (the same keys and codes as ``region.*`` and
 ``path.*``, without rotation and scale) and the group's full gains ``group[g].controller.*``.
-regionform.fmi_variables calls the three public functions here.
+regionform.fmi_table declares the group parameters with :func:`group_parameters`,
+regionform.fmi_variables maps them with :func:`group_values` and :func:`add_groups`; the codes and
+keys they share come from regionform.fmi_codes.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import fmi_codes as codes
 from .errors import RegionformError
+from .fmi_units import GAIN_UNITS
 
 MAX_GROUPS = 4
 _REGION_SCALARS = ("r1", "r2", "radius", "a", "b", "angle", "width", "height", "side")
@@ -20,9 +24,7 @@ _GROUP_GAINS = ("kp", "kij", "alpha", "gamma", "r")
 
 def _path_codes() -> dict:
     """Group paths: every planar kind but waypoints (which have no group[g] parameters)."""
-    from . import fmi_variables as fv
-
-    return {k: v for k, v in fv.PATH_CODES.items() if k != "waypoints"}
+    return {k: v for k, v in codes.PATH_CODES.items() if k != "waypoints"}
 
 
 def supports(model) -> bool:
@@ -33,8 +35,6 @@ def supports(model) -> bool:
 def group_parameters(par, n_robots: int, model) -> None:
     """Declare the group parameters through fmi_variables' ``par(name, unit, desc, type, start)``
     (only in FMUs built with groups: ``build_fmu(groups=True)``, ``regionform build --groups``)."""
-    from . import fmi_table as fv
-
     if not supports(model):
         raise RegionformError(f"--groups: FMUs carry groups for planar point masses only, not {model.name!r}")
 
@@ -42,25 +42,25 @@ def group_parameters(par, n_robots: int, model) -> None:
         "Integer", 0, min=0, max=MAX_GROUPS)
     par("controller.inter_group_r", "m", "minimum distance between robots of different groups (groups.count > 0)",
         min=0.0)
-    par("controller.inter_group_kij", fv.GAIN_UNITS["kij"], "k_ij of pairs of robots of different groups",
+    par("controller.inter_group_kij", GAIN_UNITS["kij"], "k_ij of pairs of robots of different groups",
         min=0.0, tunable=True)
     path_codes = _path_codes()
     for g in range(1, MAX_GROUPS + 1):
         pre = f"group[{g}]"
-        par(f"{pre}.region.shape", "", f"group {g} region shape: " + fv._enum_doc(fv.SHAPE_CODES), "Integer", 1,
-            **fv._code_range(fv.SHAPE_CODES))
+        par(f"{pre}.region.shape", "", f"group {g} region shape: " + codes._enum_doc(codes.SHAPE_CODES), "Integer", 1,
+            **codes._code_range(codes.SHAPE_CODES))
         for key in _REGION_SCALARS:
-            par(f"{pre}.region.{key}", fv.UNITS[key], f"group {g} region parameter {key}", **fv._region_limits(key))
+            par(f"{pre}.region.{key}", codes.UNITS[key], f"group {g} region parameter {key}", **codes._region_limits(key))
         for key in ("center", "offset"):
             for axis in ("x", "y"):
                 par(f"{pre}.region.{key}_{axis}", "m", f"group {g} region {key}, {axis}")
-        par(f"{pre}.region.n_vertices", "", f"group {g}: vertices of a triangle/polygon (3..{fv.MAX_VERTICES})",
-            "Integer", 3, min=3, max=fv.MAX_VERTICES)
-        for k in range(1, fv.MAX_VERTICES + 1):
+        par(f"{pre}.region.n_vertices", "", f"group {g}: vertices of a triangle/polygon (3..{codes.MAX_VERTICES})",
+            "Integer", 3, min=3, max=codes.MAX_VERTICES)
+        for k in range(1, codes.MAX_VERTICES + 1):
             for axis in ("x", "y"):
                 par(f"{pre}.region.vertex[{k}].{axis}", "m", f"group {g} polygon vertex {k}, {axis}")
-        par(f"{pre}.path.kind", "", f"group {g} path: " + fv._enum_doc(path_codes), "Integer", 2,
-            **fv._code_range(path_codes))
+        par(f"{pre}.path.kind", "", f"group {g} path: " + codes._enum_doc(path_codes), "Integer", 2,
+            **codes._code_range(path_codes))
         for key in ("start", "position", "velocity", "center"):
             for axis in ("x", "y"):
                 par(f"{pre}.path.{key}_{axis}", "m/s" if key == "velocity" else "m", f"group {g} path {key}, {axis}")
@@ -68,7 +68,7 @@ def group_parameters(par, n_robots: int, model) -> None:
         par(f"{pre}.path.period", "s", f"group {g} circle path period (> 0)", start=1.0, min=0.0)
         par(f"{pre}.path.phase", "deg", f"group {g} circle path phase")
         par(f"{pre}.path.clockwise", "", f"group {g} circle path direction", "Boolean", False)
-        fv._gain_parameters(par, model, f"{pre}.controller.", f"group {g} ")
+        codes._gain_parameters(par, model, f"{pre}.controller.", f"group {g} ")
         par(f"{pre}.controller.r", "m", f"group {g} r, minimum distance between its robots (eq. 9, > 0)", min=0.0)
     for i in range(1, n_robots + 1):
         par(f"robot[{i}].group", "", f"group (1..groups.count) of robot {i}; unused when groups.count = 0",
@@ -89,8 +89,6 @@ def mirror_top_level(defaults: dict, n_groups: int = MAX_GROUPS) -> dict:
 
 def group_values(scenario) -> dict:
     """FMU start values of the scenario's groups ({"groups.count": 0} without groups)."""
-    from . import fmi_variables as fv
-
     groups = getattr(scenario, "groups", None)
     if groups is None:
         return {}
@@ -106,18 +104,18 @@ def group_values(scenario) -> dict:
         pre = f"group[{g + 1}]"
         region = dict(raw["region"])
         shape = region.pop("shape")
-        if shape not in fv.SHAPE_CODES:
+        if shape not in codes.SHAPE_CODES:
             raise RegionformError(f"groups[{g + 1}].region.shape: '{shape}' has no FMU parameters; "
                                   "use --backend engine")
-        values[f"{pre}.region.shape"] = fv.SHAPE_CODES[shape]
+        values[f"{pre}.region.shape"] = codes.SHAPE_CODES[shape]
         for key, x in region.items():
             if key == "vertices":
-                if len(x) > fv.MAX_VERTICES:
-                    raise RegionformError(f"groups[{g + 1}].region.vertices: the FMU holds at most {fv.MAX_VERTICES}")
+                if len(x) > codes.MAX_VERTICES:
+                    raise RegionformError(f"groups[{g + 1}].region.vertices: the FMU holds at most {codes.MAX_VERTICES}")
                 values[f"{pre}.region.n_vertices"] = len(x)
                 for k, (vx, vy) in enumerate(x, start=1):
                     values[f"{pre}.region.vertex[{k}].x"], values[f"{pre}.region.vertex[{k}].y"] = float(vx), float(vy)
-            elif key in fv.VECTOR_KEYS:
+            elif key in codes.VECTOR_KEYS:
                 values[f"{pre}.region.{key}_x"], values[f"{pre}.region.{key}_y"] = float(x[0]), float(x[1])
             else:
                 values[f"{pre}.region.{key}"] = float(x)
@@ -125,9 +123,9 @@ def group_values(scenario) -> dict:
         kind = path.pop("kind")
         if kind not in _path_codes():
             raise RegionformError(f"groups[{g + 1}].path.kind: '{kind}' has no FMU parameters; use --backend engine")
-        values[f"{pre}.path.kind"] = fv.PATH_CODES[kind]
+        values[f"{pre}.path.kind"] = codes.PATH_CODES[kind]
         for key, x in path.items():
-            if key in fv.VECTOR_KEYS:
+            if key in codes.VECTOR_KEYS:
                 values[f"{pre}.path.{key}_x"], values[f"{pre}.path.{key}_y"] = float(x[0]), float(x[1])
             elif key == "clockwise":
                 values[f"{pre}.path.clockwise"] = bool(x)
@@ -148,8 +146,6 @@ def group_values(scenario) -> dict:
 
 def add_groups(doc: dict, values, n_robots: int, model) -> dict:
     """``doc`` (a scenario document from FMU parameters) with the [[groups]] the values describe."""
-    from . import fmi_variables as fv
-
     count = int(values.get("groups.count", 0))
     if count == 0:
         return doc
@@ -163,11 +159,11 @@ def add_groups(doc: dict, values, n_robots: int, model) -> dict:
     for g in range(1, count + 1):  # over groups
         pre = f"group[{g}]"
         sub = {k[len(pre) + 1:]: v for k, v in values.items() if k.startswith(pre + ".")}
-        region, path = fv.region_and_path(sub, 2, f"{pre}.", path_codes=_path_codes())  # names in messages get the prefix back
-        kl_all = [float(sub[f"controller.kl[{k}]"]) for k in range(1, fv.MAX_OBJECTIVES + 1)]
+        region, path = codes.region_and_path(sub, 2, f"{pre}.", path_codes=_path_codes())  # names in messages get the prefix back
+        kl_all = [float(sub[f"controller.kl[{k}]"]) for k in range(1, codes.MAX_OBJECTIVES + 1)]
         controller = {key: float(sub[f"controller.{key}"]) for key in _GROUP_GAINS}
         controller["Ks"] = [float(sub[f"controller.Ks[{k}]"]) for k in range(1, model.dof + 1)]
-        controller["kl"] = kl_all[: len(fv._kl_for(region, {f"controller.kl[{k}]": x
+        controller["kl"] = kl_all[: len(codes._kl_for(region, {f"controller.kl[{k}]": x
                                                                     for k, x in enumerate(kl_all, start=1)}))]
         controller["adaptation_gain"] = [float(sub[f"controller.adaptation_gain[{k}]"])
                                          for k in range(1, len(model.param_names) + 1)]

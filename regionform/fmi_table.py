@@ -4,7 +4,8 @@ unit, range and description, and the codes of its Integer choices.
 FMI 2.0 has scalars only, so a scenario's lists become numbered variables
 (``controller.Ks[1]``, ``robot[3].x0``, ``region.vertex[2].x``) and enumerated choices become
 Integers (``region.shape``, ``path.kind``) whose codes the description lists. Both FMU runtimes
-declare what :func:`fmu_variables` lists, and regionform.model_description writes it.
+declare what :func:`fmu_variables` lists, and regionform.model_description writes it; the
+codes and keys come from regionform.fmi_codes.
 regionform.fmi_variables maps scenarios to and from these variables.
 """
 
@@ -13,41 +14,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .fmi_codes import (AXES, MAX_VERTICES, MAX_WAYPOINTS, PATH_CODES, PATH_CODES_3D, REFERENCE_DERIVATIVE_CODES,
+                        REGION_SCALARS_3D, ROTATION_CODES, SCALE_CODES, SHAPE_CODES, SHAPE_CODES_3D, UNITS, _code_range,
+                        _enum_doc, _gain_parameters, _region_limits)
 from .fmi_groups import group_parameters
-from .fmi_units import ADAPTATION_GAIN_UNITS, GAIN_UNITS, PARAMETER_UNITS, ks_unit
-from .motion import LAW_KEYS, ROTATION_FMI_CODES, SCALE_FMI_CODES
-from .path_registry import PATH_REGISTRY
-from .shape_registry import SHAPE_REGISTRY
-
-# The enumerations and keys of FMU parameters, generated from the registries of region
-# shapes, path kinds and frame motions (each entry there carries its FMI code).
-SHAPE_CODES = {n: e.fmi_code for n, e in SHAPE_REGISTRY.items() if e.dim == 2 and e.fmi_code is not None}
-SHAPE_KEYS = {n: e.keys for n, e in SHAPE_REGISTRY.items() if e.fmi_code is not None}
-PATH_CODES = {n: e.fmi_code for n, e in PATH_REGISTRY.items() if 2 in e.dims}
-# path.waypoint[k].t/.x/.y, k = 1..MAX_WAYPOINTS: a waypoint path's knots (times, not speed)
-MAX_WAYPOINTS = 16
-# FMUs built for 3-D robots (--dim 3) use these codes and keys instead
-SHAPE_CODES_3D = {n: e.fmi_code for n, e in SHAPE_REGISTRY.items() if e.dim == 3 and e.fmi_code is not None}
-REGION_SCALARS_3D = ("r1", "r2", "radius", "a", "b", "c", "width", "depth", "height", "yaw", "pitch", "roll")
-PATH_CODES_3D = {n: e.fmi_code for n, e in PATH_REGISTRY.items() if 3 in e.dims}
-AXES = ("x", "y", "z")
-# a waypoint path's speed becomes knot times in the FMU (path.waypoint[k].t)
-PATH_KEYS = {n: tuple(k for k in e.keys if k != "speed") for n, e in PATH_REGISTRY.items()}
-# A rotating / scaling region (regionform.motion): kind codes, 0 = no such motion. Waypoint
-# motions (tables of times and values) have no scalar form.
-ROTATION_CODES = {n: code for n, code in ROTATION_FMI_CODES.items() if code is not None}
-SCALE_CODES = {n: code for n, code in SCALE_FMI_CODES.items() if code is not None}
-MOTION_KEYS = {n: required + optional for n, (required, optional) in LAW_KEYS.items()
-               if ROTATION_FMI_CODES.get(n) is not None or SCALE_FMI_CODES.get(n) is not None}
-MAX_VERTICES = 8
-# reference.derivatives: where the external reference's velocity and acceleration come from
-REFERENCE_DERIVATIVE_CODES = {"given": 0, "differenced": 1}
-MAX_OBJECTIVES = 8
-VECTOR_KEYS = {"center", "offset", "start", "position", "velocity"}
-UNITS = {"r1": "m", "r2": "m", "radius": "m", "a": "m", "b": "m", "angle": "deg", "width": "m", "height": "m",
-         "side": "m", "period": "s", "phase": "deg", "c": "m", "depth": "m", "yaw": "deg", "pitch": "deg",
-         "roll": "deg", "climb": "m/s"}
-
+from .fmi_units import PARAMETER_UNITS
 
 
 @dataclass(frozen=True)
@@ -67,16 +38,6 @@ class Variable:
     min: object = None
     max: object = None
     depends_on: tuple[str, ...] | None = None
-
-
-def _enum_doc(codes):
-    return ", ".join(f"{v} = {k}" for k, v in codes.items())
-
-
-def _code_range(codes, *extra) -> dict:
-    """min/max of an Integer code variable holding one of ``codes`` (or one of ``extra``)."""
-    values = [*codes.values(), *extra]
-    return {"min": min(values), "max": max(values)}
 
 
 def tunable_names(variables) -> list[str]:
@@ -191,31 +152,6 @@ def fmu_variables(n_robots: int, model, *, groups: bool = False) -> list[Variabl
     return V
 
 
-def _gain_parameters(par, model, prefix: str, who: str) -> None:
-    """The gains of eqs. 6, 12-14, 19 and 20 (tunable: a new value acts from the next step on),
-    as ``{prefix}Ks[k]`` ...; ``who`` ("group 2 ") starts their descriptions."""
-    for k in range(1, model.dof + 1):
-        par(f"{prefix}Ks[{k}]", ks_unit(k, model.dim), f"{who}K_s diagonal entry {k} (eq. 19, > 0)", min=0.0,
-            tunable=True)
-    par(f"{prefix}kp", GAIN_UNITS["kp"], f"{who}k_p, gain of the region and spacing forces in u (eq. 19, > 0)",
-        min=0.0, tunable=True)
-    par(f"{prefix}kij", GAIN_UNITS["kij"], f"{who}k_ij, weight of the spacing potential (eqs. 12-13, > 0)",
-        min=0.0, tunable=True)
-    for k in range(1, MAX_OBJECTIVES + 1):
-        par(f"{prefix}kl[{k}]", GAIN_UNITS["kl"], f"{who}k_l of region objective {k} (eq. 6, > 0); unused beyond "
-            "the region's objectives", start=1.0, min=0.0, tunable=True)
-    par(f"{prefix}alpha", GAIN_UNITS["alpha"], f"{who}alpha, weight of the region force in x_r' (eq. 14, > 0)",
-        min=0.0, tunable=True)
-    par(f"{prefix}gamma", GAIN_UNITS["gamma"], f"{who}gamma, weight of the spacing force in x_r' (eq. 14, > 0)",
-        min=0.0, tunable=True)
-    if not prefix.startswith("group"):
-        par(f"{prefix}adapt", "", "adapt the parameter estimates (eq. 20); false: fixed estimates", "Boolean", True,
-            tunable=True)
-    for k, pname in enumerate(model.param_names, start=1):
-        par(f"{prefix}adaptation_gain[{k}]", ADAPTATION_GAIN_UNITS[pname],
-            f"{who}L diagonal entry for {pname} (eq. 20, > 0)", start=1.0, min=0.0, tunable=True)
-
-
 def _region_parameters_2d(par) -> None:
     par("region.shape", "", "region shape: " + _enum_doc(SHAPE_CODES), "Integer", 1, **_code_range(SHAPE_CODES))
     for key in ("r1", "r2", "radius", "a", "b", "angle", "width", "height", "side"):
@@ -229,11 +165,6 @@ def _region_parameters_2d(par) -> None:
     for k in range(1, MAX_VERTICES + 1):
         for axis in ("x", "y"):
             par(f"region.vertex[{k}].{axis}", "m", f"polygon vertex {k}, {axis}, relative to the reference point")
-
-
-def _region_limits(key: str) -> dict:
-    """Lengths are >= 0; angles are free."""
-    return {} if UNITS[key] == "deg" else {"min": 0.0}
 
 
 def _waypoint_parameters(par) -> None:

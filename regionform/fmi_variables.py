@@ -17,8 +17,7 @@ import math
 import numpy as np
 
 from .errors import RegionformError
-from .fmi_groups import add_groups, group_values
-from .fmi_table import (  # noqa: F401 - the table's names are used through this module too
+from .fmi_codes import (  # noqa: F401 - the codes and keys are used through this module too
     SHAPE_CODES,
     SHAPE_KEYS,
     PATH_CODES,
@@ -36,22 +35,13 @@ from .fmi_table import (  # noqa: F401 - the table's names are used through this
     MAX_OBJECTIVES,
     VECTOR_KEYS,
     UNITS,
-    Variable,
     _enum_doc,
-    tunable_names,
-    fmu_variables,
-    NO_PAIR_SPACING,
+    _kl_for,
+    decode,
+    region_and_path,
 )
-
-
-def decode(code, codes, name: str, *, also: str = "") -> str:
-    """The name whose code (``codes``: name -> code) is ``int(code)``; a RegionformError naming
-    the variable ``name`` and listing ``also`` then every code when there is none."""
-    code = int(code)
-    names = {v: k for k, v in codes.items()}
-    if code not in names:
-        raise RegionformError(f"{name}: {code} is not one of {also}{_enum_doc(codes)}")
-    return names[code]
+from .fmi_groups import add_groups, group_values
+from .fmi_table import Variable, fmu_variables, tunable_names, NO_PAIR_SPACING  # noqa: F401 - used through this module too
 
 
 def _waypoint_values(path: dict, knot_times) -> dict:
@@ -66,16 +56,6 @@ def _waypoint_values(path: dict, knot_times) -> dict:
         values[f"path.waypoint[{k}].t"] = float(t)
         values[f"path.waypoint[{k}].x"], values[f"path.waypoint[{k}].y"] = float(x), float(y)
     return values
-
-
-def _waypoint_table(values, prefix: str) -> dict:
-    """The waypoint path table that ``values`` describe (keys ``path.n_waypoints`` ...)."""
-    n = int(values["path.n_waypoints"])
-    if not 2 <= n <= MAX_WAYPOINTS:
-        raise RegionformError(f"{prefix}path.n_waypoints: {n} is not in 2..{MAX_WAYPOINTS}")
-    rows = range(1, n + 1)
-    return {"points": [[float(values[f"path.waypoint[{k}].x"]), float(values[f"path.waypoint[{k}].y"])] for k in rows],
-            "times": [float(values[f"path.waypoint[{k}].t"]) for k in rows]}
 
 
 def _motion_values(region: dict) -> dict:
@@ -94,22 +74,6 @@ def _motion_values(region: dict) -> dict:
         for key in MOTION_KEYS[kind]:
             values[f"region.{which}.{key}"] = float(table[key])
     return values
-
-
-def _motion_tables(values) -> dict:
-    """The region's rotation / scale tables that FMU parameter ``values`` describe."""
-    tables = {}
-    for which, codes in (("rotation", ROTATION_CODES), ("scale", SCALE_CODES)):
-        code = int(values[f"region.{which}.kind"])
-        if code == 0:
-            continue
-        kind = decode(code, codes, f"region.{which}.kind", also="0 = none, ")
-        tables[which] = {"kind": kind, **{key: float(values[f"region.{which}.{key}"]) for key in MOTION_KEYS[kind]}}
-    return tables
-
-
-def _xy(prefix, key, values, dim=2):
-    return [float(values[f"{prefix}.{key}_{axis}"]) for axis in AXES[:dim]]
 
 
 def parameters_from_scenario(scenario) -> dict:
@@ -243,55 +207,3 @@ def document_from_parameters(values, n_robots: int, model, *, start_time: float,
     }, values, n_robots, model)
 
 
-def region_and_path(values, dim: int = 2, prefix: str = "", *, motion: bool = False,
-                    path_codes: dict | None = None) -> tuple[dict, dict]:
-    """The region and path tables that ``values`` (keyed region.* / path.*) describe; ``prefix``
-    is put back in front of the names in messages; ``motion`` adds the region's rotation /
-    scale tables (after its shape keys, decoded before the path); ``path_codes`` replaces
-    the path kinds these values may hold."""
-    shape_codes, own_path_codes = (SHAPE_CODES, PATH_CODES) if dim == 2 else (SHAPE_CODES_3D, PATH_CODES_3D)
-    path_codes = own_path_codes if path_codes is None else path_codes
-    shape = decode(values["region.shape"], shape_codes, f"{prefix}region.shape")
-    region: dict = {"shape": shape}
-    for key in SHAPE_KEYS[shape]:
-        if key == "vertices":
-            nv = int(values["region.n_vertices"])
-            if not 3 <= nv <= MAX_VERTICES:
-                raise RegionformError(f"{prefix}region.n_vertices: {nv} is not in 3..{MAX_VERTICES}")
-            region["vertices"] = [
-                [float(values[f"region.vertex[{k}].x"]), float(values[f"region.vertex[{k}].y"])] for k in range(1, nv + 1)
-            ]
-        elif key in VECTOR_KEYS:
-            region[key] = _xy("region", key, values, dim)
-        else:
-            region[key] = float(values[f"region.{key}"])
-    if motion:
-        region.update(_motion_tables(values))
-
-    kind = decode(values["path.kind"], path_codes, f"{prefix}path.kind")
-    path: dict = {"kind": kind}
-    if kind == "waypoints":
-        path.update(_waypoint_table(values, prefix))
-        return region, path
-    for key in PATH_KEYS[kind]:
-        if key in VECTOR_KEYS:
-            path[key] = _xy("path", key, values, dim)
-        elif key == "clockwise":
-            path[key] = bool(values["path.clockwise"])
-        else:
-            path[key] = float(values[f"path.{key}"])
-    return region, path
-
-
-def _kl_for(region: dict, values) -> list[float]:
-    """k_l for as many objectives as the region has (an invalid region keeps one value, so
-    that the scenario validation reports the region's own error)."""
-    from .errors import ParameterError
-    from .shape_registry import make_region
-
-    params = {k: v for k, v in region.items() if k not in ("shape", "rotation", "scale")}
-    try:
-        n_objectives = make_region(region["shape"], **params).n_objectives
-    except ParameterError:
-        n_objectives = 1
-    return [float(values[f"controller.kl[{k}]"]) for k in range(1, min(n_objectives, MAX_OBJECTIVES) + 1)]

@@ -20,9 +20,6 @@ ENGINE_IMPORTS = {"controller", "errors", "metrics", "neighbours", "steppers", "
 FEATURE_MODULES = {"groups", "unicycle", "unicycle_control", "unicycle_stepper", "motion", "frames", "kernels",
                    "frame_kernels", "frame_stepper", "unicycle_kernels", "regions", "regions3d", "shape_registry", "paths",
                    "path_registry", "dynamics", "robot_registry", "scenario"}
-# Imports that still close a cycle, each inside a function (the test fails on any other cycle):
-# the group parameters call back into the FMU codec.
-EDGES_TO_CUT = {("fmi_groups", "fmi_variables"), ("fmi_groups", "fmi_table")}
 # The layers, in the order imports may run (a module imports from its own layer or earlier
 # ones); the engine and the scenario sit side by side and never import each other.
 LAYERS = {
@@ -33,8 +30,8 @@ LAYERS = {
     "engine": {"engine", "steppers", "stepper_registry", "kernels", "frame_stepper", "frame_kernels", "unicycle_stepper",
                "unicycle_kernels"},
     "scenario": {"scenario", "scenario_checks", "starts", "scenario_groups", "leader"},
-    "fmi": {"fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_files", "fmu_build",
-            "native_build", "fmu_state", "fmu_driver"},
+    "fmi": {"fmi_codes", "fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_files",
+            "fmu_build", "native_build", "fmu_state", "fmu_driver"},
     "sim": {"master", "results", "result_folder", "cosim", "ssp", "leader_fmu"},
     "analysis, campaign": {"plots", "animation", "compare", "crosscheck", "campaign", "campaign_dask", "campaign_task",
                            "campaign_plots"},
@@ -128,12 +125,8 @@ def test_the_import_parser_sees_imports_inside_functions():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [frozenset("abc")]
 
 
-def test_no_import_cycle_beyond_the_edges_still_to_cut():
-    graph = _graph()
-    for module, target in EDGES_TO_CUT:
-        assert target in graph[module], f"{module} no longer imports {target}: drop it from EDGES_TO_CUT"
-        graph[module] = graph[module] - {target}
-    cycles = _cycles(graph)
+def test_no_import_cycle():
+    cycles = _cycles(_graph())
     assert not cycles, f"import cycles: {[sorted(c) for c in cycles]}"
 
 
