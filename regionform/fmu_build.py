@@ -9,16 +9,23 @@ into it has changed.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import sys
 import tempfile
 import zipfile
+from importlib import metadata
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from .errors import FMUError, RegionformError
+from .fmi_groups import mirror_top_level
+from .fmi_variables import fmu_variables, parameters_from_scenario
 from .fmu_files import (PACKAGE_DIR, _NOT_IN_FMU, _fmu_src_dir, _native_default, default_values, documentation_html,
                         install_fmu_file, model_identifier)
+from .model_description import model_description_xml
+from .native_build import build_native_fmu
+from .robot_registry import make_model
 
 # The CoSimulation capabilities of the Python runtime's binary (pythonfmu's slave behind our
 # native wrapper, or pythonfmu's own), as pythonfmu declares them for the build flags below.
@@ -77,18 +84,11 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         if model != "point_mass":
             raise RegionformError(f"--model {model}: the native runtime covers planar point masses only "
                                   "(use --runtime python)")
-        from .native_build import build_native_fmu
-
         if start_scenario is not None:
             raise RegionformError("start_scenario: the native build starts from the paper's ring only")
         return build_native_fmu(n_robots, output)
     if native is None:
         native = _native_default()
-    from .robot_registry import make_model
-    from .fmi_groups import mirror_top_level
-    from .fmi_variables import fmu_variables, parameters_from_scenario
-    from .model_description import model_description_xml
-
     dyn = make_model(model)
     if start_scenario is not None:
         if (start_scenario.n_robots, start_scenario.model.name) != (n_robots, model):
@@ -148,9 +148,6 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
 def _requirements() -> str:
     """resources/requirements.txt: the ranges regionform itself declares (pyproject.toml), not
     this machine's versions, bounded above by the next major release of the installed one."""
-    import re
-    from importlib import metadata
-
     declared = {}
     try:
         for requirement in metadata.requires("regionform") or ():

@@ -21,6 +21,8 @@ from pathlib import Path
 
 from . import package_data
 from .errors import FMUError, RegionformError
+from .fmi_variables import parameters_from_scenario
+from .scenario import load_scenario
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 BUILD_VERSION = "1"  # bump to force rebuilds when the build itself changes
@@ -88,9 +90,6 @@ def default_values(n_robots: int, model: str = "point_mass") -> dict:
     """The FMU's start values (name -> value): the paper's ring (unicycle_ring for --model
     unicycle, sphere_shell_3d for --dim 3; docs/three_d.md) with ``n_robots`` robots, always
     the shipped file, whatever the working directory holds."""
-    from .fmi_variables import parameters_from_scenario
-    from .scenario import load_scenario
-
     defaults_name = _defaults_scenario_name(model)
     try:
         defaults_scenario = load_scenario(package_data.shipped_file(package_data.SCENARIOS, defaults_name),

@@ -27,6 +27,10 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from .errors import FMUError, RegionformError, ScenarioError
+from .fmi_variables import MAX_OBJECTIVES, PATH_CODES, SHAPE_CODES, fmu_variables, parameters_from_scenario
+from .fmu_files import _fmu_src_dir, default_values, documentation_html, install_fmu_file, model_identifier
+from .model_description import model_description_xml
+from .robot_registry import make_model
 
 MODEL_SOURCES = ("rf_engine.c", "rf_pairs.c", "rf_geometry.c", "rf_paths.c", "rf_values.c", "rf_state.c",
                  "rf_fmi2.c")
@@ -91,8 +95,6 @@ _VARIABILITIES = {"fixed": 0, "tunable": 1, "discrete": 2, "continuous": 3}
 
 def model_dir() -> Path:
     """fmu_src/native_model (installed: regionform/_fmu_src/native_model)."""
-    from .fmu_files import _fmu_src_dir
-
     return _fmu_src_dir() / "native_model"
 
 
@@ -117,9 +119,6 @@ def c_sources(sources_dir: Path) -> tuple[list[Path], list[Path]]:
 
 def native_variables(n_robots: int) -> list:
     """The Python FMU's variable table for planar point masses, less what the runtime lacks."""
-    from .robot_registry import make_model
-    from .fmi_variables import fmu_variables
-
     return [v for v in fmu_variables(n_robots, make_model("point_mass")) if not _NOT_COVERED.match(v.name)]
 
 
@@ -143,8 +142,6 @@ def field_codes() -> dict[str, int]:
 
 def unsupported_key(scenario) -> str | None:
     """One line naming the scenario key the native runtime does not cover, or None."""
-    from .fmi_variables import MAX_OBJECTIVES, PATH_CODES, SHAPE_CODES
-
     model = scenario.model
     if model.name != "point_mass" or model.dim != 2:
         return f"robots.model: '{model.name}' is not covered by the native runtime (planar point masses only)"
@@ -180,8 +177,6 @@ def is_native(model_description) -> bool:
 
 def native_parameters(scenario, names) -> dict:
     """parameters_from_scenario restricted to the FMU's ``names`` (what is left out is off)."""
-    from .fmi_variables import parameters_from_scenario
-
     check_supported(scenario)
     return {k: v for k, v in parameters_from_scenario(scenario).items() if k in names}
 
@@ -262,9 +257,6 @@ def compile_win64_library(sources_dir: Path, output: Path) -> Path | None:
 
 def build_native_fmu(n_robots: int, output=None) -> Path:
     """Build the native FMU for ``n_robots`` robots; ``output`` a .fmu path or a folder (default dist/)."""
-    from .fmu_files import default_values, documentation_html, install_fmu_file, model_identifier
-    from .model_description import model_description_xml
-
     if not isinstance(n_robots, int) or isinstance(n_robots, bool) or n_robots < 1:
         raise RegionformError(f"--robots must be a positive integer, got {n_robots!r}")
     ident = model_identifier(n_robots, runtime="native")
