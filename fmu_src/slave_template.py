@@ -221,6 +221,10 @@ class __CLASS_NAME__(Fmi2Slave):
             vr = int(vrs[wrong][0])
             raise RegionformError(f"{_VARIABLES[vr].name} (vr {vr}) is a {_VARIABLES[vr].type}, not a {_TYPE_NAMES[kind]}")
 
+    def real_output_references(self):
+        """The Real outputs' value references: the C wrapper buffers these between changes."""
+        return np.flatnonzero(_OUTPUT & (_KIND == 0)).tolist()
+
     def get_real(self, vrs):
         return self._get(vrs, 0)
 

@@ -174,6 +174,16 @@ def instantiate(slave_class, instance_name, resources, visible):
     return slave, slave._get_log_queue()
 
 
+def real_output_references(slave):
+    """The sorted value references of the Real outputs the C wrapper may buffer.
+
+    Only a slave that lists them (``real_output_references()``) vouches that its get_real of
+    an output is a pure read between two calls that may change it; others are read each time.
+    """
+    listed = getattr(slave, "real_output_references", None)
+    return sorted({int(vr) for vr in listed()}) if listed is not None else []
+
+
 def drain(queue):
     """Empty the slave's log queue; return [(status, category, message, debug), ...]."""
     messages = [

@@ -24,6 +24,14 @@ typedef struct {
     PyObject *string_buffer; /* keeps fmi2GetString results alive until the next call */
     double last_successful_time;
     fmi2Boolean slave_wants_to_stop;
+    /* Real outputs served from one get_real call per change of the slave (fmi2_calls.c):
+       the slave's output value references (sorted, unique), their values, and whether those
+       values are still the slave's. Every entry point that may change an output clears
+       outputs_valid (ENTER); only the reading ones (ENTER_READING) keep it. */
+    fmi2ValueReference *output_references;
+    size_t n_outputs;
+    fmi2Real *output_values;
+    int outputs_valid;
 } Component;
 
 void emit(const fmi2CallbackFunctions *callbacks, const char *instance_name, fmi2Status status,
@@ -44,11 +52,16 @@ fmi2Status python_failure(Component *c, const char *what);
 fmi2Status finish_call(Component *c, PyObject *result, const char *what);
 
 Component *usable(fmi2Component component, const char *function);
-#define ENTER(function)                                                                  \
+/* For entry points that only read the slave: the buffered outputs stay valid. */
+#define ENTER_READING(function)                                                          \
     Component *c = usable(component, function);                                          \
     if (c == NULL) return fmi2Error;                                                     \
     PyGILState_STATE gil = PY(PyGILState_Ensure)();                                      \
     fmi2Status status = fmi2OK;
+/* For every other entry point: whatever the slave does may change an output. */
+#define ENTER(function)                                                                  \
+    ENTER_READING(function)                                                              \
+    c->outputs_valid = 0;
 #define LEAVE()                                                                          \
     PY(PyGILState_Release)(gil);                                                         \
     return status;

@@ -46,9 +46,10 @@ static PyObject *get_values(Component *c, const char *method, const fmi2ValueRef
     return values;
 }
 
-fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
-                       fmi2Real value[]) {
-    ENTER("fmi2GetReal")
+/* slave.get_real(vrs) into value[]; needs the GIL. */
+static fmi2Status python_get_real(Component *c, const fmi2ValueReference vr[], size_t nvr,
+                                  fmi2Real value[]) {
+    fmi2Status status = fmi2OK;
     PyObject *values = get_values(c, "get_real", vr, nvr, &status);
     for (size_t i = 0; values != NULL && i < nvr; ++i) {
         PyObject *item = PY(PySequence_GetItem)(values, (Py_ssize_t)i);
@@ -61,12 +62,66 @@ fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], s
     }
     if (values != NULL) status = worst(status, drain_log_queue(c));
     PY(Py_DecRef)(values);
-    LEAVE()
+    return status;
+}
+
+/* Binary search of the sorted output value references. */
+static int find_output(const Component *c, fmi2ValueReference vr, size_t *index) {
+    size_t low = 0, high = c->n_outputs;
+    while (low < high) {
+        size_t middle = low + (high - low) / 2;
+        if (c->output_references[middle] < vr) low = middle + 1;
+        else high = middle;
+    }
+    if (low == c->n_outputs || c->output_references[low] != vr) return 0;
+    *index = low;
+    return 1;
+}
+
+static int all_outputs(const Component *c, const fmi2ValueReference vr[], size_t nvr) {
+    size_t index;
+    for (size_t i = 0; i < nvr; ++i)
+        if (!find_output(c, vr[i], &index)) return 0;
+    return 1;
+}
+
+/*
+ * A host reading outputs one fmi2GetReal call at a time (the FMU Compliance Checker does)
+ * would pay a Python call per value. So a request for outputs only is served from
+ * c->output_values, filled by ONE get_real call for all outputs the first time outputs are
+ * read after an entry point that may have changed them (ENTER clears outputs_valid). A
+ * buffered read takes no GIL: it touches no Python object, and FMI 2.0 forbids calling one
+ * instance from two threads at once.
+ */
+fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                       fmi2Real value[]) {
+    Component *c = usable(component, "fmi2GetReal");
+    if (c == NULL) return fmi2Error;
+    fmi2Status status = fmi2OK;
+    if (nvr > 0 && all_outputs(c, vr, nvr)) {
+        if (!c->outputs_valid) {
+            PyGILState_STATE gil = PY(PyGILState_Ensure)();
+            status = python_get_real(c, c->output_references, c->n_outputs, c->output_values);
+            c->outputs_valid = status <= fmi2Warning;
+            PY(PyGILState_Release)(gil);
+        }
+        if (!c->outputs_valid) return status;
+        size_t index;
+        for (size_t i = 0; i < nvr; ++i) {
+            find_output(c, vr[i], &index);
+            value[i] = c->output_values[index];
+        }
+        return status;
+    }
+    PyGILState_STATE gil = PY(PyGILState_Ensure)();
+    status = python_get_real(c, vr, nvr, value);
+    PY(PyGILState_Release)(gil);
+    return status;
 }
 
 fmi2Status fmi2GetInteger(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Integer value[]) {
-    ENTER("fmi2GetInteger")
+    ENTER_READING("fmi2GetInteger")
     PyObject *values = get_values(c, "get_integer", vr, nvr, &status);
     for (size_t i = 0; values != NULL && i < nvr; ++i) {
         PyObject *item = PY(PySequence_GetItem)(values, (Py_ssize_t)i);
@@ -91,7 +146,7 @@ fmi2Status fmi2GetInteger(fmi2Component component, const fmi2ValueReference vr[]
 
 fmi2Status fmi2GetBoolean(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Boolean value[]) {
-    ENTER("fmi2GetBoolean")
+    ENTER_READING("fmi2GetBoolean")
     PyObject *values = get_values(c, "get_boolean", vr, nvr, &status);
     for (size_t i = 0; values != NULL && i < nvr; ++i) {
         PyObject *item = PY(PySequence_GetItem)(values, (Py_ssize_t)i);
@@ -110,7 +165,7 @@ fmi2Status fmi2GetBoolean(fmi2Component component, const fmi2ValueReference vr[]
 
 fmi2Status fmi2GetString(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
                          fmi2String value[]) {
-    ENTER("fmi2GetString")
+    ENTER_READING("fmi2GetString")
     PyObject *values = get_values(c, "get_string", vr, nvr, &status);
     /* Our own list holds the str objects whose UTF-8 buffers we hand out. */
     PyObject *keep = values ? PY(PyList_New)((Py_ssize_t)nvr) : NULL;
@@ -192,7 +247,7 @@ fmi2Status fmi2SetString(fmi2Component component, const fmi2ValueReference vr[],
 
 fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     if (FMUstate == NULL) return fmi2Error;
-    ENTER("fmi2GetFMUstate")
+    ENTER_READING("fmi2GetFMUstate")
     PyObject *state = call_method(c->slave, "_get_fmu_state", tuple_of(0));
     if (state == NULL) {
         status = python_failure(c, "_get_fmu_state");
@@ -238,7 +293,7 @@ static fmi2Status state_to_bytes(Component *c, fmi2FMUstate state, PyObject **by
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component component, fmi2FMUstate FMUstate,
                                       size_t *size) {
     if (FMUstate == NULL || size == NULL) return fmi2Error;
-    ENTER("fmi2SerializedFMUstateSize")
+    ENTER_READING("fmi2SerializedFMUstateSize")
     PyObject *bytes;
     char *data;
     Py_ssize_t length;
@@ -251,7 +306,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component component, fmi2FMUstate FMUs
 fmi2Status fmi2SerializeFMUstate(fmi2Component component, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size) {
     if (FMUstate == NULL || serializedState == NULL) return fmi2Error;
-    ENTER("fmi2SerializeFMUstate")
+    ENTER_READING("fmi2SerializeFMUstate")
     PyObject *bytes;
     char *data;
     Py_ssize_t length;
