@@ -50,6 +50,9 @@ void release_memory(const fmi2CallbackFunctions *callbacks, void *pointer);
 fmi2Status drain_log_queue(Component *c);
 fmi2Status python_failure(Component *c, const char *what);
 fmi2Status finish_call(Component *c, PyObject *result, const char *what);
+/* The Real output buffer (fmi2_calls.c): drop it; (re)load the slave's output references. */
+void forget_outputs(Component *c);
+fmi2Status load_output_references(Component *c);
 
 Component *usable(fmi2Component component, const char *function);
 /* For entry points that only read the slave: the buffered outputs stay valid. */

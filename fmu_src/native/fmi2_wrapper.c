@@ -207,47 +207,6 @@ static char *resource_path(const fmi2CallbackFunctions *callbacks, const char *u
     return decoded;
 }
 
-static void forget_outputs(Component *c) {
-    release_memory(&c->callbacks, c->output_references);
-    release_memory(&c->callbacks, c->output_values);
-    c->output_references = NULL;
-    c->output_values = NULL;
-    c->n_outputs = 0;
-    c->outputs_valid = 0;
-}
-
-/* The slave's Real output value references (bootstrap.real_output_references: sorted, unique;
-   none for a slave that does not list them) into c->output_references. Caller holds the GIL. */
-static fmi2Status load_output_references(Component *c) {
-    PyObject *list = call_method(bootstrap, "real_output_references",
-                                 tuple_of(1, new_ref(c->slave)));
-    if (list == NULL) return python_failure(c, "listing the slave's Real outputs");
-    Py_ssize_t count = PY(PySequence_Size)(list);
-    fmi2Status status = count < 0 ? python_failure(c, "listing the slave's Real outputs") : fmi2OK;
-    if (count > 0) {
-        c->output_references = allocate_memory(&c->callbacks, (size_t)count, sizeof(fmi2ValueReference));
-        c->output_values = allocate_memory(&c->callbacks, (size_t)count, sizeof(fmi2Real));
-        if (c->output_references == NULL || c->output_values == NULL) {
-            forget_outputs(c); /* no buffer: every read goes to the slave, still correct */
-            count = 0;
-        }
-    }
-    for (Py_ssize_t i = 0; i < count; ++i) {
-        PyObject *item = PY(PySequence_GetItem)(list, i);
-        long vr = item ? PY(PyLong_AsLong)(item) : -1;
-        PY(Py_DecRef)(item);
-        if (PY(PyErr_Occurred)() || vr < 0) {
-            forget_outputs(c);
-            PY(Py_DecRef)(list);
-            return python_failure(c, "listing the slave's Real outputs");
-        }
-        c->output_references[i] = (fmi2ValueReference)vr;
-    }
-    if (count > 0) c->n_outputs = (size_t)count;
-    PY(Py_DecRef)(list);
-    return status;
-}
-
 /* (Re)create the slave object; caller holds the GIL. */
 static fmi2Status create_slave(Component *c) {
     PY(Py_DecRef)(c->slave);
