@@ -36,12 +36,14 @@ again by the next campaign in the same folder.
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import itertools
 import json
 import math
 import numbers
 import re
+import shlex
 import shutil
 import sys
 from dataclasses import dataclass
@@ -53,8 +55,9 @@ from . import package_data
 from .campaign_dask import SchedulerLost, run_pending
 from .campaign_task import canonical_json, execute_run  # noqa: F401 - execute_run: the worker task, public here too
 from .campaign_plots import METRICS, RESULT_STATUSES, plot_campaign, finished_on_disk, summary_frame, write_summary
-from .errors import ParameterError, ScenarioError, did_you_mean
-from .scenario import read_toml_file
+from .errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST, ParameterError, ScenarioError, did_you_mean
+from .scenario import apply_overrides, parse_scenario, read_toml_file, scenario_path
+from .scenario_checks import check_top_level
 
 __all__ = ["RunSpec", "Sweep", "load_sweep", "run", "add_parser", "METRICS", "SchedulerLost"]
 
@@ -98,8 +101,6 @@ def _is_number(value) -> bool:
 
 
 def _resolve_base(value, sweep_path: Path) -> Path:
-    from .scenario import scenario_path
-
     if not isinstance(value, str) or not value:
         raise ScenarioError("expected a scenario name or file", source=str(sweep_path), key="base")
     if package_data.is_name(value):
@@ -192,9 +193,6 @@ def load_sweep(source) -> Sweep:
     ``source``: a file, or a name (``"ring_gains"``: ``sweeps/ring_gains.toml`` of the current
     directory, else the sweep shipped with the package).
     """
-    from .scenario import apply_overrides, parse_scenario
-    from .scenario_checks import check_top_level
-
     path = package_data.named_file(package_data.SWEEPS, source) if package_data.is_name(source) else Path(source)
     where = str(path)
     doc = read_toml_file(path, "sweep")
@@ -329,8 +327,6 @@ def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str
 # ----------------------------------------------------------------------------- command line
 
 def _positive_int(text: str) -> int:
-    import argparse
-
     try:
         value = int(text)
     except ValueError:
@@ -362,8 +358,6 @@ def add_parser(sub) -> None:
 
 
 def cmd_campaign(args) -> int:
-    from .errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST
-
     if args.scheduler is not None and args.workers is not None:
         print("regionform: --workers only applies without --scheduler", file=sys.stderr)
         return EXIT_INPUT
@@ -380,8 +374,6 @@ def cmd_campaign(args) -> int:
               f"{out / 'summary.csv'}; run the same command again to resume", file=sys.stderr)
         return EXIT_INCOMPLETE
     except SchedulerLost as exc:
-        import shlex
-
         finished = _count_finished(out, sweep, args.backend)
         command = shlex.join(["regionform", *getattr(args, "argv", ["campaign", args.sweep])])
         print(f"regionform: {exc}: {finished} of {len(sweep.runs)} runs finished and are kept in {out} (summary.csv "

@@ -12,8 +12,11 @@ import shutil
 import uuid
 from pathlib import Path
 
+from . import master  # master.simulate looked up at each run, so it stays replaceable (as the tests do)
 from .campaign_plots import failed_row, summary_row
 from .errors import RegionformError
+from .fmu_build import ensure_fmu
+from .scenario import parse_scenario
 
 _WORKER_FMUS: dict = {}  # (robots, model, folder) -> FMU path: each worker builds or finds it once
 
@@ -44,8 +47,6 @@ def _worker_fmu(n_robots: int, model: str, folder: Path, groups: bool = False) -
     serialises builds across processes."""
     key = (n_robots, model, str(folder), groups)
     if key not in _WORKER_FMUS:
-        from .fmu_build import ensure_fmu
-
         folder.mkdir(parents=True, exist_ok=True)
         with open(folder / f".build-{model}-{n_robots}{'-groups' if groups else ''}.lock", "w") as lock:
             try:
@@ -71,15 +72,12 @@ def execute_run(task: dict) -> dict:
             _journal(out, "skip", run_id)
             return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
         _journal(out, "start", run_id)
-        from .master import simulate
-        from .scenario import parse_scenario
-
         scenario = parse_scenario(task["raw"], source=task["source"], base_dir=Path(task["base_dir"]))
         fmu_path = None
         if task["backend"] == "fmu":
             fmu_path = _worker_fmu(scenario.n_robots, scenario.model.name, Path(task["fmu_dir"]),
                                    getattr(scenario, "groups", None) is not None)
-        result = simulate(scenario, task["backend"], fmu_path=fmu_path)
+        result = master.simulate(scenario, task["backend"], fmu_path=fmu_path)
         if result.status != "complete" and str(result.message).startswith("interrupted"):
             raise RegionformError(result.message)  # not a result: the next campaign runs it again
         result.extra.update(run_id=run_id, overrides=task.get("overrides", {}))
