@@ -18,8 +18,12 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from .cosim import Component, Connection, System
 from .errors import FMUError
 from .fmi_variables import Variable
+from .fmu_build import ensure_fmu, native_build_tools
+from .fmu_driver import read_fmu_description, start_values_for
+from .fmu_files import _fmu_src_dir
 from .leader import MAX_WAYPOINTS
 from .results import atomic_write
 
@@ -151,8 +155,6 @@ def model_description(ident: str, guid: str) -> bytes:
 
 
 def _source() -> Path:
-    from .fmu_files import _fmu_src_dir
-
     return _fmu_src_dir() / "leader" / "leader.c"
 
 
@@ -165,8 +167,6 @@ def leader_identifier() -> str:
 
 def build_leader_fmu(output=None) -> Path:
     """Compile the leader FMU; ``output`` is a .fmu path or a folder (default ./dist)."""
-    from .fmu_build import native_build_tools
-
     find_compiler, fmi2_include_dir = native_build_tools()
     ident = leader_identifier()
     output = Path(output) if output is not None else Path.cwd() / "dist"
@@ -209,10 +209,6 @@ def leader_system(scenario, fmu_path=None, *, dist=None, runtime: str = "python"
     """The two-FMU system of a scenario with a [leader]: components swarm and leader, and the
     connections leader.x -> swarm.reference.x, ... (see :mod:`regionform.cosim`).
     ``swarm_fmu`` false: the swarm runs in-process (engine backend) and has no FMU."""
-    from .cosim import Component, Connection, System
-    from .fmu_build import ensure_fmu
-    from .fmu_driver import read_fmu_description, start_values_for
-
     leader = scenario.leader
     swarm = Component("swarm", None, {"reference.use_external": True})
     if swarm_fmu:
