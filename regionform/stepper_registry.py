@@ -2,7 +2,7 @@
 
 The numpy RK4 stepper runs every swarm of eq. 1 robots; a compiled one takes over when it can
 run the swarm (the point-mass kernel, or the frame kernel: moving regions, 3-D point masses,
-several groups). A
+several groups; the vessel's kernel for Fossen's vessel, :data:`MODEL_COMPILED_STEPPERS`). A
 kinematic robot model (no eq. 1) has its own steppers, listed in :data:`KINEMATIC_STEPPERS`.
 ``REGIONFORM_KERNEL=numpy|numba`` forces a path; numba then fails loudly if it cannot run.
 """
@@ -14,11 +14,14 @@ from .frame_stepper import FrameCompiledStepper, GroupsCompiledStepper
 from .steppers import CompiledStepper, RK4Stepper
 from .unicycle_control import UnicycleStepper
 from .unicycle_stepper import UnicycleCompiledStepper
+from .vessel_stepper import VesselCompiledStepper
 
 # kinematic model name -> (its numpy stepper, its compiled stepper or None)
 KINEMATIC_STEPPERS = {"unicycle": (UnicycleStepper, UnicycleCompiledStepper)}
 # compiled steppers of eq. 1 swarms, in order of preference
 COMPILED_STEPPERS = (CompiledStepper, FrameCompiledStepper, GroupsCompiledStepper)
+# eq. 1 models with compiled steppers of their own (in order of preference) in place of COMPILED_STEPPERS
+MODEL_COMPILED_STEPPERS = {"vessel": (VesselCompiledStepper,)}
 
 
 def select_stepper(engine):
@@ -37,9 +40,10 @@ def select_stepper(engine):
         numpy_stepper, compiled = own
         reason = "the model has no compiled path" if compiled is None else compiled.unsupported_reason(engine)
     else:
-        numpy_stepper, compiled = RK4Stepper, COMPILED_STEPPERS[0]
+        candidates = MODEL_COMPILED_STEPPERS.get(engine.model.name, COMPILED_STEPPERS)
+        numpy_stepper, compiled = RK4Stepper, candidates[0]
         reason = compiled.unsupported_reason(engine)
-        for other in COMPILED_STEPPERS[1:]:
+        for other in candidates[1:]:
             if reason is not None and other.unsupported_reason(engine) is None:
                 reason, compiled = None, other
     if reason is not None and wanted == "numba":

@@ -19,7 +19,7 @@ Here: :class:`RK4Stepper` (numpy, every swarm) and :class:`CompiledStepper` (the
 point-mass kernel of regionform.kernels, a standalone file the FMU loads by path), and the
 loop every compiled stepper drives its kernel with. The compiled path of moving regions,
 3-D point masses and groups is regionform.frame_stepper, the unicycle's are regionform.unicycle_control
-and regionform.unicycle_stepper; regionform.stepper_registry chooses.
+and regionform.unicycle_stepper, the vessel's regionform.vessel_stepper; regionform.stepper_registry chooses.
 """
 
 from __future__ import annotations
@@ -168,6 +168,18 @@ class CompiledStepper(RK4Stepper):
         """(the kernel's inputs at the engine's time, the frame Region.distance takes)."""
         return engine.swarm.reference(engine.time), ()
 
+    def _metrics_of_terms(self, engine, q, v, th, theta, reference) -> dict:
+        """swarm.swarm_metrics on f and s from the kernel's ``terms`` at x_o, x_o', x_o'' ``reference``
+        (a translating region): V, violation and spacing exactly as the numpy stepper computes them."""
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        xo, vo, ao = reference
+        pairs, view = engine.pairs, engine.swarm_view()
+        f, s = self._kernel.terms(q, v, th, theta, xo, vo, ao, pairs.i, pairs.j)
+        r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
+        details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
+                   "k_pair": k_pair}
+        return swarm_metrics(engine.model, view, pairs, q, theta, th, details)
+
     def measure(self, engine, q, v, th, theta) -> dict:
         """V, counts and the violation screen in one kernel call (the same numbers)."""
         inputs, placement = self._instant_inputs(engine)
@@ -191,7 +203,7 @@ class CompiledStepper(RK4Stepper):
 def compiles_first(stepper, *, stable_copy: bool) -> bool:
     """True when ``stepper`` is a compiled one whose kernels numba has not yet compiled (and
     cached): its first step then waits for the compiler. A compiled stepper holds its kernel,
-    whose module (kernels.py, frame_kernels.py or unicycle_kernels.py) has the numba functions."""
+    whose module (kernels.py, frame_kernels.py, unicycle_kernels.py or vessel_kernels.py) has the numba functions."""
     kernel = getattr(stepper, "_kernel", None)
     if kernel is None:
         return False

@@ -114,8 +114,8 @@ _BALANCE_CASES = {
     "crescent": dict(region={"shape": "crescent", "r1": 1.8, "r2": 1.1, "offset": [-0.8, -0.8]},
                      controller={"Ks": 5.0, "kp": 5.0, "kij": 50.0}),
 }
-# Fossen's vessel: dof 3, M(q) turning with the heading, C != 0, D(q') nonlinear. Only the
-# numpy path runs it. Its estimate term (the masses are tens of kg) dominates V(0), hence
+# Fossen's vessel: dof 3, M(q) turning with the heading, C != 0, D(q') nonlinear, on both
+# paths (the compiled one is regionform.vessel_kernels). Its estimate term (the masses are tens of kg) dominates V(0), hence
 # the balance is judged against the energy that moved, not against V(0).
 _VESSEL = dict(robots={"model": "vessel", "heading": 30.0},
                controller={"Ks": [10.0, 10.0, 5.0], "theta_hat0": [13, 17, 1.4, 0.4, 0.4, 1, 0.7, 18, 0.4]})
@@ -138,9 +138,9 @@ def test_energy_balance_eq_30(case, kernel):
     _check_balance(scenario)
 
 
-def test_energy_balance_eq_30_vessel():
+def test_energy_balance_eq_30_vessel(kernel):
     scenario = _scenario(**_VESSEL)
-    assert scenario.model.dof == 3 and Engine(scenario).kernel_name == "numpy"
+    assert scenario.model.dof == 3 and Engine(scenario).kernel_name == kernel
     _check_balance(scenario)
 
 
