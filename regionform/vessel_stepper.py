@@ -23,8 +23,9 @@ class VesselCompiledStepper(CompiledStepper):
 
         if not kernels.AVAILABLE:
             return "numba is not installed (pip install 'regionform[fast]')"
-        if getattr(engine.model, "name", None) != "vessel":
-            return f"the compiled vessel path covers the vessel model only, not {getattr(engine.model, 'name', engine.model)!r}"
+        name = getattr(engine.model, "name", engine.model)
+        if name != "vessel":
+            return f"the compiled vessel path covers the vessel model only, not {name!r}"
         if not engine.swarm.uniform:
             return "the compiled vessel path has one region and one r for all robots, not [[groups]]"
         if engine.swarm.moving:
