@@ -11,6 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .fmi_variables import fmu_variables
+from .plots import _pyplot
+from .results import atomic_write_text
+from .robot_registry import make_model
+
 # The summary metrics copied from each run's summary.json into summary.csv (paper eqs. 21-22:
 # V is the Lyapunov-like function; its relative rise should stay at round-off).
 METRICS = ("converged", "convergence_time", "first_convergence_time", "final_max_violation",
@@ -48,8 +53,6 @@ def summary_frame(sweep, run_ids: dict, rows: dict):
 
 
 def write_summary(out: Path, frame) -> None:
-    from .results import atomic_write_text
-
     atomic_write_text(out / "summary.csv", frame.to_csv(index=False))
 
 
@@ -89,9 +92,6 @@ def parameter_label(key: str) -> str:
 def _fmu_units() -> dict:
     global _UNITS
     if _UNITS is None:
-        from .robot_registry import make_model
-        from .fmi_variables import fmu_variables
-
         _UNITS = {v.name: v.unit for v in fmu_variables(1, make_model("point_mass")) if v.unit and v.unit != "1"}
     return _UNITS
 
@@ -124,8 +124,6 @@ def colour_key(key: str, varied_keys, frame) -> str | None:
 def plot_campaign(frame, varied_keys, folder) -> list[Path]:
     """One PNG per varied parameter in ``folder``, one panel per metric, points coloured by
     another swept parameter; runs without a result are left out."""
-    from .plots import _pyplot
-
     plt = _pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -12,6 +12,11 @@ import shutil
 import uuid
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:  # no flock (Windows): build_fmu still replaces the file atomically
+    fcntl = None
+
 from . import master  # master.simulate looked up at each run, so it stays replaceable (as the tests do)
 from .campaign_plots import failed_row, summary_row
 from .errors import RegionformError
@@ -49,12 +54,8 @@ def _worker_fmu(n_robots: int, model: str, folder: Path, groups: bool = False) -
     if key not in _WORKER_FMUS:
         folder.mkdir(parents=True, exist_ok=True)
         with open(folder / f".build-{model}-{n_robots}{'-groups' if groups else ''}.lock", "w") as lock:
-            try:
-                import fcntl
-
+            if fcntl is not None:
                 fcntl.flock(lock, fcntl.LOCK_EX)  # released if the process dies: no stale locks
-            except ImportError:  # no flock (Windows): build_fmu still replaces the file atomically
-                pass
             _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder, groups=groups)
     return _WORKER_FMUS[key]
 

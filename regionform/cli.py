@@ -10,12 +10,30 @@ marked incomplete); 4 an FMU could not be built or run; 5 a campaign lost its da
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import signal
 import sys
+import tempfile
+import tomllib
 from pathlib import Path
 
+from . import plots
+from .animation import animate
+from .campaign import add_parser as add_campaign_parser
+from .compare import compare_files, format_report
+from .crosscheck import write_cross_check
+from .engine import kernels_compile_first
 from .errors import (EXIT_BROKEN_PIPE, EXIT_FMU, EXIT_INCOMPLETE, EXIT_INPUT, EXIT_MISMATCH,  # noqa: F401
                      EXIT_SCHEDULER_LOST, DivergenceError, FMUError, RegionformError, ScenarioError)
+from .fmu_build import build_fmu
+from .master import simulate
+from .native_build import check_supported
+from .result_folder import ResultSet
+from .results import load_result
+from .scenario import list_scenarios, load_scenario
+from .ssp import read_ssp, scenario_system, swarm_component, swarm_scenario, write_ssp
+from .version import __version__
 
 
 class _DefaultsHelpFormatter(argparse.HelpFormatter):
@@ -40,8 +58,6 @@ class _ArgumentParser(argparse.ArgumentParser):
 
 def _snapshot_times(text: str) -> list[float]:
     """``--snapshots 0,4,8``: times in seconds."""
-    import math
-
     try:
         times = [float(part) for part in text.split(",") if part.strip()]
     except ValueError:
@@ -53,8 +69,6 @@ def _snapshot_times(text: str) -> list[float]:
 
 def _parse_set(items) -> dict:
     """``--set controller.kp=20`` pairs; values are read as TOML (numbers, lists, strings)."""
-    import tomllib
-
     overrides = {}
     for item in items or ():
         key, sep, text = item.partition("=")
@@ -69,8 +83,6 @@ def _parse_set(items) -> dict:
 
 def _load(args):
     """The scenario of ``args.scenario`` with --set and --robots applied."""
-    from .scenario import load_scenario
-
     overrides = _parse_set(args.set)
     if args.robots is not None:
         overrides["robots.count"] = args.robots
@@ -81,8 +93,6 @@ def _load(args):
 
 
 def cmd_run(args) -> int:
-    from .master import simulate
-
     if args.scenario.endswith(".ssp"):
         return _run_ssp(args)
     for option in ("stop_time", "step"):
@@ -96,12 +106,8 @@ def cmd_run(args) -> int:
         raise RegionformError(f"--snapshots: {late[0]:g} s is outside the run ({scenario.start_time:g} .. "
                               f"{scenario.stop_time:g} s)")
     if args.runtime == "native" and args.backend == "fmu":
-        from .native_build import check_supported
-
         check_supported(scenario)  # before building anything
     if not args.quiet:
-        from .engine import kernels_compile_first
-
         if kernels_compile_first(scenario, args.backend, args.runtime):
             print("compiling the numba kernels (first run after installing, ~15 s; cached afterwards) ...",
                   file=sys.stderr, flush=True)
@@ -111,11 +117,6 @@ def cmd_run(args) -> int:
 
 def _run_ssp(args) -> int:
     """regionform run X.ssp: the archive's system in the master (regionform.ssp, regionform.cosim)."""
-    import tempfile
-
-    from .master import simulate
-    from .ssp import read_ssp, swarm_component, swarm_scenario
-
     for option, given in (("--set", args.set), ("--robots", args.robots), ("--fmu", args.fmu),
                           ("--backend engine", args.backend == "engine"),
                           ("--runtime native", args.runtime != "python")):
@@ -133,9 +134,6 @@ def _run_ssp(args) -> int:
 
 
 def _write_result(result, out: Path, args) -> int:
-    from .plots import plot_metrics, plot_snapshots
-    from .result_folder import ResultSet
-
     summary = result.summary()
 
     # The set (CSV, summary, figures) replaces the old one in one step; Ctrl-C meanwhile takes
@@ -144,8 +142,8 @@ def _write_result(result, out: Path, args) -> int:
         result.write_csv(files.path("result.csv"))
         result.write_summary(files.path("summary.json"), summary)
         if not args.no_figures:
-            plot_snapshots(result, files.path("snapshots.png"), times=getattr(args, "snapshots", None))
-            plot_metrics(result, files.path("metrics.png"), summary)
+            plots.plot_snapshots(result, files.path("snapshots.png"), times=getattr(args, "snapshots", None))
+            plots.plot_metrics(result, files.path("metrics.png"), summary)
         files.commit()
     if not args.quiet:
         _print_summary(summary, out, figures=not args.no_figures)
@@ -190,22 +188,16 @@ def _print_summary(s: dict, out: Path, figures: bool) -> None:
 
 
 def cmd_ssp(args) -> int:
-    from .ssp import scenario_system, write_ssp
-
     if not args.out.endswith(".ssp"):
         raise RegionformError(f"--out {args.out}: an SSP archive must end in .ssp")
     scenario = _load(args)
     if args.runtime == "native":
-        from .native_build import check_supported
-
         check_supported(scenario)  # before building anything
     print(write_ssp(scenario_system(scenario, runtime=args.runtime), args.out))
     return 0
 
 
 def cmd_build(args) -> int:
-    from .fmu_build import build_fmu
-
     model = args.model
     if args.dim == 3:
         if model != "point_mass":
@@ -241,8 +233,6 @@ def cmd_info(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .compare import compare_files, format_report
-
     tolerance = args.atol is not None or args.rtol is not None
     reports = compare_files(args.result, args.reference, dx=args.dx, dy=args.dy, atol=args.atol, rtol=args.rtol,
                             signals=args.signals)
@@ -251,9 +241,6 @@ def cmd_compare(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from .animation import animate
-    from .results import load_result
-
     result = load_result(args.result)
     folder = Path(args.result) if Path(args.result).is_dir() else Path(args.result).parent
     out = Path(args.out) if args.out else folder / "animation.gif"
@@ -262,16 +249,12 @@ def cmd_animate(args) -> int:
 
 
 def cmd_crosscheck(args) -> int:
-    from .crosscheck import write_cross_check
-
     for path in write_cross_check(args.out, args.scenarios, backend=args.backend):
         print(path)
     return 0
 
 
 def cmd_scenarios(args) -> int:
-    from .scenario import list_scenarios, load_scenario
-
     names = list_scenarios()
     width = max(map(len, names), default=0)
     for name in names:
@@ -281,8 +264,6 @@ def cmd_scenarios(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .version import __version__
-
     p = _ArgumentParser(prog="regionform", description="Region following formation control: FMU, master, results.",
                         epilog=__doc__.split("\n\n")[1].replace("``", ""))  # this module's exit statuses
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -376,16 +357,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=cmd_scenarios)
 
-    from .campaign import add_parser as add_campaign_parser
-
     add_campaign_parser(sub)
     return p
 
 
 def _silence_stdout() -> None:
     """Point stdout at /dev/null so the interpreter's final flush does not fail a second time."""
-    import os
-
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, sys.stdout.fileno())

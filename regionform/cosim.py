@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import FMUError, RegionformError, did_you_mean
+from .fmu_driver import FMUInstance, read_fmu_description
 
 SWARM_OUTPUTS = ("robot[1].x", "V", "n_active")  # what makes a component a regionform swarm FMU
 
@@ -108,8 +109,6 @@ class Coupling:
     driver stands for; its values go through that driver's get_values / set_values."""
 
     def __init__(self, system: System, swarm: str):
-        from .fmu_driver import read_fmu_description
-
         self.system, self.swarm = system, swarm
         self.others = [c for c in system.components if c.name != swarm]
         # a swarm without an FMU runs in-process (engine backend): its driver checks its own names
@@ -125,8 +124,6 @@ class Coupling:
                          for c in self.others}
 
     def open(self, start_time: float) -> None:
-        from .fmu_driver import FMUInstance
-
         for c in self.others:
             try:
                 self.instances[c.name] = FMUInstance(c.fmu, c.start_values, start_time, c.name,

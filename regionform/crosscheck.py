@@ -22,10 +22,12 @@ import shutil
 from pathlib import Path
 
 from .errors import RegionformError
-from .metrics import METRIC_NAMES
+from .fmu_build import build_fmu
 from .master import simulate
+from .metrics import METRIC_NAMES
 from .results import atomic_write_text, write_csv
 from .scenario import load_scenario
+from .version import __version__
 
 # Signals kept in the reference: the swarm-level outputs and a few robots' positions. All
 # 100 robots would make a 40 MB file of signals no checker needs to see individually.
@@ -51,15 +53,11 @@ def platform() -> str:
 
 
 def model_folder(out, model: str) -> Path:
-    from .version import __version__
-
     return Path(out) / "fmus" / "2.0" / "cs" / platform() / TOOL / __version__ / model
 
 
 def _write_reference(path: Path, cols, table) -> tuple[Path, int]:
     """The reference CSV within MAX_FILE_BYTES, every ``stride``-th row (first and last kept)."""
-    from .results import write_csv
-
     stride = 1
     while True:
         rows = table[::stride]
@@ -73,11 +71,6 @@ def _write_reference(path: Path, cols, table) -> tuple[Path, int]:
 
 
 def write_cross_check(out, scenarios=("ring", "crescent"), backend: str = "fmu") -> list[Path]:
-    from .version import __version__
-    from .fmu_build import build_fmu
-    from .master import simulate
-    from .scenario import load_scenario
-
     out = Path(out)
     written = []
     lines = [

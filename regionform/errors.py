@@ -7,6 +7,7 @@ into one line on stderr and a non-zero exit status. Anything else escaping is a 
 
 from __future__ import annotations
 
+import difflib
 import math
 import numbers
 import signal
@@ -66,8 +67,6 @@ EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE
 
 def closest_match(word, known):
     """The closest of ``known`` to ``word`` (difflib's default cutoff), or ``None``."""
-    import difflib
-
     close = difflib.get_close_matches(str(word), sorted(map(str, known)), n=1)
     return close[0] if close else None
 

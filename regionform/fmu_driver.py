@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import os
 import shutil
-from ctypes import byref
+from ctypes import byref, c_double, c_uint
 
 import numpy as np
 
 from .errors import DivergenceError, FMUError, RegionformError, ScenarioError, did_you_mean
 from .fmi_variables import NO_PAIR_SPACING, parameters_from_scenario
+from .fmu_build import ensure_fmu
 from .metrics import COUNT_METRICS, REAL_METRICS
+from .native_build import check_supported, is_native, native_parameters
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _ABANDONED: list = []  # instances that returned fmi2Fatal: never freed (see FMUDriver._note_fatal)
@@ -44,8 +46,6 @@ def scenario_fits_fmu(scenario) -> dict:
 
 def start_values_for(scenario, model_description, values=None) -> dict:
     """The start values that make the FMU of ``model_description`` run ``scenario``."""
-    from .native_build import is_native, native_parameters
-
     if is_native(model_description):  # what the native runtime leaves out must be off
         return native_parameters(scenario, {v.name for v in model_description.modelVariables})
     return scenario_fits_fmu(scenario) if values is None else values
@@ -234,12 +234,8 @@ class FMUDriver(FMUInstance):
         # Whether the scenario fits an FMU at all is known before anything is built or loaded.
         values = scenario_fits_fmu(scenario)
         if runtime == "native":
-            from .native_build import check_supported
-
             check_supported(scenario)
         if fmu_path is None:
-            from .fmu_build import ensure_fmu
-
             fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False,
                                   groups=getattr(scenario, "groups", None) is not None, runtime=runtime)
         md = read_fmu_description(fmu_path)
@@ -292,8 +288,6 @@ class FMUDriver(FMUInstance):
     def _get_outputs(self) -> np.ndarray:
         """All real outputs in one fmi2GetReal into a reused buffer (fmpy's getReal builds two
         ctypes arrays and a list per call: more than the step itself at output every 0.01 s)."""
-        from ctypes import c_double, c_uint
-
         if getattr(self, "_out_vr_array", None) is None:
             n = len(self._real_out)
             self._out_vr_array = (c_uint * n)(*self._real_out)

@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 import time as wallclock
 from pathlib import Path
 
 import numpy as np
 
+from .cosim import Coupling
 from .engine import Engine
 from .errors import DivergenceError, RegionformError
 from .fmu_driver import FMUDriver
+from .leader_fmu import leader_system
 from .metrics import METRIC_NAMES
 from .results import Result
 from .scenario import load_scenario
@@ -162,8 +165,6 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
     active = np.array(scenario.initially_active, dtype=bool)
     status, message, recorded = "complete", None, 0
     if system is None and getattr(scenario, "leader", None) is not None:
-        from .leader_fmu import leader_system
-
         system = leader_system(scenario, fmu_path, runtime=runtime, swarm_fmu=backend == "fmu")
     coupling = _coupling(system, backend)
     if system is not None:
@@ -257,14 +258,10 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
 def _coupling(system, backend):
     if system is None:
         return None
-    from .cosim import Coupling
-
     return Coupling(system, system.swarm)
 
 
 def _fmu_driver(scenario, fmu_path, runtime, start_values):
-    from .fmu_driver import FMUDriver
-
     return FMUDriver(scenario, fmu_path, runtime, start_values)
 
 
@@ -287,8 +284,6 @@ def _system_summary(system, reference_sources, reference_inputs) -> dict:
 
 
 def _progress_bar(scenario, wanted: bool):
-    import sys
-
     if not wanted or not sys.stderr.isatty():
         return None  # no bar in logs and pipes: carriage returns would litter them
     from tqdm import tqdm

@@ -20,6 +20,7 @@ import hashlib
 from xml.etree import ElementTree as ET
 
 from .fmi_units import base_unit_attributes
+from .version import __version__
 
 PYTHONFMU_LOG_CATEGORIES = (
     ("logStatusWarning", "Log messages with fmi2Warning status."),
@@ -32,8 +33,6 @@ DEFAULT_EXPERIMENT = {"startTime": "0", "stopTime": "20", "stepSize": "0.01"}
 
 
 def generation_tool(note: str = "") -> str:
-    from .version import __version__
-
     return f"regionform {__version__}" + (f" {note}" if note else "")
 
 

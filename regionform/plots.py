@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RegionformError
+from .regions3d import projected_outline
 
 
 def _pyplot():
@@ -139,8 +140,6 @@ def plot_snapshots(result, path, count: int = 6, times=None) -> Path:
 def plot_snapshots_3d(result, path, count: int = 4, times=None) -> Path:
     """A 3-D swarm (docs/three_d.md): a 3-D view with the region's wireframe, and the x-y and
     x-z projections with the region's exact silhouettes (regions3d.projected_outline)."""
-    from .regions3d import projected_outline
-
     plt = _pyplot()
     sc = result.scenario
     fig = plt.figure(figsize=(15, 5.2), constrained_layout=True)

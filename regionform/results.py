@@ -7,6 +7,7 @@ import os
 import platform
 import tempfile
 from dataclasses import dataclass, field
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +35,6 @@ def heading_columns(n_robots: int) -> list[str]:
 
 
 def software_versions() -> dict:
-    from importlib import metadata
-
     versions = {"python": platform.python_version()}
     for name in ("regionform", "numpy", "scipy", "fmpy", "pythonfmu"):
         try:

@@ -23,10 +23,16 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from .cosim import Component, Connection, System
+from .cosim import Component, Connection, System, check_connections, is_swarm
 from .errors import RegionformError
 from .fmi_units import UNIT_DEFINITIONS, base_unit_attributes
+from .fmi_variables import document_from_parameters, fmu_variables
+from .fmu_build import ensure_fmu
+from .fmu_driver import read_fmu_description, robot_capacity, start_values_for
+from .leader_fmu import leader_system
 from .results import atomic_write
+from .robot_registry import make_model
+from .scenario import parse_scenario
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -112,9 +118,6 @@ def system_structure(system: System, descriptions: dict) -> bytes:
 
 def write_ssp(system: System, path) -> Path:
     """Write ``system`` as an SSP archive at ``path`` (through a temporary file: never half an archive)."""
-    from .cosim import check_connections
-    from .fmu_driver import read_fmu_description
-
     path = Path(path)
     if path.suffix != ".ssp":
         raise RegionformError(f"{path}: an SSP archive must end in .ssp")
@@ -254,10 +257,6 @@ def _default_experiment(path: Path):
 
 def scenario_system(scenario, fmu_path=None, runtime: str = "python") -> System:
     """The system of a scenario: the swarm FMU alone, or with its [leader] (regionform.leader)."""
-    from .fmu_build import ensure_fmu
-    from .fmu_driver import read_fmu_description, start_values_for
-    from .leader_fmu import leader_system
-
     if scenario.events:
         raise RegionformError("events: robots joining or leaving have no SSP form (the master applies them "
                               "between steps); remove [[events]] to export this scenario")
@@ -272,9 +271,6 @@ def scenario_system(scenario, fmu_path=None, runtime: str = "python") -> System:
 
 def swarm_component(system: System, path) -> tuple:
     """(component, model description) of the one regionform swarm FMU in ``system``."""
-    from .cosim import is_swarm
-    from .fmu_driver import read_fmu_description
-
     found = []
     for c in system.components:
         md = read_fmu_description(c.fmu)
@@ -288,11 +284,6 @@ def swarm_component(system: System, path) -> tuple:
 
 def swarm_scenario(system: System, component, md, *, stop_time=None, step=None):
     """The scenario a swarm component of an SSP runs: its FMU's start values, then its bindings."""
-    from .robot_registry import make_model
-    from .fmi_variables import document_from_parameters, fmu_variables
-    from .fmu_driver import robot_capacity
-    from .scenario import parse_scenario
-
     start = system.start_time
     stop = stop_time if stop_time is not None else system.stop_time
     step = step if step is not None else system.step

@@ -9,6 +9,9 @@ engine module must not import a feature module by name.
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -157,3 +160,87 @@ def test_the_engine_imports_no_feature_module():
 def test_no_module_over_the_size_limit(name):
     lines = len(_modules()[name].read_text(encoding="utf-8").splitlines())
     assert lines <= MAX_LINES, f"regionform/{name}.py has {lines} lines"
+
+
+# Imports inside functions are for optional heavy third-party packages only, which a command
+# imports when it uses them (figures, dask, numba, fmpy, ...); everything else is imported at
+# the top of the module.
+LAZY_THIRD_PARTY = {"matplotlib", "mpl_toolkits", "PIL", "pandas", "dask", "distributed", "tqdm", "fmpy", "pythonfmu",
+                    "numba", "scipy"}
+# Package modules that stand for such a package: the numba kernel files (each imports numba at
+# its top; the FMU loads them by path) and the C build tools under _fmu_src, which the FMU's
+# own copy of the package leaves out.
+NUMBA_KERNEL_MODULES = {"kernels", "frame_kernels", "unicycle_kernels"}
+LAZY_PACKAGE_MODULES = NUMBA_KERNEL_MODULES | {"_fmu_src"}
+
+
+def _imports_inside_functions(source: str) -> set[tuple[int, str]]:
+    """(line, what) of every import inside a function that the rule above does not allow;
+    ``what`` is ``.module`` for the package's own modules, the module name otherwise."""
+    found = set()
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Import):
+                names = [(alias.name, False) for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("regionform")):
+                module = (node.module or "").removeprefix("regionform").lstrip(".")
+                names = [(module or alias.name, True) for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [(node.module, False)]
+            else:
+                continue
+            for name, own in names:
+                allowed = LAZY_PACKAGE_MODULES if own else LAZY_THIRD_PARTY
+                if name.split(".")[0] not in allowed:
+                    found.add((node.lineno, f".{name}" if own else name))
+    return found
+
+
+def test_the_function_import_check_sees_what_the_rule_forbids():
+    source = ("import numpy\n"
+              "def f():\n    from .scenario import load_scenario\n    import json\n    from fmpy import extract\n"
+              "    from . import kernels, results\n    from ._fmu_src.native import build_native\n"
+              "def g():\n    def h():\n        from regionform.master import simulate\n    import matplotlib.pyplot\n")
+    assert _imports_inside_functions(source) == {(3, ".scenario"), (4, "json"), (6, ".results"), (10, ".master")}
+
+
+@pytest.mark.parametrize("name", sorted(_modules()))
+def test_imports_inside_functions_are_only_of_heavy_optional_packages(name):
+    found = _imports_inside_functions(_modules()[name].read_text(encoding="utf-8"))
+    assert not found, f"regionform/{name}.py imports inside functions: {sorted(found)} (move them to the top)"
+
+
+@pytest.mark.parametrize("name", sorted(NUMBA_KERNEL_MODULES))
+def test_a_kernel_module_imported_lazily_is_one_that_imports_numba(name):
+    tree = ast.parse(_modules()[name].read_text(encoding="utf-8"))
+    top_level = [node for stmt in tree.body if not isinstance(stmt, (ast.FunctionDef, ast.ClassDef))
+                 for node in ast.walk(stmt)]
+    assert any(isinstance(node, ast.Import) and any(a.name == "numba" for a in node.names) for node in top_level)
+
+
+# What a command imports of the heavy packages: nothing it does not use.
+_IMPORTED_BY_COMMAND = """
+import sys
+from regionform.cli import main
+status = main(sys.argv[1:])
+heavy = {"fmpy", "pythonfmu", "matplotlib", "mpl_toolkits", "PIL", "pandas", "dask", "distributed", "tqdm", "numba"}
+print(status, *sorted({m.split('.')[0] for m in sys.modules} & heavy))
+"""
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["scenarios"], set()),
+    (["run", "ring", "--robots", "9", "--backend", "engine", "--no-figures"], {"numba"}),
+    (["run", "ring", "--robots", "9", "--backend", "engine"], {"numba", "matplotlib", "mpl_toolkits", "PIL"}),
+])
+def test_a_command_imports_only_the_heavy_packages_it_uses(tmp_path, args, expected):
+    if args[0] == "run":
+        args = args + ["--quiet", "--set", "simulation.stop_time=0.05", "--out", str(tmp_path / "out")]
+    env = dict(os.environ, REGIONFORM_KERNEL="numpy")  # the numpy path: no compilation in a fresh cache
+    done = subprocess.run([sys.executable, "-c", _IMPORTED_BY_COMMAND, *args], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    status, *imported = done.stdout.split("\n")[-2].split()
+    assert status == "0", done.stderr
+    assert set(imported) == expected, f"regionform {' '.join(args)} imported {imported}"
