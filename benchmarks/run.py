@@ -4,9 +4,10 @@
     python benchmarks/run.py --full          # the exact settings
     python benchmarks/run.py --json out.json # also write every figure as JSON
 
-1. main job vs naive: ``regionform run`` (FMU backend, start-up included: a subprocess,
-   whole command timed) against ``benchmarks/naive.py`` (all-pairs numpy RK4), wall
-   seconds per simulated second, at N = 100 (the paper's ring and start) and N = 1,000.
+1. main job vs naive: ``regionform run`` (FMU backend, start-up, CSV and both figures
+   included: a subprocess, whole command timed; also with ``--no-figures``) against
+   ``benchmarks/naive.py`` (all-pairs numpy RK4), wall seconds per simulated second, at
+   N = 100 (the paper's ring and start) and N = 1,000.
    The paper's 0.35 m grid diverges in the naive code at N = 1,000 (its corners are ~5 m
    out), so that size uses the same start for both: a 0.1 m grid in a ring whose inner
    radius (0.1 m) is tiny and whose outer radius holds everyone - as good as a circle (the
@@ -111,9 +112,9 @@ def run_command(args: list[str], workdir: Path) -> float:
     return elapsed
 
 
-def main_job(n: int, stop: float, backend: str, workdir: Path) -> list[str]:
-    args = ["run", "ring", "--backend", backend, "--quiet", "--no-figures", "--out", str(workdir / f"out_{backend}_{n}"),
-            "--set", f"simulation.stop_time={stop}"]
+def main_job(n: int, stop: float, backend: str, workdir: Path, figures: bool = False) -> list[str]:
+    args = ["run", "ring", "--backend", backend, "--quiet", "--out", str(workdir / f"out_{backend}_{n}"),
+            "--set", f"simulation.stop_time={stop}"] + ([] if figures else ["--no-figures"])
     return args + (_wide_overrides(n) if n != 100 else [])
 
 
@@ -186,26 +187,36 @@ def main(argv=None) -> int:
     for n in (100, 1000):
         run_command(main_job(n, 0.02, "fmu", workdir), workdir)
     run_command(main_job(100, 0.02, "engine", workdir), workdir)
+    run_command(main_job(100, 0.02, "fmu", workdir, figures=True), workdir)  # matplotlib's font cache
 
     if "1" not in args.skip:
         rows = []
         for n in (100, 1000):
             naive_stop, main_stop = cfg[f"naive_stop_{n}"], cfg[f"main_stop_{n}"]
             naive_s = best(lambda: time_naive(n, naive_stop), 1 if n == 1000 else args.repeat)
-            command_s = best(lambda: run_command(main_job(n, main_stop, "fmu", workdir), workdir), args.repeat) / main_stop
+            command_s = best(lambda: run_command(main_job(n, main_stop, "fmu", workdir, figures=True), workdir),
+                             args.repeat) / main_stop
+            bare_s = best(lambda: run_command(main_job(n, main_stop, "fmu", workdir), workdir), args.repeat) / main_stop
             inproc_s = best(lambda: in_process(n, main_stop, "fmu", workdir), args.repeat)
             rows.append({"n": n, "naive_s_per_simulated_s": naive_s, "naive_simulated_s": naive_stop,
                          "main_job_s_per_simulated_s": command_s, "main_job_simulated_s": main_stop,
+                         "main_job_no_figures_s_per_simulated_s": bare_s,
                          "in_process_fmu_s_per_simulated_s": inproc_s,
-                         "speedup_main_job": naive_s / command_s, "speedup_in_process": naive_s / inproc_s})
+                         "speedup_main_job": naive_s / command_s, "speedup_main_job_no_figures": naive_s / bare_s,
+                         "speedup_in_process": naive_s / inproc_s})
         report["target1"] = rows
-        print("\ntarget 1: main job (regionform run, FMU backend, start-up included) vs naive all-pairs numpy")
-        print(f"{'N':>6} {'naive s/s':>10} {'main s/s':>10} {'speedup':>8} {'in-proc s/s':>12} {'speedup':>8}")
+        print("\ntarget 1: main job (regionform run, FMU backend, start-up, CSV and figures included) vs naive "
+              "all-pairs numpy; also --no-figures and in-process (simulate(..., 'fmu'))")
+        print(f"{'N':>6} {'naive s/s':>10} {'main s/s':>10} {'speedup':>8} {'no-fig s/s':>11} {'speedup':>8} "
+              f"{'in-proc s/s':>12} {'speedup':>8}")
         for r in rows:
             print(f"{r['n']:>6} {r['naive_s_per_simulated_s']:>10.4g} {r['main_job_s_per_simulated_s']:>10.4g} "
-                  f"{r['speedup_main_job']:>7.1f}x {r['in_process_fmu_s_per_simulated_s']:>12.4g} {r['speedup_in_process']:>7.1f}x")
+                  f"{r['speedup_main_job']:>7.1f}x {r['main_job_no_figures_s_per_simulated_s']:>11.4g} "
+                  f"{r['speedup_main_job_no_figures']:>7.1f}x {r['in_process_fmu_s_per_simulated_s']:>12.4g} "
+                  f"{r['speedup_in_process']:>7.1f}x")
         widening = rows[1]["speedup_main_job"] > rows[0]["speedup_main_job"]
-        print(f"  >= 20x at N = 100: {rows[0]['speedup_main_job'] >= 20}; gap widens with N: {widening}")
+        print(f"  N = 100: main job >= 50x: {rows[0]['speedup_main_job'] >= 50}; in-process >= 250x: "
+              f"{rows[0]['speedup_in_process'] >= 250}; gap widens with N: {widening}")
 
     if "2" not in args.skip:
         stop = cfg["backend_stop"]
