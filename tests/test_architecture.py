@@ -167,10 +167,20 @@ def test_no_module_over_the_size_limit(name):
 # the top of the module.
 LAZY_THIRD_PARTY = {"matplotlib", "mpl_toolkits", "PIL", "pandas", "dask", "distributed", "tqdm", "fmpy", "pythonfmu",
                     "numba", "scipy"}
+
+
+def _imports_numba_at_the_top(path: Path) -> bool:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    outside = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
+    top_level = [node for stmt in tree.body if not isinstance(stmt, outside)
+                 for node in ast.walk(stmt)]
+    return any(isinstance(node, ast.Import) and any(a.name == "numba" for a in node.names) for node in top_level)
+
+
 # Package modules that stand for such a package: the numba kernel files (each imports numba at
 # its top; the FMU loads them by path) and the C build tools under _fmu_src, which the FMU's
 # own copy of the package leaves out.
-NUMBA_KERNEL_MODULES = {"kernels", "frame_kernels", "unicycle_kernels"}
+NUMBA_KERNEL_MODULES = {name for name, path in _modules().items() if _imports_numba_at_the_top(path)}
 LAZY_PACKAGE_MODULES = NUMBA_KERNEL_MODULES | {"_fmu_src"}
 
 
@@ -212,12 +222,9 @@ def test_imports_inside_functions_are_only_of_heavy_optional_packages(name):
     assert not found, f"regionform/{name}.py imports inside functions: {sorted(found)} (move them to the top)"
 
 
-@pytest.mark.parametrize("name", sorted(NUMBA_KERNEL_MODULES))
-def test_a_kernel_module_imported_lazily_is_one_that_imports_numba(name):
-    tree = ast.parse(_modules()[name].read_text(encoding="utf-8"))
-    top_level = [node for stmt in tree.body if not isinstance(stmt, (ast.FunctionDef, ast.ClassDef))
-                 for node in ast.walk(stmt)]
-    assert any(isinstance(node, ast.Import) and any(a.name == "numba" for a in node.names) for node in top_level)
+def test_the_kernel_files_are_the_modules_that_import_numba():
+    assert {"kernels", "frame_kernels", "unicycle_kernels"} <= NUMBA_KERNEL_MODULES
+    assert not NUMBA_KERNEL_MODULES & {"engine", "steppers", "scenario", "master"}
 
 
 # What a command imports of the heavy packages: nothing it does not use.
