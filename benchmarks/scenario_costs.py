@@ -4,6 +4,10 @@
     python benchmarks/scenario_costs.py --span 3 --json costs.json
     python benchmarks/scenario_costs.py --numpy      # also the numpy path of each, same run
 
+Beside the shipped scenarios, ``vessel_ring`` (:data:`VARIANTS`): the paper's ring run by 100 of
+Fossen's vessels (robots.model = "vessel", CyberShip II parameters), which no shipped file holds
+because the FMU has no vessel model.
+
 Each scenario runs in-process (``regionform.simulate(..., "engine")``, every output point
 measured) twice: to ``--start`` and to ``--start + --span`` seconds; the difference of the two
 wall times over ``--span`` removes start-up (scenario loading, numba's cache load, the
@@ -30,18 +34,38 @@ from run import machine_info  # noqa: E402  (benchmarks/run.py)
 import regionform  # noqa: E402
 from regionform import kernels  # noqa: E402
 from regionform.engine import Engine  # noqa: E402
-from regionform.scenario import load_scenario  # noqa: E402
+from regionform.scenario import load_scenario, parse_scenario  # noqa: E402
 
 TARGET = 2.0  # at most 2x the ring's cost per robot per simulated second
+# benchmark-only scenarios: (the shipped scenario they start from, the keys they change)
+VARIANTS = {
+    "vessel_ring": ("ring", {
+        "robots": {"model": "vessel", "heading": 30.0, "mass": None, "damping": None},
+        # K_s of the heading, and estimates about half of CyberShip II's parameters (the ring's theta_hat0 is
+        # a point mass's)
+        "controller": {"Ks": [10.0, 10.0, 5.0], "theta_hat0": [13.0, 17.0, 1.4, 0.4, 0.4, 1.0, 0.7, 18.0, 0.4]}}),
+}
 
 
 def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in (REPO / "scenarios").glob("*.toml"))
 
 
+def scenario_named(name: str, stop: float):
+    """A shipped scenario or one of :data:`VARIANTS`, run to ``stop`` simulated seconds."""
+    if name not in VARIANTS:
+        return load_scenario(name, overrides={"simulation.stop_time": stop})
+    base, changes = VARIANTS[name]
+    doc = load_scenario(base).raw
+    for section, table in changes.items():
+        doc[section] = {k: v for k, v in {**doc[section], **table}.items() if v is not None}
+    doc["simulation"]["stop_time"] = stop
+    return parse_scenario(doc, source=f"{name} (benchmarks/scenario_costs.py)")
+
+
 def wall(name: str, stop: float, kernel: str = "auto") -> float:
     os.environ[kernels.KERNEL_ENV] = kernel  # read when simulate() builds its engine
-    scenario = load_scenario(name, overrides={"simulation.stop_time": stop})
+    scenario = scenario_named(name, stop)
     started = time.perf_counter()
     result = regionform.simulate(scenario, "engine")
     elapsed = time.perf_counter() - started
@@ -55,16 +79,16 @@ def main(argv=None) -> int:
     parser.add_argument("--start", type=float, default=0.2, help="simulated seconds of the short run")
     parser.add_argument("--span", type=float, default=1.0, help="simulated seconds the long run adds")
     parser.add_argument("--repeat", type=int, default=2)
-    parser.add_argument("--only", nargs="*", help="scenario names (default: every shipped one)")
+    parser.add_argument("--only", nargs="*", help="scenario names (default: every shipped one and vessel_ring)")
     parser.add_argument("--numpy", action="store_true", help="also time REGIONFORM_KERNEL=numpy, alternating")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
-    names = args.only or shipped_scenarios()
+    names = args.only or shipped_scenarios() + list(VARIANTS)
     if "ring" not in names:
         names = ["ring", *names]
     rows = {}
     for name in names:
-        scenario = load_scenario(name)
+        scenario = scenario_named(name, args.start)
         rows[name] = {"robots": scenario.n_robots, "path": Engine(scenario).kernel_name, "cost": float("inf"),
                       "numpy_cost": float("inf")}
         wall(name, args.start)  # warm numba's cache and the imports

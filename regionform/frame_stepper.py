@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from .steppers import CompiledStepper
+from .swarm import swarm_metrics
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
@@ -128,4 +129,11 @@ class GroupsCompiledStepper(FrameCompiledStepper):
     def measure(self, engine, q, v, th, theta) -> dict:
         """swarm.swarm_metrics (V with per-pair weights, inter_group_rate) on f and s from the kernel."""
         self._use_members(engine)
-        return self._metrics_of_terms(engine, q, v, th, theta, engine.swarm.references(engine.time))
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        xo, vo, ao = engine.swarm.references(engine.time)
+        pairs, view = engine.pairs, engine.swarm_view()
+        f, s = self._kernel.terms(q, v, th, theta, xo, vo, ao, pairs.i, pairs.j)
+        r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
+        details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
+                   "k_pair": k_pair}
+        return swarm_metrics(engine.model, view, pairs, q, theta, th, details)

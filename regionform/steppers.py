@@ -168,18 +168,6 @@ class CompiledStepper(RK4Stepper):
         """(the kernel's inputs at the engine's time, the frame Region.distance takes)."""
         return engine.swarm.reference(engine.time), ()
 
-    def _metrics_of_terms(self, engine, q, v, th, theta, reference) -> dict:
-        """swarm.swarm_metrics on f and s from the kernel's ``terms`` at x_o, x_o', x_o'' ``reference``
-        (a translating region): V, violation and spacing exactly as the numpy stepper computes them."""
-        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
-        xo, vo, ao = reference
-        pairs, view = engine.pairs, engine.swarm_view()
-        f, s = self._kernel.terms(q, v, th, theta, xo, vo, ao, pairs.i, pairs.j)
-        r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
-        details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
-                   "k_pair": k_pair}
-        return swarm_metrics(engine.model, view, pairs, q, theta, th, details)
-
     def measure(self, engine, q, v, th, theta) -> dict:
         """V, counts and the violation screen in one kernel call (the same numbers)."""
         inputs, placement = self._instant_inputs(engine)

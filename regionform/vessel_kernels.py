@@ -249,6 +249,46 @@ def _terms(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear
          work[3], work[4], theta_work[5], sums, f_out, s_out, True)
 
 
+@_jit
+def _metrics(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
+             work, theta_work, sums, f_out, s_out, screen, near):
+    """V of eq. 22, robots inside, nearest pair distance^2 at one instant, as regionform.kernels._metrics
+    with the vessel's kinetic term 1/2 s^T M(q) s = 1/2 sum_k M_b,kk (R^T s)_k^2 (VesselModel.kinetic)
+    and nine estimates; also fills f_out, s_out and near (robots with some f_l > -screen)."""
+    _terms(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
+           work, theta_work, sums, f_out, s_out)
+    kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
+    kinetic = estimate = region = spacing = 0.0
+    n_inside = 0
+    for n in range(q.shape[0]):
+        c, sn = math.cos(q[n, 2]), math.sin(q[n, 2])
+        e1, e2, e3 = c * s_out[n, 0] + sn * s_out[n, 1], -sn * s_out[n, 0] + c * s_out[n, 1], s_out[n, 2]
+        kinetic += 0.5 * (theta[n, 0] * e1 * e1 + theta[n, 1] * e2 * e2 + theta[n, 2] * e3 * e3)
+        for k in range(N_PARAMS):
+            dtheta = theta[n, k] - th[n, k]
+            estimate += dtheta * dtheta * (1.0 / gain[k] if adapt != 0.0 else 1.0)
+        inside, worst = True, -np.inf
+        for m in range(f_out.shape[1]):
+            f = f_out[n, m]
+            if not f <= 0.0:
+                inside = False
+                region += kl[m] * f * f
+            worst = max(worst, f)
+        n_inside += inside
+        near[n] = not worst <= -screen
+    nearest2 = np.inf
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        dx0, dx1 = q[i, 0] - q[j, 0], q[i, 1] - q[j, 1]
+        d2 = dx0 * dx0 + dx1 * dx1
+        nearest2 = min(nearest2, d2)
+        g = r * r - d2
+        if g > 0.0:
+            spacing += g * g
+    value = kinetic + 0.5 * estimate + 0.5 * alpha * kp * region + 0.5 * gamma * kp * kij * spacing
+    return value, n_inside, nearest2
+
+
 class VesselKernel:
     """The compiled vessel path for one engine: constants and work buffers, reused.
 
@@ -277,6 +317,7 @@ class VesselKernel:
             self._sums = np.zeros((4, n_robots, 2))
             self._f = np.zeros((n_robots, len(self.constants)))
             self._s = np.zeros((n_robots, DOF))
+            self._near = np.zeros(n_robots, dtype=np.bool_)
 
     def advance(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin: float, h: float,
                 check_first: bool):
@@ -288,10 +329,12 @@ class VesselKernel:
             self.scalars, self._work, self._theta_work, self._sums, self._f, self._s)
         return int(status), int(steps), int(robot), float(speed)
 
-    def terms(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j):
-        """(f (N, M), s (N, 3)) at one instant: what the metrics read."""
+    def metrics(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, screen: float):
+        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen)."""
         self._buffers(len(q))
         reference = np.array([xo, vo, ao], dtype=float).reshape(3, 2)
-        _terms(q, v, th, theta, reference, pair_i, pair_j, self.offsets, self.hessians, self.linear, self.constants,
-               self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work, self._sums, self._f, self._s)
-        return self._f.copy(), self._s.copy()
+        value, n_inside, nearest2 = _metrics(
+            q, v, th, theta, reference, pair_i, pair_j, self.offsets, self.hessians, self.linear, self.constants,
+            self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work, self._sums, self._f, self._s,
+            float(screen), self._near)
+        return float(value), int(n_inside), float(nearest2), self._near.copy()

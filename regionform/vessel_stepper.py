@@ -3,8 +3,8 @@
 It plugs the vessel kernel into the engine's stepper interface (regionform.steppers) with the
 pair-list schedule, divergence guard and stage inputs of
 :class:`~regionform.steppers.CompiledStepper`: one numba call advances whole RK4 steps of
-q = (x, y, psi), q' and theta_hat between pair-list rebuilds. Measuring reads f and s from
-the kernel and computes V (eq. 22), the violation and the spacing as the numpy stepper does.
+q = (x, y, psi), q' and theta_hat between pair-list rebuilds; one more computes V (eq. 22), the
+robots inside and the nearest pair, as CompiledStepper.measure.
 """
 
 from __future__ import annotations
@@ -39,7 +39,3 @@ class VesselCompiledStepper(CompiledStepper):
 
         self._kernel = vessel_kernels.VesselKernel(kernels.quadratic_forms(engine.region), engine.gains,
                                                    engine.max_speed)
-
-    def measure(self, engine, q, v, th, theta) -> dict:
-        """swarm.swarm_metrics (V with the vessel's kinetic term, violation, spacing) on f and s from the kernel."""
-        return self._metrics_of_terms(engine, q, v, th, theta, engine.swarm.reference(engine.time))
