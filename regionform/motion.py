@@ -37,8 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ParameterError, did_you_mean
-from .paths import _real  # one scalar check for paths and motions
+from .errors import ParameterError, did_you_mean, finite_number
 from .path_registry import make_path
 
 # The frame-motion registry: kind -> the FMU's region.rotation.kind / region.scale.kind Integer
@@ -152,10 +151,9 @@ def _det(r: np.ndarray) -> float:
 
 def checked_frame(rotation, scale, dim: int):
     """Validated (R, s): R a (dim, dim) rotation matrix (or None: I), s > 0 and finite."""
-    if isinstance(scale, (bool, np.bool_)) or not isinstance(scale, numbers.Real) or not (math.isfinite(scale) and scale > 0):
-        raise ParameterError("scale", f"must be a finite number > 0, got {scale!r}")
+    scale = finite_number("scale", scale, positive=True)
     if rotation is None:
-        return np.eye(dim), float(scale)
+        return np.eye(dim), scale
     try:
         r = np.asarray(rotation, dtype=float)
     except (TypeError, ValueError):
@@ -163,7 +161,7 @@ def checked_frame(rotation, scale, dim: int):
     # called in every right-hand side evaluation: a cheap test (finite, orthonormal, det > 0)
     if r.shape != (dim, dim) or not float(np.max(np.abs(r.T @ r - np.eye(dim)))) <= 1e-9 or _det(r) <= 0.0:
         raise ParameterError("rotation", f"must be a {dim} x {dim} rotation matrix (R^T R = I, det R = 1), got {rotation!r}")
-    return r, float(scale)
+    return r, scale
 
 
 # ----------------------------------------------------------------------------- laws of motion
@@ -201,7 +199,7 @@ def _spline(path):
 def _reals(key, value):
     if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple, np.ndarray)):
         raise ParameterError(key, f"must be a list of numbers, got {value!r}")
-    return [_real(key, v) for v in value]
+    return [finite_number(key, v) for v in value]
 
 
 def _table(which, table, kinds):
@@ -247,7 +245,7 @@ def _waypoint_law(which, table, positive, factor=1.0):
 def _rotation_law(table):
     kind = _table("rotation", table, ROTATION_KINDS)
     if kind == "rate":
-        rate, start = _real("rotation.rate", table["rate"]), _real("rotation.start", table.get("start", 0.0))
+        rate, start = finite_number("rotation.rate", table["rate"]), finite_number("rotation.start", table.get("start", 0.0))
         return _rate(math.radians(start), math.radians(rate)), {"kind": kind, "rate": rate, "start": start}
     if kind == "sinusoid":
         return _sinusoid_law("rotation", table, positive=False, to_radians=True)
@@ -255,10 +253,10 @@ def _rotation_law(table):
 
 
 def _sinusoid_law(which, table, *, positive, to_radians):
-    amplitude = _real(f"{which}.amplitude", table["amplitude"])
-    period = _real(f"{which}.period", table["period"], positive=True)
-    phase = _real(f"{which}.phase", table.get("phase", 0.0))
-    mean = _real(f"{which}.mean", table.get("mean", 1.0 if positive else 0.0))
+    amplitude = finite_number(f"{which}.amplitude", table["amplitude"])
+    period = finite_number(f"{which}.period", table["period"], positive=True)
+    phase = finite_number(f"{which}.phase", table.get("phase", 0.0))
+    mean = finite_number(f"{which}.mean", table.get("mean", 1.0 if positive else 0.0))
     if positive and mean <= abs(amplitude):
         raise ParameterError(f"{which}.mean", f"must exceed |amplitude| = {abs(amplitude):g} so that s > 0, got {mean:g}")
     k = math.pi / 180.0 if to_radians else 1.0
@@ -269,7 +267,7 @@ def _sinusoid_law(which, table, *, positive, to_radians):
 def _scale_law(table):
     kind = _table("scale", table, SCALE_KINDS)
     if kind == "exponential":
-        rate = _real("scale.rate", table["rate"])
+        rate = finite_number("scale.rate", table["rate"])
         return _exponential(rate), {"kind": kind, "rate": rate}
     if kind == "sinusoid":
         return _sinusoid_law("scale", table, positive=True, to_radians=False)

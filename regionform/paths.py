@@ -48,12 +48,11 @@ per RK4 step: the scalar call works on Python floats (``math.sin``) and allocate
 from __future__ import annotations
 
 import math
-import numbers
 from bisect import bisect_right
 
 import numpy as np
 
-from .errors import ParameterError, did_you_mean
+from .errors import ParameterError, did_you_mean, finite_number
 
 PATH_KEYS = {  # kind -> (allowed keys, required keys)
     "paper": (("start",), ()),
@@ -68,20 +67,6 @@ _DIM = 2
 
 
 # ----------------------------------------------------------------------------- validation
-
-
-
-def _real(key: str, value, *, positive: bool = False) -> float:
-    # bool is an int subclass: `radius: true` in a scenario file is a mistake, not 1.0
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ParameterError(key, f"must be a real number, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise ParameterError(key, f"must be finite, got {number!r}")
-    if positive and number <= 0.0:
-        raise ParameterError(key, f"must be > 0, got {number!r}")
-    return number
-
 
 def _real_array(key: str, value, shape_text: str) -> np.ndarray:
     if isinstance(value, (str, bytes, dict)) or value is None:
@@ -363,9 +348,9 @@ def _build_line(params):
 def _build_circle(params):
     _check_keys("circle", params, *PATH_KEYS["circle"])
     center = _vector("center", params["center"])
-    radius = _real("radius", params["radius"], positive=True)
-    period = _real("period", params["period"], positive=True)
-    phase = _real("phase", params.get("phase", 0.0))
+    radius = finite_number("radius", params["radius"], positive=True)
+    period = finite_number("period", params["period"], positive=True)
+    phase = finite_number("phase", params.get("phase", 0.0))
     clockwise = params.get("clockwise", False)
     if not isinstance(clockwise, (bool, np.bool_)):
         raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")
@@ -394,7 +379,7 @@ def _build_waypoints(params):
             raise ParameterError("times", f"must be strictly increasing, got {times.tolist()}")
         normalised["times"] = times.tolist()
     else:
-        speed = _real("speed", params["speed"], positive=True)
+        speed = finite_number("speed", params["speed"], positive=True)
         chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
         if np.any(chords == 0.0):
             first = int(np.flatnonzero(chords == 0.0)[0])

@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from .errors import ParameterError
-from .paths import Path, _check_keys, _real, _real_array
+from .errors import ParameterError, finite_number
+from .paths import Path, _check_keys, _real_array
 
 PATH_KEYS_3D = {  # kind -> (allowed keys, required keys)
     "static": (("position",), ()),
@@ -110,10 +110,10 @@ class _HelixPath(Path):
 def _build_helix(params):
     _check_keys("helix", params, *PATH_KEYS_3D["helix"])
     center = _vector3("center", params["center"])
-    radius = _real("radius", params["radius"], positive=True)
-    period = _real("period", params["period"], positive=True)
-    climb = _real("climb", params.get("climb", 0.0))
-    phase = _real("phase", params.get("phase", 0.0))
+    radius = finite_number("radius", params["radius"], positive=True)
+    period = finite_number("period", params["period"], positive=True)
+    climb = finite_number("climb", params.get("climb", 0.0))
+    phase = finite_number("phase", params.get("phase", 0.0))
     clockwise = params.get("clockwise", False)
     if not isinstance(clockwise, (bool, np.bool_)):
         raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")

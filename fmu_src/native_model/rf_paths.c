@@ -22,13 +22,13 @@ static int check_vector(const char *key, const double v[2], char *err, size_t er
     return rf_fail(err, err_len, "path.%s: must be finite, got %s", key, text);
 }
 
-/* paths._real: finite, and > 0 when positive */
+/* errors.finite_number, the one scalar check: finite, and > 0 when positive */
 static int check_real(const char *key, double value, int positive, char *err, size_t err_len)
 {
     char text[40];
     rf_repr_double(value, text, sizeof text);
-    if (!isfinite(value)) return rf_fail(err, err_len, "path.%s: must be finite, got %s", key, text);
-    if (positive && value <= 0.0) return rf_fail(err, err_len, "path.%s: must be > 0, got %s", key, text);
+    if (!isfinite(value)) return rf_fail(err, err_len, "path.%s: must be a finite number, got %s", key, text);
+    if (positive && value <= 0.0) return rf_fail(err, err_len, "path.%s: must be > 0, got %g", key, value);
     return 0;
 }
 
