@@ -3,6 +3,7 @@ metrics over time (animations: regionform.animation)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,35 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+_SUPERSCRIPTS = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
+
+
+def plain_log_label(label: str) -> str:
+    r"""A log axis' tick label in plain text: ``$\mathdefault{2\times10^{-3}}$`` -> ``2×10⁻³``.
+
+    Matplotlib writes these labels in its math syntax, and building its math parser for them
+    costs more than drawing the rest of the metrics figure; Unicode superscripts need none."""
+    if label.startswith("$\\mathdefault{") and label.endswith("}$"):
+        label = label[len("$\\mathdefault{"):-2]
+    label = label.replace("\\times", "\u00d7")
+    return re.sub(r"\^\{(-?\d+)\}", lambda m: m[1].translate(_SUPERSCRIPTS), label)
+
+
+def _semilogy(ax, *args, **kwargs):
+    """ax.semilogy with matplotlib's log-axis labels (LogFormatterSciNotation, major and minor
+    ticks as it sets them) in plain text (plain_log_label)."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    class PlainLogFormatter(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return plain_log_label(super().__call__(x, pos))
+
+    lines = ax.semilogy(*args, **kwargs)
+    ax.yaxis.set_major_formatter(PlainLogFormatter())
+    ax.yaxis.set_minor_formatter(PlainLogFormatter(labelOnlyBase=False))
+    return lines
 
 
 def snapshot_times(result, count: int = 6, times=None) -> np.ndarray:
@@ -186,10 +216,10 @@ def plot_metrics(result, path, summary: dict | None = None) -> Path:
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
     t = result.time
     V = result.metrics["V"]
-    axes[0].semilogy(t, np.maximum(V, 1e-300), color="C0")
+    _semilogy(axes[0], t, np.maximum(V, 1e-300), color="C0")
     axes[0].set_ylabel("V (eq. 22)")
     floor = 1e-4  # inside the region the violation is exactly 0: show it at the floor of the log axis
-    axes[1].semilogy(t, np.maximum(result.metrics["max_violation"], floor), color="C1")
+    _semilogy(axes[1], t, np.maximum(result.metrics["max_violation"], floor), color="C1")
     axes[1].axhline(sc.region_tolerance, ls=":", color="k", lw=1, label=f"tolerance {sc.region_tolerance:g} m")
     axes[1].set_ylim(bottom=floor * 0.8)
     axes[1].set_ylabel("max distance\noutside region [m]")

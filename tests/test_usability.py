@@ -249,6 +249,42 @@ def test_the_metrics_figure_marks_every_event(join_leave_run, monkeypatch, tmp_p
     assert "join / leave event (V change)" in [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
 
 
+def test_log_axis_labels_in_plain_text():
+    from regionform.plots import plain_log_label
+
+    assert plain_log_label(r"$\mathdefault{10^{-4}}$") == "10\u207b\u2074"
+    assert plain_log_label(r"$\mathdefault{2\times10^{2}}$") == "2\u00d710\u00b2"
+    assert plain_log_label(r"$\mathdefault{10^{0}}$") == "10\u2070"
+    assert plain_log_label("") == ""
+
+
+def test_the_metrics_figure_labels_its_log_axes_as_matplotlib_does_in_plain_text(join_leave_run, monkeypatch,
+                                                                                   tmp_path):
+    """The same ticks and labels as matplotlib's log formatter, without its math syntax (whose
+    parser costs more to build than the rest of the figure)."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    from regionform import plots
+    from regionform.results import load_result
+
+    _, out = join_leave_run
+    figures = []
+    monkeypatch.setattr(plots._pyplot(), "close", lambda fig: figures.append(fig))  # keep the figure to look at
+    plots.plot_metrics(load_result(out), tmp_path / "m.png")
+    (fig,) = figures
+    for ax in fig.axes[:2]:
+        assert ax.get_yscale() == "log"
+        for ticks, formatter in ((ax.yaxis.get_major_ticks(), LogFormatterSciNotation()),
+                                 (ax.yaxis.get_minor_ticks(), LogFormatterSciNotation(labelOnlyBase=False))):
+            formatter.set_axis(ax.yaxis)
+            locations = [tick.get_loc() for tick in ticks]
+            formatter.set_locs(locations)
+            drawn = [tick.label1.get_text() for tick in ticks]
+            assert drawn == [plots.plain_log_label(formatter(x, k)) for k, x in enumerate(locations)]
+            assert not any("$" in label for label in drawn)
+        assert any(tick.label1.get_text() for tick in ax.yaxis.get_major_ticks())  # labelled at all
+
+
 def test_the_first_run_that_compiles_the_kernels_says_so_once(tmp_path):
     """A fresh numba cache: one line before the silent compilation; the next run says nothing."""
     import os
