@@ -450,6 +450,11 @@ class FramePointMassKernel:
             self._near)
         return float(value), int(n_inside), float(nearest2), self._near.copy()
 
+    @property
+    def objectives(self) -> np.ndarray:
+        """f (N, M) of the last :meth:`metrics` or :meth:`terms` call (the kernel's buffer)."""
+        return self._f
+
 
     def terms(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j):
         """(f (N, M), s (N, dim)) of a translating region at one instant, x_o etc. (G, dim)."""

@@ -13,9 +13,12 @@ import math
 
 import numpy as np
 
+from .neighbours import nearest_spacing
 from .steppers import CompiledStepper
-from .swarm import swarm_metrics
+from .swarm import VIOLATION_SCREEN, swarm_metrics
 
+# the frame row of a translating region (R = I, s = 1), what the compiled distance takes then
+_STILL_FRAME = np.array([1.0, 0.0, 0.0, 1.0, 1.0] + [0.0] * 10)
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
 
@@ -24,8 +27,20 @@ def frame_rows(motion, times) -> np.ndarray:
     """The kernel's frame values (frame_kernels.FRAME_WIDTH) at each time, shape times.shape + (width,).
 
     The same floats as motion.RegionMotion.frame: R(theta) from math.cos / math.sin,
-    Omega = omega J, Omega' = omega' J, s'/s and (s'/s)' = s''/s - (s'/s)^2.
+    Omega = omega J, Omega' = omega' J, s'/s and (s'/s)' = s''/s - (s'/s)^2. Closed-form laws
+    (motion.RegionMotion.law_codes) are evaluated in one compiled call, the same formulas in
+    the same order (libm's cos, sin and exp as Python's math); a waypoint spline law row by row.
     """
+    codes = motion.law_codes
+    if codes is not None:
+        from . import measure_kernels  # numba, when installed
+
+        flat = np.ascontiguousarray(times, dtype=float).reshape(-1)
+        out = np.empty((flat.shape[0], 15))
+        (rotation_code, rotation), (scale_code, scale) = codes
+        measure_kernels.frame_table(flat, rotation_code, np.array(rotation, dtype=float), scale_code,
+                                    np.array(scale, dtype=float), out)
+        return out.reshape(np.shape(times) + (15,))
     rows = []
     for t in np.asarray(times, dtype=float).ravel().tolist():
         theta, omega, omega_dot = motion.angle(t)
@@ -36,6 +51,18 @@ def frame_rows(motion, times) -> np.ndarray:
                      omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
                      growth, s_ddot / s - growth * growth))
     return np.array(rows, dtype=float).reshape(np.shape(times) + (15,))
+
+
+def compiled_distance(region, dim: int):
+    """(measure_kernels' distance kind, its coefficients) of ``region``'s exact distance, or None
+    when it has no compiled form (crescent, polygons, primitives, boxes, ...)."""
+    from . import measure_kernels
+
+    form = region.distance_form() if hasattr(region, "distance_form") else None
+    if form is None or (form[0] == "ellipse" and dim != 2):
+        return None
+    kind = {"balls": measure_kernels.DISTANCE_BALLS, "ellipse": measure_kernels.DISTANCE_ELLIPSE}[form[0]]
+    return kind, np.array(form[1], dtype=float)
 
 
 def _point_mass_reason(model) -> str | None:
@@ -71,6 +98,32 @@ class FrameCompiledStepper(CompiledStepper):
 
         self._kernel = frame_kernels.FramePointMassKernel(
             [kernels.quadratic_forms(engine.region, engine.dim)], [engine.gains], engine.max_speed, engine.dim)
+        self._distance = compiled_distance(engine.region, engine.dim)
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        """V, counts, the violation screen and the exact distance of the robots near the boundary
+        in two kernel calls (regions with a compiled distance form; the others as CompiledStepper)."""
+        if self._distance is None:
+            return super().measure(engine, q, v, th, theta)
+        (xo, vo, ao, frame), _ = self._instant_inputs(engine, placement=False)
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        pairs = engine.pairs
+        value, n_inside, nearest2, near = self._kernel.metrics(q, v, th, theta, xo, vo, ao, frame, pairs.i, pairs.j,
+                                                               VIOLATION_SCREEN)
+        nearest = math.sqrt(nearest2)
+        from . import measure_kernels
+
+        moving = len(frame) != 0
+        violation = measure_kernels.max_violation(q, np.ascontiguousarray(xo, dtype=float),
+                                                  frame if moving else _STILL_FRAME, moving, self._kernel.objectives,
+                                                  near, *self._distance)
+        return {
+            "V": value,
+            "max_violation": float(violation),
+            "min_spacing": nearest if nearest < pairs.cutoff else nearest_spacing(q[:, : engine.dim]),
+            "n_inside": n_inside,
+            "n_active": len(q),
+        }
 
     def runs_now(self, swarm) -> bool:
         return True  # built-in and host-driven frames alike
@@ -81,12 +134,16 @@ class FrameCompiledStepper(CompiledStepper):
         frames = frame_rows(motion, times) if motion is not None else np.empty(np.shape(times) + (0,))
         return xo, vo, ao, frames
 
-    def _instant_inputs(self, engine) -> tuple:
+    def _instant_inputs(self, engine, placement: bool = True) -> tuple:
         xo, vo, ao = engine.swarm.reference(engine.time)
-        frame = engine.swarm.frames.frame(engine.time)
-        if frame is None:
+        motion = engine.swarm.motion
+        if motion is None:
             return (xo, vo, ao, np.empty(0)), ()
-        return (xo, vo, ao, frame_rows(engine.swarm.motion, engine.time)), (frame.rotation, frame.scale)
+        row = frame_rows(motion, engine.time)
+        if not placement:
+            return (xo, vo, ao, row), ()
+        frame = motion.frame(engine.time)
+        return (xo, vo, ao, row), (frame.rotation, frame.scale)
 
 
 class GroupsCompiledStepper(FrameCompiledStepper):

@@ -29,7 +29,8 @@ file's content hash and loads it from there as the top-level module
 ``regionform_kernels_<hash>`` (numba's cached code refers to its module by name, so the
 name must not carry the build's package name), so every extraction of every build with
 the same kernels.py shares one cache. Its companions (:data:`COMPANIONS`: frame_kernels.py,
-turning / scaling regions and 3-D; unicycle_kernels.py; vessel_kernels.py) are copied and loaded alongside in the same way.
+turning / scaling regions and 3-D; unicycle_kernels.py; vessel_kernels.py; measure_kernels.py, the
+frames and exact distances of the output points) are copied and loaded alongside in the same way.
 """
 
 from __future__ import annotations
@@ -386,7 +387,7 @@ def cache_root() -> Path:
 
 
 # Compiled files beside this one that load the same way (no package-relative imports either).
-COMPANIONS = ("frame_kernels", "unicycle_kernels", "vessel_kernels")
+COMPANIONS = ("frame_kernels", "unicycle_kernels", "vessel_kernels", "measure_kernels")
 
 
 def _digest(source: Path | None = None) -> str:

@@ -120,6 +120,15 @@ class RegionMotion:
         """(s, s', s'')."""
         return (1.0, 0.0, 0.0) if self._scale is None else self._scale(float(t))
 
+    @property
+    def law_codes(self):
+        """((rotation code, coefficients), (scale code, coefficients)) of the closed-form laws
+        (:data:`LAW_CODES`), what frame_kernels evaluates at many times in one call; None when a
+        law has no closed form there (a waypoint spline)."""
+        codes = [(LAW_CODES["none"], ()) if law is None else getattr(law, "code", None)
+                 for law in (self._rotation, self._scale)]
+        return None if None in codes else tuple(codes)
+
     def frame(self, t: float) -> MotionFrame:
         theta, omega, omega_dot = self.angle(t)
         s, s_dot, s_ddot = self.scale(t)
@@ -165,16 +174,25 @@ def checked_frame(rotation, scale, dim: int):
 
 
 # ----------------------------------------------------------------------------- laws of motion
+# Each closed-form law carries ``code`` = (LAW_CODES[kind], coefficients): measure_kernels.frame_table
+# evaluates the same formulas, in the same order, at every stage time of a step in one call.
+LAW_CODES = {"none": 0, "rate": 1, "exponential": 2, "sinusoid": 3, "polynomial": 4}
+
+
+def _coded(law, kind: str, *coefficients):
+    law.code = (LAW_CODES[kind], tuple(float(c) for c in coefficients))
+    return law
+
 
 def _rate(start_rad, rate_rad):
-    return lambda t: (start_rad + rate_rad * t, rate_rad, 0.0)
+    return _coded(lambda t: (start_rad + rate_rad * t, rate_rad, 0.0), "rate", start_rad, rate_rad)
 
 
 def _exponential(rate):
     def law(t):
         s = math.exp(rate * t)
         return s, rate * s, rate * rate * s
-    return law
+    return _coded(law, "exponential", rate)
 
 
 def _sinusoid(mean, amplitude, period, phase_rad):
@@ -184,7 +202,7 @@ def _sinusoid(mean, amplitude, period, phase_rad):
         arg = w * t + phase_rad
         sn = math.sin(arg)
         return mean + amplitude * sn, amplitude * w * math.cos(arg), -amplitude * w * w * sn
-    return law
+    return _coded(law, "sinusoid", mean, amplitude, w, phase_rad)
 
 
 def _spline(path):
@@ -309,6 +327,9 @@ class ExtrapolatedMotion(RegionMotion):
         def scaling(t):
             dt = t - time
             return scale + scale_rate * dt + 0.5 * scale_accel * dt * dt, scale_rate + scale_accel * dt, scale_accel
+
+        _coded(rotation, "polynomial", time, angle, omega, omega_dot)
+        _coded(scaling, "polynomial", time, scale, scale_rate, scale_accel)
 
         inputs = dict(zip(("time",) + EXTERNAL_MOTION_INPUTS, (time, angle, omega, omega_dot, scale, scale_rate, scale_accel)))
         super().__init__(rotation, scaling, {"external": inputs})

@@ -135,6 +135,13 @@ class _Discs:
                 base, side = self.c1 + along * axis, math.sqrt(max(r1 * r1 - along * along, 0.0)) * np.array([-axis[1], axis[0]])
                 self.crossings = np.array([base + side, base - side])
 
+    def distance_form(self):
+        """("balls", (r_out, r_in or NaN, *centre)) for a disc or an annulus (the radial gap), None
+        for a crescent (frame_kernels' compiled distance)."""
+        if self.c2 is None or np.array_equal(self.c1, self.c2):
+            return "balls", (self.r1, math.nan if self.c2 is None else self.r2, *self.c1)
+        return None
+
     def distance(self, p):
         if self.c2 is None or np.array_equal(self.c1, self.c2):
             # disc or annulus: the nearest boundary point is radial, so the distance is the
@@ -199,6 +206,11 @@ class _Ellipse:
 
     def distance(self, p):
         return self.objective.set_distance(p - self.center)
+
+    def distance_form(self):
+        """("ellipse", (a, b, cos(-angle), sin(-angle), *centre)): what frame_kernels' compiled
+        distance takes (Objective.set_distance's rotation, then _ellipse_distance)."""
+        return "ellipse", (self.a, self.b, math.cos(-self.phi), math.sin(-self.phi), *self.center)
 
     def outline(self, n_points):
         points_at = self.objective.curve(None, None)[0]

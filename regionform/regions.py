@@ -236,6 +236,12 @@ class Region:
             outside_distance = scale * self._geometry.distance(local)
         return np.where(inside, 0.0, np.maximum(outside_distance, np.finfo(float).tiny))
 
+    def distance_form(self):
+        """(kind, coefficients) of :meth:`distance` for the compiled metrics (frame_kernels:
+        "balls" for discs, annuli, balls and shells, "ellipse"), or None for other shapes."""
+        form = getattr(self._geometry, "distance_form", None)
+        return None if form is None else form()
+
     def outline(self, x_o, n_points: int = 200, rotation=None, scale=1.0) -> list[np.ndarray]:
         """Closed polylines (K, 2) (first point repeated last) of the boundary, for plots."""
         if isinstance(n_points, bool) or not isinstance(n_points, numbers.Integral) or n_points < 8:

@@ -105,6 +105,10 @@ class _Balls:
     def __init__(self, center, r_out, r_in=None):
         self.center, self.r_out, self.r_in = np.asarray(center, float), r_out, r_in
 
+    def distance_form(self):
+        """("balls", (r_out, r_in or NaN, *centre)): frame_kernels' compiled distance."""
+        return "balls", (self.r_out, math.nan if self.r_in is None else self.r_in, *self.center)
+
     def distance(self, p):
         r = np.linalg.norm(p - self.center, axis=1)
         out = np.maximum(0.0, r - self.r_out)

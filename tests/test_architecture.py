@@ -21,7 +21,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "regionform"
 # What the engine module may import: the interfaces and the core it is built from.
 ENGINE_IMPORTS = {"controller", "errors", "metrics", "neighbours", "steppers", "stepper_registry", "swarm"}
 FEATURE_MODULES = {"groups", "unicycle", "unicycle_control", "unicycle_stepper", "motion", "frames", "kernels",
-                   "frame_kernels", "frame_stepper", "unicycle_kernels", "vessel_kernels", "vessel_stepper", "regions", "regions3d", "shape_registry", "paths",
+                   "frame_kernels", "frame_stepper", "unicycle_kernels", "vessel_kernels", "vessel_stepper", "measure_kernels", "regions", "regions3d", "shape_registry", "paths",
                    "path_registry", "dynamics", "robot_registry", "scenario"}
 # The layers, in the order imports may run (a module imports from its own layer or earlier
 # ones); the engine and the scenario sit side by side and never import each other.
@@ -31,7 +31,7 @@ LAYERS = {
                                  "path_registry", "motion", "frames", "dynamics", "unicycle", "robot_registry"},
     "control": {"controller", "neighbours", "swarm", "groups", "unicycle_control"},
     "engine": {"engine", "steppers", "stepper_registry", "kernels", "frame_stepper", "frame_kernels", "unicycle_stepper",
-               "unicycle_kernels", "vessel_stepper", "vessel_kernels"},
+               "unicycle_kernels", "vessel_stepper", "vessel_kernels", "measure_kernels"},
     "scenario": {"scenario", "scenario_checks", "starts", "scenario_groups", "leader"},
     "fmi": {"fmi_codes", "fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_files",
             "fmu_build", "native_build", "fmu_state", "fmu_driver"},

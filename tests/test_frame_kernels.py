@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import regionform
-from regionform import frame_kernels, kernels
+from regionform import frame_kernels, kernels, measure_kernels
 from regionform.engine import Engine
 from regionform.errors import DivergenceError
 from regionform.frame_stepper import FrameCompiledStepper
@@ -168,6 +168,87 @@ def test_frame_rows_are_the_motion_frames():
         np.testing.assert_array_equal(row, expected)
     assert kernels.STATUS_REBUILD == frame_kernels.STATUS_REBUILD
     assert kernels.STATUS_TOO_FAST == frame_kernels.STATUS_TOO_FAST
+
+
+_LAWS = {
+    "rate": {"rotation": {"kind": "rate", "rate": 20.0, "start": 5.0}},
+    "sinusoids": {"rotation": {"kind": "sinusoid", "amplitude": 40.0, "period": 3.0, "phase": 3.0, "mean": 7.0},
+                  "scale": {"kind": "sinusoid", "mean": 1.0, "amplitude": 0.2, "period": 6.0, "phase": 10.0}},
+    "exponential": {"scale": {"kind": "exponential", "rate": 0.3}},
+    "waypoints": {"rotation": {"kind": "waypoints", "times": [0.0, 5.0, 20.0], "values": [0.0, 30.0, -10.0]}},
+}
+
+
+@pytest.mark.parametrize("law", sorted(_LAWS) + ["host"])
+def test_frame_rows_of_every_law_are_the_motion_frames_bit_for_bit(law):
+    """Closed-form laws go through the compiled frame table, splines row by row: both give
+    motion.RegionMotion.frame's floats, the sign of every zero included."""
+    from regionform.frame_stepper import frame_rows
+    from regionform.motion import ExtrapolatedMotion, make_motion
+
+    motion = (ExtrapolatedMotion(0.3, 0.3, 1.5, -0.5, 1.1, -0.2, 0.1) if law == "host"
+              else make_motion(**_LAWS[law]))
+    assert (motion.law_codes is None) == (law == "waypoints")
+    times = np.random.default_rng(7).uniform(0.0, 20.0, (40, 3))
+    rows = frame_rows(motion, times)
+    for t, row in zip(times.ravel(), rows.reshape(-1, frame_kernels.FRAME_WIDTH)):
+        frame = motion.frame(t)
+        expected = np.concatenate([frame.rotation.ravel(), [frame.scale], frame.spin.ravel(),
+                                   frame.spin_rate.ravel(), [frame.growth, frame.growth_rate]])
+        np.testing.assert_array_equal(row.view(np.int64), expected.view(np.int64))
+
+
+_DISTANCE_REGIONS = {
+    "ring": {"shape": "ring", "r1": 0.8, "r2": 1.7, "center": [0.3, -0.2]},
+    "circle": {"shape": "circle", "radius": 1.0},
+    "ellipse": {"shape": "ellipse", "a": 2.0, "b": 1.2, "angle": 30.0, "center": [0.4, 0.1]},
+    "shell": {"shape": "spherical_shell", "r1": 0.8, "r2": 1.6},
+}
+
+
+@needs_numba
+@pytest.mark.parametrize("moving", [False, True])
+@pytest.mark.parametrize("shape", sorted(_DISTANCE_REGIONS))
+def test_compiled_max_violation_is_region_distance(shape, moving):
+    """measure_kernels' exact distance (the compiled measure()) against Region.distance on points
+    in, on and around the region, static and turned / scaled: equal to round-off (libm's pow and
+    hypot where numpy may use its own), 0 exactly where the region contains the point."""
+    from regionform.frame_stepper import compiled_distance, frame_rows
+    from regionform.motion import make_motion
+    from regionform.shape_registry import make_region
+
+    dim = 3 if shape == "shell" else 2
+    region = make_region(**_DISTANCE_REGIONS[shape])
+    kind, geometry = compiled_distance(region, dim)
+    xo = np.array([0.5, -0.3, 0.2][:dim])
+    frame, placement = np.empty(0), ()
+    if moving and dim == 2:
+        motion = make_motion(rotation={"kind": "rate", "rate": 37.0}, scale={"kind": "exponential", "rate": -0.4})
+        frame, placement = frame_rows(motion, 0.8), (motion.frame(0.8).rotation, motion.frame(0.8).scale)
+    rng = np.random.default_rng(3)
+    points = xo + rng.uniform(-2.5, 2.5, (400, dim))
+    f = region.evaluate(points, xo, *placement)[0]
+    expected = region.distance(points, xo, *placement)
+    assert 0 < np.count_nonzero(expected) < len(points)
+    for k in range(len(points)):
+        q = np.ascontiguousarray(points[k:k + 1])
+        got = measure_kernels.max_violation(q, xo, frame if len(frame) else frame_kernels.frame_row(None),
+                                           len(frame) > 0, np.ascontiguousarray(f[k:k + 1]), np.ones(1, np.bool_),
+                                           kind, geometry)
+        assert (got == 0.0) == (expected[k] == 0.0)
+        assert got == pytest.approx(expected[k], rel=1e-12, abs=1e-15)
+    all_points = measure_kernels.max_violation(np.ascontiguousarray(points), xo, frame if len(frame) else
+                                              frame_kernels.frame_row(None), len(frame) > 0, f,
+                                              np.ones(len(points), np.bool_), kind, geometry)
+    assert all_points == pytest.approx(expected.max(), rel=1e-12)
+
+
+def test_shapes_without_a_compiled_distance_say_so():
+    from regionform.frame_stepper import compiled_distance
+    from regionform.shape_registry import make_region
+
+    assert compiled_distance(make_region("crescent", r1=1.8, r2=1.1, offset=[-0.8, -0.8]), 2) is None
+    assert compiled_distance(make_region("square", side=2.0), 2) is None
 
 
 _CACHE_PROBE = """
