@@ -9,6 +9,7 @@ into it has changed.
 from __future__ import annotations
 
 import json
+import py_compile
 import re
 import shutil
 import sys
@@ -139,6 +140,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
         _run_pythonfmu(script, raw, [tmp / package_name, tmp / "defaults.json", tmp / "requirements.txt"], doc_dir, package_name, ident)
         final = tmp / "final.fmu"
         _replace_model_description(raw, final, variables, xml)
+        _add_bytecode(final)
         if native:
             _install_native_wrapper(final, ident)
         install_fmu_file(final, target)
@@ -214,6 +216,22 @@ def _replace_model_description(raw: Path, final: Path, variables, xml: bytes) ->
             for item in zin.infolist():
                 data = xml if item.filename == "modelDescription.xml" else zin.read(item.filename)
                 zout.writestr(item, data)
+
+
+def _add_bytecode(fmu: Path) -> None:
+    """This Python's bytecode beside every Python source in ``fmu``'s resources (checked-hash
+    .pyc files, which Python uses while the source is unchanged, whatever its file times): a
+    host unpacks the FMU into a new folder at every start, so without them the package copy
+    would be compiled from source at every instantiation. Other Python versions ignore them."""
+    with tempfile.TemporaryDirectory(prefix="regionform_pyc_") as tmp, \
+            zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as z:
+        source, compiled = Path(tmp) / "source.py", Path(tmp) / "compiled.pyc"
+        for name in [n for n in z.namelist() if n.startswith("resources/") and n.endswith(".py")]:
+            source.write_bytes(z.read(name))
+            py_compile.compile(str(source), cfile=str(compiled), dfile=name, doraise=True,
+                               invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
+            folder, _, file = name.rpartition("/")
+            z.write(compiled, arcname=f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc")
 
 
 def _install_native_wrapper(fmu: Path, ident: str) -> None:

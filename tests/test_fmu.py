@@ -113,6 +113,24 @@ def test_fmu_carries_requirements_and_the_package(fmu9):
     assert any(re.fullmatch(r"resources/regionform_[0-9a-f]+/engine\.py", n) for n in names)
 
 
+def test_fmu_carries_checked_bytecode_of_every_python_source(fmu9):
+    """A host unpacks the FMU afresh at every start: the package copy comes with its bytecode
+    (this Python's, checked against the source's hash), so it is not compiled at every start."""
+    import importlib.util
+    import sys
+
+    with zipfile.ZipFile(fmu9) as z:
+        names = set(z.namelist())
+        sources = sorted(n for n in names if n.startswith("resources/") and n.endswith(".py"))
+        assert any(n.endswith("/engine.py") for n in sources) and any(n.endswith("/fmi2slave.py") for n in sources)
+        for name in sources:
+            folder, _, file = name.rpartition("/")
+            pyc = z.read(f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc")
+            assert pyc[:4] == importlib.util.MAGIC_NUMBER, name
+            assert int.from_bytes(pyc[4:8], "little") == 0b11, name  # hash-based, checked
+            assert pyc[8:16] == importlib.util.source_hash(z.read(name)), name
+
+
 def test_info_prints_the_variable_table(fmu9, capsys):
     from regionform.cli import main
 
