@@ -18,7 +18,8 @@
    N = 1,000, 10,000 and 100,000: seconds per robot per simulated second.
 
 Every subprocess runs with the same environment as this script (REGIONFORM_KERNEL and
-REGIONFORM_CACHE_DIR pass through). FMUs are built (and numba's cache warmed) before any
+REGIONFORM_CACHE_DIR pass through), except PYTHONDONTWRITEBYTECODE: the commands run as from
+an ordinary install, whose modules are imported from their bytecode, not compiled every time. FMUs are built (and numba's cache warmed) before any
 timing; the machines are shared, so each figure is the best of ``--repeat`` runs.
 """
 
@@ -103,6 +104,7 @@ def time_naive(n: int, stop: float) -> float:
 def run_command(args: list[str], workdir: Path) -> float:
     """Wall seconds of one whole ``regionform`` command (a fresh interpreter)."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as an installed package: bytecode written once, then used
     began = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "regionform.cli", *args], cwd=workdir, env=env,
                           capture_output=True, text=True)

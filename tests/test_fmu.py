@@ -131,6 +131,31 @@ def test_fmu_carries_checked_bytecode_of_every_python_source(fmu9):
             assert pyc[8:16] == importlib.util.source_hash(z.read(name)), name
 
 
+def test_a_run_unpacks_reads_and_instantiates_the_fmu_once(fmu9, monkeypatch):
+    import fmpy
+    import fmpy.fmi2
+
+    from regionform.master import simulate
+
+    calls = {"extract": 0, "read_model_description": 0, "instantiate": 0}
+
+    def counted(owner, name):
+        original = getattr(owner, name)
+
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(owner, name, wrapper)
+
+    counted(fmpy, "extract")
+    counted(fmpy, "read_model_description")
+    counted(fmpy.fmi2.FMU2Slave, "instantiate")
+    result = simulate(ring_scenario(9, **{"simulation.stop_time": 0.05}), "fmu", fmu_path=fmu9)
+    assert result.status == "complete" and len(result.time) == 6
+    assert calls == {"extract": 1, "read_model_description": 1, "instantiate": 1}
+
+
 def test_info_prints_the_variable_table(fmu9, capsys):
     from regionform.cli import main
 
