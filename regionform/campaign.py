@@ -42,7 +42,6 @@ import itertools
 import json
 import math
 import numbers
-import re
 import shlex
 import shutil
 import sys
@@ -56,6 +55,7 @@ from .campaign_dask import SchedulerLost, run_pending
 from .campaign_task import canonical_json, execute_run  # noqa: F401 - execute_run: the worker task, public here too
 from .campaign_plots import METRICS, RESULT_STATUSES, plot_campaign, finished_on_disk, summary_frame, write_summary
 from .errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST, ParameterError, ScenarioError, did_you_mean
+from .overrides import lookup
 from .scenario import apply_overrides, parse_scenario, read_toml_file, scenario_path
 from .scenario_checks import check_top_level
 
@@ -171,22 +171,6 @@ def _random_samples(spec, where) -> list[dict]:
     return [{k: v[i] for k, v in columns.items()} for i in range(n)]
 
 
-def _lookup(document, dotted: str):
-    """The value at a dotted key (``events[2].time`` included) of a scenario document, or None."""
-    node = document
-    for part in dotted.split("."):
-        event = re.fullmatch(r"events\[(\d+)\]", part)
-        if event:
-            node = node.get("events") if isinstance(node, dict) else None
-            k = int(event.group(1))
-            node = node[k - 1] if isinstance(node, list) and 1 <= k <= len(node) else None
-        else:
-            node = node.get(part) if isinstance(node, dict) else None
-        if node is None:
-            return None
-    return node
-
-
 def load_sweep(source) -> Sweep:
     """Read and validate a sweep file: every key and every run's scenario, before anything runs.
 
@@ -263,7 +247,7 @@ def load_sweep(source) -> Sweep:
             warnings.append(f"run {number} is the same scenario as run {seen[digest]}: run once")
             continue
         seen[digest] = number
-        values = {k: varied[k] if k in varied else _lookup(raw, k) for k in varied_keys}
+        values = {k: varied[k] if k in varied else lookup(raw, k) for k in varied_keys}
         runs.append(RunSpec(len(runs) + 1, overrides, values, raw, digest))
     for w, numbers in scenario_warnings.items():  # one line per message, not one per run
         warnings.append(f"{w} (" + ("every run" if len(numbers) == len(plans) else

@@ -59,10 +59,8 @@ exceeds 50 m/s: such runs diverge (measured: the paper's ring with one robot
 
 from __future__ import annotations
 
-import copy
 import functools
 import os
-import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,9 +68,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from . import overrides as overrides_grammar
 from . import package_data
 from .robot_registry import KINEMATIC_MODELS, MODELS, MODELS_3D, make_model
-from .errors import ScenarioError, did_you_mean
+from .errors import ScenarioError
 from .path_registry import PATHS, PATHS_3D, make_path
 from .shape_registry import SHAPES, SHAPES_3D, make_region
 from .motion import make_motion
@@ -216,43 +215,13 @@ def load_scenario(source: str | os.PathLike, overrides: Mapping[str, Any] | None
 
 
 def apply_overrides(document: dict, overrides: Mapping[str, Any]) -> dict:
-    """A copy of ``document`` with dotted keys set (``{"controller.kp": 20.0}``).
-
-    ``events[2].time`` addresses the second ``[[events]]`` table. Keys are checked against
-    the schema here (region and path keys are free: the shape or kind checks them later);
-    values are checked by :func:`parse_scenario`.
-    """
-    result = copy.deepcopy(dict(document))
-    for dotted, value in overrides.items():
-        parts = str(dotted).split(".")
-        event = re.fullmatch(r"events\[(\d+)\]", parts[0])
-        if event:
-            k, events = int(event.group(1)), result.get("events")
-            if not isinstance(events, list) or not 1 <= k <= len(events) or not isinstance(events[k - 1], dict):
-                raise ScenarioError(f"there is no event {k} to override", key=dotted)
-            allowed = {(): ("@",), ("@",): _SECTIONS["events"]}
-            parts, container = ["@"] + parts[1:], {"@": events[k - 1]}
-        else:
-            allowed = {(): _TOP_KEYS, **{(s,): keys for s, keys in _SECTIONS.items() if s != "events"},
-                       ("robots", "initial"): _ALL_INITIAL_KEYS, ("robots", "vessel"): None,
-                       ("region", "rotation"): None, ("region", "scale"): None}
-            container = result
-        for depth in range(len(parts)):
-            prefix = tuple(parts[:depth])
-            if prefix not in allowed:
-                raise ScenarioError("not a valid override key (too deep)", key=dotted)
-            if allowed[prefix] is not None and parts[depth] not in allowed[prefix]:
-                raise ScenarioError(f"unknown override key{did_you_mean(parts[depth], allowed[prefix])}", key=dotted)
-        table = container
-        for i, part in enumerate(parts[:-1]):
-            inner = table.get(part, {})
-            if not isinstance(inner, dict):
-                raise ScenarioError("cannot override inside a value that is not a table", key=dotted)
-            table[part] = table = dict(inner)
-        table[parts[-1]] = copy.deepcopy(value)
-        if event:
-            result["events"][k - 1] = container["@"]
-    return result
+    """A copy of ``document`` with dotted keys set (``{"controller.kp": 20.0}``, ``events[2].time``),
+    checked against the schema (grammar: :mod:`regionform.overrides`); values are checked by
+    :func:`parse_scenario`."""
+    allowed = {(): _TOP_KEYS, **{(s,): keys for s, keys in _SECTIONS.items() if s != "events"},
+               ("robots", "initial"): _ALL_INITIAL_KEYS, ("robots", "vessel"): None,
+               ("region", "rotation"): None, ("region", "scale"): None}
+    return overrides_grammar.apply_overrides(document, overrides, allowed, _SECTIONS["events"])
 
 
 # ----------------------------------------------------------------------------- sections

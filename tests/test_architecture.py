@@ -32,7 +32,7 @@ LAYERS = {
     "control": {"controller", "neighbours", "swarm", "groups", "unicycle_control"},
     "engine": {"engine", "steppers", "stepper_registry", "kernels", "frame_stepper", "frame_kernels", "unicycle_stepper",
                "unicycle_kernels", "vessel_stepper", "vessel_kernels", "measure_kernels"},
-    "scenario": {"scenario", "scenario_checks", "starts", "scenario_groups", "leader"},
+    "scenario": {"scenario", "overrides", "scenario_checks", "starts", "scenario_groups", "leader"},
     "fmi": {"fmi_codes", "fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_files",
             "fmu_build", "native_build", "fmu_state", "fmu_driver"},
     "sim": {"master", "results", "result_folder", "cosim", "ssp", "leader_fmu"},

@@ -16,8 +16,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from regionform.errors import ScenarioError
+from regionform.overrides import lookup
 from regionform.scenario import (Event, Scenario, apply_overrides, list_scenarios, load_scenario,
-                                 parse_scenario, scenario_path)
+                                 parse_scenario, read_toml_file, scenario_path)
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIO_FILES = sorted((REPO / "scenarios").glob("*.toml"))
@@ -598,3 +599,13 @@ def test_fuzz_mutated_files(case, cut):
         file = Path(folder) / f"{name}.toml"
         file.write_text(text[: len(text) - cut])  # sometimes cut short: syntax errors too
         valid_or_scenario_error(lambda: load_scenario(file))
+
+
+def test_override_grammar_reads_back_what_it_sets():
+    """One grammar: what apply_overrides sets at a dotted key, overrides.lookup finds there."""
+    doc = read_toml_file(scenario_path("join_leave"))
+    keys = {"controller.kp": 3.0, "robots.initial.spacing": 0.4, "events[2].time": 7.5, "region.r2": 1.7}
+    out = apply_overrides(doc, keys)
+    assert {k: lookup(out, k) for k in keys} == keys
+    assert lookup(out, "events[99].time") is None and lookup(out, "controller.nothing") is None
+    assert lookup(doc, "events[2].time") != 7.5  # the original document is untouched
