@@ -13,7 +13,7 @@ import os
 import sys
 
 import numpy as np
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
 N_ROBOTS = __N_ROBOTS__
@@ -36,17 +36,10 @@ from __PACKAGE__.scenario import parse_scenario  # noqa: E402
 from __PACKAGE__.robot_registry import make_model  # noqa: E402
 from __PACKAGE__ import fmu_state  # noqa: E402
 
-_TYPES = {"Real": (Real, 0), "Integer": (Integer, 1), "Boolean": (Boolean, 2)}
-_CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input, "output": Fmi2Causality.output}
-_VARIABILITY = {
-    "fixed": Fmi2Variability.fixed,
-    "tunable": Fmi2Variability.tunable,
-    "discrete": Fmi2Variability.discrete,
-    "continuous": Fmi2Variability.continuous,
-}
+_TYPES = {"Real": 0, "Integer": 1, "Boolean": 2}
 _MODEL = make_model(MODEL_NAME)
 _VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL, groups=GROUPS)
-_KIND = np.array([_TYPES[v.type][1] for v in _VARIABLES], dtype=np.int8)
+_KIND = np.array([_TYPES[v.type] for v in _VARIABLES], dtype=np.int8)
 _SLOT = np.zeros(len(_VARIABLES), dtype=np.intp)
 for _k in range(3):
     _SLOT[_KIND == _k] = np.arange(int(np.count_nonzero(_KIND == _k)))
@@ -55,6 +48,9 @@ _TUNABLE = np.array([v.variability == "tunable" for v in _VARIABLES])
 _OUTPUT = np.array([v.causality == "output" for v in _VARIABLES])
 _VR = {v.name: vr for vr, v in enumerate(_VARIABLES)}
 _TYPE_NAMES = ("Real", "Integer", "Boolean")
+# The table's own start values per type (outputs start at 0); defaults.json overrides them.
+_STARTS = [np.array([0 if v.start is None else v.start for v in _VARIABLES if _TYPES[v.type] == k], dtype=t)
+           for k, t in enumerate((float, np.int32, bool))]
 
 
 def _slots(names):
@@ -132,25 +128,16 @@ class __CLASS_NAME__(Fmi2Slave):
         _follow_this_extraction(kwargs.get("resources"))
         self.guid = GUID
         self.log(*_KERNEL_NOTICE)
-        self._values = [np.zeros(int(np.count_nonzero(_KIND == k)), dtype=t) for k, t in enumerate((float, np.int32, bool))]
+        # No pythonfmu variable objects: every value lives in self._values (one array per
+        # type, indexed by _SLOT), and the get_*/set_* overrides below serve them vectorised.
+        # The value reference of a variable is its position in the table (_VARIABLES).
+        self._values = [starts.copy() for starts in _STARTS]
         self._get_cache = [None, None, None]  # (value references, slots) of the last get per type
         defaults = _read_defaults(kwargs.get("resources"))
-        for vr, var in enumerate(_VARIABLES):
-            start = defaults.get(var.name, var.start)
-            if start is not None:
+        for name, start in defaults.items():
+            vr = _VR.get(name)
+            if vr is not None:
                 self._values[_KIND[vr]][_SLOT[vr]] = start
-            cls = _TYPES[var.type][0]
-            self.register_variable(
-                cls(
-                    var.name,
-                    causality=_CAUSALITY[var.causality],
-                    variability=_VARIABILITY[var.variability],
-                    description=var.description,
-                    getter=self._getter(vr),
-                    setter=self._setter(vr),
-                ),
-                nested=False,
-            )
         self._engine = None
         self._phase = "instantiated"
         self._start_time = 0.0
@@ -160,21 +147,6 @@ class __CLASS_NAME__(Fmi2Slave):
         self._retune = False  # a tunable parameter was set: applied at the next step
         self._applied_tunables = None  # the tunable values the engine uses
         self._reference_samples = []  # (t, reference position) at the last communication points
-
-    # ---- declarations: pythonfmu reads start values through these -----------------
-    def _getter(self, vr):
-        kind, slot = _KIND[vr], _SLOT[vr]
-        if _METRIC[vr]:
-            def get():
-                if self._stale:
-                    self._measure()
-                return self._values[kind][slot].item()
-
-            return get
-        return lambda: self._values[kind][slot].item()
-
-    def _setter(self, vr):
-        return lambda value: self._set([vr], [value], _KIND[vr])
 
     # ---- FMI value access, vectorised ---------------------------------------------
     def _get(self, vrs, kind):

@@ -21,7 +21,7 @@ from .fmi_groups import group_parameters
 from .fmi_units import PARAMETER_UNITS
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Variable:
     """One FMU variable. ``min``/``max``: the closed range a host may check before setting it
     (the slave still validates, with the scenario's messages, also strict bounds such as > 0);

@@ -1,5 +1,6 @@
-"""Build the regionform FMU: pythonfmu for the slave, regionform.model_description for the
-modelDescription.xml (from the variable table), the documentation and the native FMI wrapper.
+"""Build the regionform FMU: the slave (a pythonfmu Fmi2Slave, laid out as pythonfmu's builder
+does), regionform.model_description for the modelDescription.xml (from the variable table), the
+documentation and the native FMI wrapper, written into the FMU zip in one pass.
 
 Every build gets a model identifier ``regionform_n<N>_<hash>`` (regionform.fmu_files, shared
 with the native runtime's build): an FMU in ``dist/`` is reused exactly when nothing that went
@@ -9,6 +10,7 @@ into it has changed.
 from __future__ import annotations
 
 import json
+import os
 import py_compile
 import re
 import shutil
@@ -17,14 +19,13 @@ import tempfile
 import zipfile
 from importlib import metadata
 from pathlib import Path
-from xml.etree import ElementTree as ET
 
-from .errors import FMUError, RegionformError
+from .errors import RegionformError
 from .fmi_groups import mirror_top_level
 from .fmi_variables import fmu_variables, parameters_from_scenario
 from .fmu_files import (PACKAGE_DIR, _NOT_IN_FMU, _fmu_src_dir, _native_default, default_values, documentation_html,
                         install_fmu_file, model_identifier)
-from .model_description import model_description_xml
+from .model_description import guid_of, model_description_xml
 from .native_build import build_native_fmu
 from .robot_registry import make_model
 
@@ -112,39 +113,71 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
     xml = model_description_xml(variables, defaults, model_identifier=ident, co_simulation=PYTHON_CO_SIMULATION,
                                 description=f"Region following formation control of a swarm ({ident})",
                                 default_experiment=experiment)
-    guid = ET.fromstring(xml).get("guid")
+    guid = guid_of(xml)
     package_name = f"regionform_{ident.rsplit('_', 1)[1]}"
-    class_name = ident  # pythonfmu uses the class name as the model identifier
-
+    class_name = ident  # pythonfmu's binary takes the class name for the model identifier
+    script = ((_fmu_src_dir() / "slave_template.py").read_text()
+              .replace("__N_ROBOTS__", str(n_robots))
+              .replace("__MODEL_NAME__", model)
+              .replace("__GROUPS__", str(bool(groups)))
+              .replace("__PACKAGE__", package_name)
+              .replace("__CLASS_NAME__", class_name)
+              .replace("__GUID__", guid))
+    resources = {
+        f"{ident}.py": script,
+        "slavemodule.txt": ident,  # which module pythonfmu's loader (and our wrapper) imports
+        "defaults.json": json.dumps(defaults),
+        "requirements.txt": _requirements(),
+    }
+    documentation = documentation_html(ident, n_robots, variables, defaults,
+                                       **({} if start_scenario is None else {"starts": f"scenario {start_scenario.name}"}))
     with tempfile.TemporaryDirectory(prefix="regionform_build_") as tmp:
-        tmp = Path(tmp)
-        shutil.copytree(PACKAGE_DIR, tmp / package_name, ignore=shutil.ignore_patterns(*_NOT_IN_FMU))
-        template = (_fmu_src_dir() / "slave_template.py").read_text()
-        script = tmp / f"{ident}.py"
-        script.write_text(
-            template.replace("__N_ROBOTS__", str(n_robots))
-            .replace("__MODEL_NAME__", model)
-            .replace("__GROUPS__", str(bool(groups)))
-            .replace("__PACKAGE__", package_name)
-            .replace("__CLASS_NAME__", class_name)
-            .replace("__GUID__", guid)
-        )
-        (tmp / "defaults.json").write_text(json.dumps(defaults))
-        (tmp / "requirements.txt").write_text(_requirements())
-        doc_dir = tmp / "doc"
-        doc_dir.mkdir()
-        (doc_dir / "index.html").write_text(documentation_html(
-            ident, n_robots, variables, defaults,
-            **({} if start_scenario is None else {"starts": f"scenario {start_scenario.name}"})))
-        raw = tmp / "raw.fmu"
-        _run_pythonfmu(script, raw, [tmp / package_name, tmp / "defaults.json", tmp / "requirements.txt"], doc_dir, package_name, ident)
-        final = tmp / "final.fmu"
-        _replace_model_description(raw, final, variables, xml)
+        final = Path(tmp) / "final.fmu"
+        _write_python_fmu(final, ident, package_name, xml, resources, documentation, native, guid)
         _add_bytecode(final)
-        if native:
-            _install_native_wrapper(final, ident)
         install_fmu_file(final, target)
     return target
+
+
+def _write_python_fmu(path: Path, ident: str, package_name: str, xml: bytes, resources: dict, documentation: str,
+                      native: bool, guid: str) -> None:
+    """The Python runtime's FMU in one pass, laid out as pythonfmu's builder lays it out:
+    ``resources/`` holds the slave script, pythonfmu's own modules, this package's copy as
+    ``package_name`` and the files of ``resources``; ``binaries/`` our native wrapper
+    (``native``) or pythonfmu's stock binaries. Nothing is imported or instantiated: every
+    variable and start value is in the table, so the build costs the same per variable as
+    writing its description."""
+    import pythonfmu
+
+    pythonfmu_dir = Path(pythonfmu.__file__).resolve().parent
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as fmu:
+        fmu.writestr("modelDescription.xml", xml)
+        fmu.writestr("documentation/index.html", documentation)
+        for name, text in resources.items():
+            fmu.writestr(f"resources/{name}", text)
+        for module in sorted(pythonfmu_dir.glob("*.py")):  # the slave's base class travels inside
+            fmu.write(module, f"resources/pythonfmu/{module.name}")
+        for source in _package_files():
+            fmu.write(source, f"resources/{package_name}/{source.relative_to(PACKAGE_DIR).as_posix()}")
+        if native:
+            for info, data in _wrapper_entries(ident, guid):
+                fmu.writestr(info, data)
+            return
+        stock = pythonfmu_dir / "resources" / "binaries"
+        for binary in sorted(p for p in stock.rglob("*") if p.suffix in (".so", ".dll", ".dylib")):
+            relative = binary.relative_to(stock)
+            fmu.write(binary, f"binaries/{relative.parent.as_posix()}/{ident}{binary.suffix}")
+
+
+def _package_files() -> list[Path]:
+    """The package's files that go into the FMU's copy of it (shutil.copytree with _NOT_IN_FMU ignored)."""
+    ignored = shutil.ignore_patterns(*_NOT_IN_FMU)
+    files = []
+    for folder, subfolders, names in os.walk(PACKAGE_DIR, followlinks=True):
+        skip = ignored(folder, subfolders + names)
+        subfolders[:] = sorted(d for d in subfolders if d not in skip)
+        files += [Path(folder) / name for name in sorted(names) if name not in skip]
+    return files
 
 
 def _requirements() -> str:
@@ -172,50 +205,10 @@ def _requirements() -> str:
     return "\n".join(lines) + "\n"
 
 
-def _run_pythonfmu(script, dest, project_files, doc_dir, package_name, ident) -> None:
-    from pythonfmu import FmuBuilder
+def _wrapper_entries(ident: str, guid: str):
+    from ._fmu_src.native.build_native import wrapper_entries
 
-    saved_path = list(sys.path)
-    saved_modules = set(sys.modules)
-    try:
-        FmuBuilder.build_FMU(
-            script,
-            dest=dest,
-            project_files=project_files,
-            documentation_folder=doc_dir,
-            canGetAndSetFMUstate=True,
-            canSerializeFMUstate=True,
-            canHandleVariableCommunicationStepSize=True,
-            needsExecutionTool=True,
-        )
-    except RegionformError:
-        raise
-    except Exception as exc:  # pythonfmu raises plain exceptions: give them a name and a cause
-        raise FMUError(f"pythonfmu failed to build {ident}: {type(exc).__name__}: {exc}") from exc
-    finally:
-        # The builder imports the slave from the temporary folder; forget it, so that a later
-        # load of the real FMU in this process imports its own copy.
-        sys.path[:] = saved_path
-        for name in set(sys.modules) - saved_modules:
-            if name == ident or name == package_name or name.startswith(package_name + "."):
-                del sys.modules[name]
-
-
-def _replace_model_description(raw: Path, final: Path, variables, xml: bytes) -> None:
-    """Copy the FMU ``raw`` that pythonfmu built to ``final`` with regionform's own
-    modelDescription.xml (regionform.model_description), after checking that pythonfmu
-    declared the same variables in the same order."""
-    with zipfile.ZipFile(raw) as zin:
-        root = ET.fromstring(zin.read("modelDescription.xml"))
-        declared = [(sv.get("name"), sv.get("valueReference")) for sv in root.find("ModelVariables")]
-        expected = [(v.name, str(vr)) for vr, v in enumerate(variables)]
-        if declared != expected:
-            wrong = next((d, e) for d, e in zip(declared + [None] * len(expected), expected) if d != e)
-            raise FMUError(f"pythonfmu declared the variables out of order at {wrong[0]} / {wrong[1]}")
-        with zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as zout:
-            for item in zin.infolist():
-                data = xml if item.filename == "modelDescription.xml" else zin.read(item.filename)
-                zout.writestr(item, data)
+    return wrapper_entries(ident, guid)
 
 
 def _add_bytecode(fmu: Path) -> None:
@@ -232,12 +225,6 @@ def _add_bytecode(fmu: Path) -> None:
                                invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
             folder, _, file = name.rpartition("/")
             z.write(compiled, arcname=f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc")
-
-
-def _install_native_wrapper(fmu: Path, ident: str) -> None:
-    from ._fmu_src.native.build_native import install_wrapper
-
-    install_wrapper(fmu, ident)
 
 
 def native_build_tools():

@@ -11,6 +11,7 @@ import numpy as np
 from .errors import DivergenceError, FMUError, RegionformError, ScenarioError, did_you_mean
 from .fmi_variables import NO_PAIR_SPACING, parameters_from_scenario
 from .fmu_build import ensure_fmu
+from .fmu_description import VariableIndex, read_variable_index
 from .metrics import COUNT_METRICS, REAL_METRICS
 from .native_build import check_supported, is_native, native_parameters
 
@@ -30,7 +31,15 @@ def read_fmu_description(fmu_path):
 
 def robot_capacity(model_description) -> int:
     """How many robots an FMU holds (its ``robot[i].x`` outputs)."""
-    return sum(1 for v in model_description.modelVariables if v.causality == "output" and v.name.endswith("].x"))
+    return sum(1 for name, causality in _causalities(model_description).items()
+               if causality == "output" and name.endswith("].x"))
+
+
+def _causalities(model_description) -> dict[str, str]:
+    """name -> causality of fmpy's model description or a :class:`VariableIndex`."""
+    if isinstance(model_description, VariableIndex):
+        return model_description.causalities
+    return {v.name: v.causality for v in model_description.modelVariables}
 
 
 def scenario_fits_fmu(scenario) -> dict:
@@ -47,7 +56,7 @@ def scenario_fits_fmu(scenario) -> dict:
 def start_values_for(scenario, model_description, values=None) -> dict:
     """The start values that make the FMU of ``model_description`` run ``scenario``."""
     if is_native(model_description):  # what the native runtime leaves out must be off
-        return native_parameters(scenario, {v.name for v in model_description.modelVariables})
+        return native_parameters(scenario, _causalities(model_description))
     return scenario_fits_fmu(scenario) if values is None else values
 
 
@@ -69,8 +78,11 @@ class FMUInstance:
         self.messages: list[tuple[str, str]] = []
         md = model_description if model_description is not None else read_fmu_description(fmu_path)
         self.model_description = md
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.types = {v.name: v.type for v in md.modelVariables}
+        if isinstance(md, VariableIndex):
+            self.vr, self.types = md.value_references, md.types
+        else:
+            self.vr = {v.name: v.valueReference for v in md.modelVariables}
+            self.types = {v.name: v.type for v in md.modelVariables}
         self.fmu = None
         self._instantiated = False
         self._fatal = False
@@ -238,7 +250,9 @@ class FMUDriver(FMUInstance):
         if fmu_path is None:
             fmu_path = ensure_fmu(scenario.n_robots, scenario.model.name, quiet=False,
                                   groups=getattr(scenario, "groups", None) is not None, runtime=runtime)
-        md = read_fmu_description(fmu_path)
+        # The swarm's own description: names, value references and types only, in one pass
+        # (fmpy's full parse of 130,000 variables at 10,000 robots took most of the start-up).
+        md = read_variable_index(fmu_path)
         capacity = robot_capacity(md)
         if capacity != scenario.n_robots:
             # The scenario asks for what this FMU cannot hold: bad input (exit 2), not an FMU failure.
@@ -247,7 +261,7 @@ class FMUDriver(FMUInstance):
                 f"build one with `regionform build --robots {scenario.n_robots}` or omit --fmu",
                 source=getattr(scenario, "source", None), key="robots.count",
             )
-        known = {v.name for v in md.modelVariables}
+        known = md.value_references
         values = start_values_for(scenario, md, values)
         missing = next((name for name in values if name not in known), None)
         if missing == "groups.count":

@@ -140,12 +140,9 @@ def documentation_html(ident, n_robots, variables, defaults, host_needs: str | N
     rows = []
     for vr, v in enumerate(variables):
         start = defaults.get(v.name, v.start)
-        rows.append(
-            "<tr>" + "".join(
-                f"<td>{html.escape(str(x))}</td>"
-                for x in (vr, v.name, v.type, v.causality, v.unit, "" if start is None else start, v.description)
-            ) + "</tr>"
-        )
+        # one escape per row: the cells joined by NUL (no cell holds one, escape keeps it)
+        cells = f"{vr}\0{v.name}\0{v.type}\0{v.causality}\0{v.unit}\0{'' if start is None else start}\0{v.description}"
+        rows.append("<tr><td>" + html.escape(cells).replace("\0", "</td><td>") + "</td></tr>")
     py = sys.version_info
     if host_needs is None:
         host_needs = f"""<li>CPython {py.major}.{py.minor} (64-bit Linux), the version that built this FMU, with numpy and scipy installed

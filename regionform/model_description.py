@@ -17,7 +17,7 @@ One writer for every runtime: the caller gives the variables, their start values
 from __future__ import annotations
 
 import hashlib
-from xml.etree import ElementTree as ET
+import re
 
 from .fmi_units import base_unit_attributes
 from .version import __version__
@@ -51,7 +51,10 @@ def format_value(value, type_: str) -> str:
 
 def content_guid(xml_without_guid: bytes) -> str:
     """A GUID (8-4-4-4-12 hex digits) from the SHA-256 of the description written with guid=""."""
-    h = hashlib.sha256(xml_without_guid).hexdigest()
+    return _guid_from_digest(hashlib.sha256(xml_without_guid).hexdigest())
+
+
+def _guid_from_digest(h: str) -> str:
     return f"{h[:8]}-{h[8:12]}-{h[12:16]}-{h[16:20]}-{h[20:32]}"
 
 
@@ -64,8 +67,12 @@ def model_description_xml(variables, defaults: dict, *, model_identifier: str, d
     ``CoSimulation`` attributes besides modelIdentifier (capability flags as "true"/"false");
     ``source_files``: file names for a ``SourceFiles`` list (a source FMU); ``tool_note``: added
     to generationTool (which runtime).
+
+    Written in one pass, line by line, as ElementTree would serialise and indent the same
+    document (two spaces a level, ``<X a="..." />`` for an empty element): an FMU of 10,000
+    robots declares 130,000 variables, whose element tree cost seconds and hundreds of MB.
     """
-    root = ET.Element("fmiModelDescription", {
+    root = {
         "fmiVersion": "2.0",
         "modelName": model_name or model_identifier,
         "guid": "",
@@ -73,52 +80,101 @@ def model_description_xml(variables, defaults: dict, *, model_identifier: str, d
         "author": "regionform",
         "generationTool": generation_tool(tool_note),
         "variableNamingConvention": "structured",
-    })
-    cs = ET.SubElement(root, "CoSimulation", {"modelIdentifier": model_identifier, **co_simulation})
-    if source_files:
-        files = ET.SubElement(cs, "SourceFiles")
-        for name in source_files:
-            ET.SubElement(files, "File", name=name)
-    units = ET.SubElement(root, "UnitDefinitions")
-    for unit in sorted({v.unit for v in variables if v.type == "Real" and v.unit}):
-        ET.SubElement(ET.SubElement(units, "Unit", name=unit), "BaseUnit", base_unit_attributes(unit))
-    categories = ET.SubElement(root, "LogCategories")
-    for name, text in log_categories:
-        ET.SubElement(categories, "Category", name=name, description=text)
-    ET.SubElement(root, "DefaultExperiment", default_experiment or DEFAULT_EXPERIMENT)
+    }
+    body = "\n".join(_body_lines(variables, defaults, model_identifier, co_simulation, log_categories, source_files,
+                                 default_experiment)).encode("utf-8")
+    unhashed = hashlib.sha256(_declaration_and_root(root))
+    unhashed.update(body)
+    root["guid"] = _guid_from_digest(unhashed.hexdigest())
+    return _declaration_and_root(root) + body
 
-    model_variables = ET.SubElement(root, "ModelVariables")
+
+def guid_of(xml: bytes) -> str:
+    """The guid attribute of a description written by :func:`model_description_xml` (read from
+    its root element, without parsing the variables)."""
+    start = xml.find(b"<fmiModelDescription")
+    match = re.search(rb' guid="([^"]*)"', xml[start:xml.find(b">", start)]) if start >= 0 else None
+    if match is None:
+        raise ValueError("the description's root element has no guid")
+    return match[1].decode("utf-8")
+
+
+def _declaration_and_root(root: dict) -> bytes:
+    return (f"<?xml version='1.0' encoding='UTF-8'?>\n{_start_tag('fmiModelDescription', root)}\n").encode("utf-8")
+
+
+# ElementTree's escapes of an attribute value, in its order ("&" first)
+_ATTRIBUTE_ESCAPES = (("&", "&amp;"), ("<", "&lt;"), (">", "&gt;"), ('"', "&quot;"), ("\r", "&#13;"), ("\n", "&#10;"),
+                      ("\t", "&#09;"))
+
+
+def _escape(text: str) -> str:
+    """An attribute value as ElementTree escapes it."""
+    for char, entity in _ATTRIBUTE_ESCAPES:
+        if char in text:
+            text = text.replace(char, entity)
+    return text
+
+
+def _start_tag(tag: str, attributes: dict, indent: str = "", empty: bool = False) -> str:
+    attrs = "".join(f' {key}="{_escape(value)}"' for key, value in attributes.items())
+    return f"{indent}<{tag}{attrs}{' />' if empty else '>'}"
+
+
+def _container(tag: str, indent: str, attributes: dict, children: list[str]) -> list[str]:
+    """The lines of an element holding ``children`` (already indented), or one empty element."""
+    if not children:
+        return [_start_tag(tag, attributes, indent, empty=True)]
+    return [_start_tag(tag, attributes, indent), *children, f"{indent}</{tag}>"]
+
+
+def _body_lines(variables, defaults, model_identifier, co_simulation, log_categories, source_files,
+                default_experiment):
+    """Every line after the root's start tag, the root's end tag last."""
+    files = _container("SourceFiles", "    ", {}, [_start_tag("File", {"name": name}, "      ", True)
+                                                   for name in source_files]) if source_files else []
+    yield from _container("CoSimulation", "  ", {"modelIdentifier": model_identifier, **co_simulation}, files)
+    units = []
+    for unit in sorted({v.unit for v in variables if v.type == "Real" and v.unit}):
+        units += _container("Unit", "    ", {"name": unit}, [_start_tag("BaseUnit", base_unit_attributes(unit),
+                                                                        "      ", True)])
+    yield from _container("UnitDefinitions", "  ", {}, units)
+    yield from _container("LogCategories", "  ", {}, [
+        _start_tag("Category", {"name": name, "description": text}, "    ", True) for name, text in log_categories])
+    yield _start_tag("DefaultExperiment", default_experiment or DEFAULT_EXPERIMENT, "  ", True)
+
     index = {}  # name -> 1-based index in ModelVariables, as ModelStructure counts
+    lines = []
     for vr, var in enumerate(variables):
         index[var.name] = vr + 1
-        sv = ET.SubElement(model_variables, "ScalarVariable", {
-            "name": var.name, "valueReference": str(vr), "description": var.description,
-            "causality": var.causality, "variability": var.variability,
-        })
-        typed = ET.SubElement(sv, var.type)
+        typed = ""
         if var.causality != "output":
-            typed.set("start", format_value(defaults.get(var.name, var.start), var.type))
+            typed = f' start="{_escape(format_value(defaults.get(var.name, var.start), var.type))}"'
         if var.type == "Real" and var.unit:
-            typed.set("unit", var.unit)
-        for bound in ("min", "max"):
-            value = getattr(var, bound)
-            if value is not None:
-                typed.set(bound, format_value(value, var.type))
+            typed += f' unit="{_escape(var.unit)}"'
+        if var.min is not None:
+            typed += f' min="{format_value(var.min, var.type)}"'
+        if var.max is not None:
+            typed += f' max="{format_value(var.max, var.type)}"'
+        lines.append(f'    <ScalarVariable name="{_escape(var.name)}" valueReference="{vr}" '
+                     f'description="{_escape(var.description)}" causality="{var.causality}" '
+                     f'variability="{var.variability}">\n      <{var.type}{typed} />\n    </ScalarVariable>')
+    yield from _container("ModelVariables", "  ", {}, lines)
+    del lines
 
-    structure = ET.SubElement(root, "ModelStructure")
-    outputs = ET.SubElement(structure, "Outputs")
-    initial = ET.SubElement(structure, "InitialUnknowns")
+    outputs, initial = [], []
     for var in variables:
         if var.causality != "output":
             continue
-        ET.SubElement(outputs, "Unknown", index=str(index[var.name]), dependencies="")
-        unknown = ET.SubElement(initial, "Unknown", index=str(index[var.name]))
-        if var.depends_on is not None:
+        outputs.append(f'      <Unknown index="{index[var.name]}" dependencies="" />')
+        if var.depends_on is None:
+            initial.append(f'      <Unknown index="{index[var.name]}" />')
+        else:
             # a known this FMU does not declare (a runtime's subset of the table) is no dependency
             known = sorted(index[name] for name in var.depends_on if name in index)
-            unknown.set("dependencies", " ".join(map(str, known)))
-
-    ET.indent(root)
-    unhashed = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
-    root.set("guid", content_guid(unhashed))
-    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+            initial.append(f'      <Unknown index="{index[var.name]}" dependencies="{" ".join(map(str, known))}" />')
+    yield "  <ModelStructure>"
+    yield from _container("Outputs", "    ", {}, outputs)
+    yield from _container("InitialUnknowns", "    ", {}, initial)
+    yield "  </ModelStructure>"
+    yield "</fmiModelDescription>"

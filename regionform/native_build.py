@@ -24,12 +24,11 @@ import tempfile
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from xml.etree import ElementTree as ET
 
 from .errors import FMUError, RegionformError, ScenarioError
 from .fmi_variables import MAX_OBJECTIVES, PATH_CODES, SHAPE_CODES, fmu_variables, parameters_from_scenario
 from .fmu_files import _fmu_src_dir, default_values, documentation_html, install_fmu_file, model_identifier
-from .model_description import model_description_xml
+from .model_description import guid_of, model_description_xml
 from .robot_registry import make_model
 
 MODEL_SOURCES = ("rf_engine.c", "rf_pairs.c", "rf_geometry.c", "rf_paths.c", "rf_values.c", "rf_state.c",
@@ -270,7 +269,7 @@ def build_native_fmu(n_robots: int, output=None) -> Path:
                                 description=f"Region following formation control of a swarm ({ident})",
                                 log_categories=tuple(LOG_CATEGORIES.items()),
                                 source_files=[*MODEL_SOURCES, GENERATED_SOURCE], tool_note=GENERATION_TOOL_MARK)
-    guid = ET.fromstring(xml).get("guid")
+    guid = guid_of(xml)
     here = model_dir()
     with tempfile.TemporaryDirectory(prefix="regionform_native_") as tmp:
         tmp = Path(tmp)

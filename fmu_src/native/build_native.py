@@ -274,13 +274,22 @@ def python_environment(*, required_modules: Sequence[str] = ("numpy", "scipy"),
 
 
 def _declared(fmu: zipfile.ZipFile) -> tuple[str | None, str | None]:
-    """(modelIdentifier, guid) of the FMU's modelDescription.xml (None for what it lacks)."""
+    """(modelIdentifier, guid) of the FMU's modelDescription.xml (None for what it lacks), read
+    from its first elements: a description of 130,000 variables is not parsed to the end."""
+    guid = identifier = None
     try:
-        root = ElementTree.fromstring(fmu.read("modelDescription.xml"))
+        with fmu.open("modelDescription.xml") as stream:
+            for _, element in ElementTree.iterparse(stream, events=("start",)):
+                if element.tag == "fmiModelDescription":
+                    guid = element.get("guid")
+                elif element.tag == "CoSimulation":
+                    identifier = element.get("modelIdentifier")
+                    break
+                elif element.tag == "ModelVariables":
+                    break
     except (KeyError, ElementTree.ParseError):
-        return None, None
-    node = root.find("CoSimulation")
-    return (None if node is None else node.get("modelIdentifier")), root.get("guid")
+        pass
+    return identifier, guid
 
 
 def install_wrapper(fmu_path: Path, model_identifier: str, so_path: Path | None = None,
@@ -310,13 +319,8 @@ def install_wrapper(fmu_path: Path, model_identifier: str, so_path: Path | None 
                 "model_identifier",
                 f"{model_identifier!r} differs from the FMU's modelIdentifier {declared!r}",
             )
-    environment = python_environment()
-    environment["guid"] = guid  # fmi2Instantiate refuses a host that passes another one
-    if environment["libpython"] is None:
-        warnings.warn(f"native FMI wrapper: {environment['libpython_note']}", stacklevel=2)
-    library = Path(so_path) if so_path is not None else cached_wrapper()
-
     replaced = {binary_entry, ENVIRONMENT_ENTRY}
+    entries = wrapper_entries(model_identifier, guid, so_path)
     handle, staging = tempfile.mkstemp(prefix=fmu_path.name + ".", suffix=".partial",
                                        dir=fmu_path.parent)
     os.close(handle)
@@ -329,18 +333,32 @@ def install_wrapper(fmu_path: Path, model_identifier: str, so_path: Path | None 
                 foreign_binary = info.filename.startswith("binaries/") and not info.filename.startswith("binaries/linux64/")
                 if info.filename not in replaced and not foreign_binary:
                     patched.writestr(info, original.read(info), compress_type=info.compress_type)
-            binary_info = zipfile.ZipInfo(binary_entry, date_time=_zip_now())
-            binary_info.external_attr = (0o755 & 0xFFFF) << 16
-            binary_info.compress_type = zipfile.ZIP_DEFLATED
-            patched.writestr(binary_info, library.read_bytes())
-            env_info = zipfile.ZipInfo(ENVIRONMENT_ENTRY, date_time=_zip_now())
-            env_info.external_attr = (0o644 & 0xFFFF) << 16
-            env_info.compress_type = zipfile.ZIP_DEFLATED
-            patched.writestr(env_info, json.dumps(environment, indent=2, ensure_ascii=False) + "\n")
+            for info, data in entries:
+                patched.writestr(info, data)
         os.replace(staging, fmu_path)
     except BaseException:
         Path(staging).unlink(missing_ok=True)
         raise
+
+
+def wrapper_entries(model_identifier: str, guid: str | None, so_path: Path | None = None,
+                    stacklevel: int = 3) -> list[tuple[zipfile.ZipInfo, bytes]]:
+    """The zip entries the wrapper brings into an FMU: ``binaries/linux64/<model_identifier>.so``
+    (``so_path``, or the cached build of the current sources) and ``resources/python_env.json``
+    (this interpreter and the FMU's ``guid``), for a build that writes its FMU itself."""
+    environment = python_environment()
+    environment["guid"] = guid  # fmi2Instantiate refuses a host that passes another one
+    if environment["libpython"] is None:
+        warnings.warn(f"native FMI wrapper: {environment['libpython_note']}", stacklevel=stacklevel)
+    library = Path(so_path) if so_path is not None else cached_wrapper()
+    binary_info = zipfile.ZipInfo(f"binaries/linux64/{model_identifier}.so", date_time=_zip_now())
+    binary_info.external_attr = (0o755 & 0xFFFF) << 16
+    binary_info.compress_type = zipfile.ZIP_DEFLATED
+    env_info = zipfile.ZipInfo(ENVIRONMENT_ENTRY, date_time=_zip_now())
+    env_info.external_attr = (0o644 & 0xFFFF) << 16
+    env_info.compress_type = zipfile.ZIP_DEFLATED
+    return [(binary_info, library.read_bytes()),
+            (env_info, (json.dumps(environment, indent=2, ensure_ascii=False) + "\n").encode("utf-8"))]
 
 
 def _zip_now() -> tuple[int, int, int, int, int, int]:
