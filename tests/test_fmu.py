@@ -135,9 +135,10 @@ def test_a_run_unpacks_reads_and_instantiates_the_fmu_once(fmu9, monkeypatch):
     import fmpy
     import fmpy.fmi2
 
+    from regionform import fmu_driver
     from regionform.master import simulate
 
-    calls = {"extract": 0, "read_model_description": 0, "instantiate": 0}
+    calls = {"extract": 0, "read_model_description": 0, "read_variable_index": 0, "instantiate": 0}
 
     def counted(owner, name):
         original = getattr(owner, name)
@@ -150,10 +151,12 @@ def test_a_run_unpacks_reads_and_instantiates_the_fmu_once(fmu9, monkeypatch):
 
     counted(fmpy, "extract")
     counted(fmpy, "read_model_description")
+    counted(fmu_driver, "read_variable_index")
     counted(fmpy.fmi2.FMU2Slave, "instantiate")
     result = simulate(ring_scenario(9, **{"simulation.stop_time": 0.05}), "fmu", fmu_path=fmu9)
     assert result.status == "complete" and len(result.time) == 6
-    assert calls == {"extract": 1, "read_model_description": 1, "instantiate": 1}
+    # the description is read once, in one pass (regionform.fmu_description), not by fmpy's full parse
+    assert calls == {"extract": 1, "read_model_description": 0, "read_variable_index": 1, "instantiate": 1}
 
 
 def test_info_prints_the_variable_table(fmu9, capsys):
