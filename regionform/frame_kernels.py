@@ -92,10 +92,10 @@ def _stage_hessians(hessians, frame, moving, out):
 
 
 @_jit
-def _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot):
+def _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot, axes):
     """eqs. 9, 13, 33-34 over the pair list: i gets +term, j gets -term (eq. 11), summed as two
     bincounts; r_ij, k_ij of the pair's group, or the inter-group ones (regionform.groups)."""
-    dim = x.shape[1]
+    dim = len(axes)
     plus[:, :] = 0.0
     minus[:, :] = 0.0
     plus_dot[:, :] = 0.0
@@ -131,11 +131,11 @@ def _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus
 @_jit
 def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
          offsets_all, hessians, linear_all, constants_all, kl_all, ks_all, gain_all, scalars, kq, kv, kt, plus, minus,
-         plus_dot, minus_dot, stage_hess, scratch, f_out, s_out, record):
+         plus_dot, minus_dot, stage_hess, scratch, f_out, s_out, record, axes):
     """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20). Robot n follows
     group g = group_of[n]: x_o etc. (G, dim), objectives and gains per group (one row: one group)."""
-    n_robots, dim = x.shape[0], x.shape[1]
-    _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot)
+    n_robots, dim = x.shape[0], len(axes)
+    _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot, axes)
     _stage_hessians(hessians, frame, moving, stage_hess)
     rel, rel_vel, carrier, carrier_rate = scratch[_REL], scratch[_REL_VEL], scratch[_CARRIER], scratch[_CARRIER_RATE]
     dv, local, grad0, grad = scratch[_DV], scratch[_LOCAL], scratch[_GRAD0], scratch[_GRAD]
@@ -243,11 +243,11 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
 @_jit
 def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, reference,
              half_skin, h, check_first, max_speed, offsets, hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess,
-             scratch, f_out, s_out):
+             scratch, f_out, s_out, axes):
     """Up to len(xo) RK4 steps in place; xo[k] (3, G, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
     t_k + h. The pair-list check and the guard are regionform.kernels._advance's.
     Returns (status, steps done, local robot or -1, speed)."""
-    n_robots, dim = q.shape[0], q.shape[1]
+    n_robots, dim = q.shape[0], len(axes)
     half = 0.5 * h
     sixth = h / 6.0
     qs, vs = work[_QS], work[_VS]
@@ -285,7 +285,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
             _rhs(sq, sv, st, theta, xo[k, when], vo[k, when], ao[k, when], frames[k, when], moving, pair_i, pair_j,
                  group_of, n_objectives, inter, offsets, hessians, linear, constants, kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot,
-                 minus_dot, stage_hess, scratch, f_out, s_out, False)
+                 minus_dot, stage_hess, scratch, f_out, s_out, False, axes)
         for n in range(n_robots):
             for c in range(dim):
                 qn[n, c] = q[n, c] + sixth * (work[3, n, c] + 2.0 * (work[6, n, c] + work[9, n, c]) + work[12, n, c])
@@ -318,15 +318,15 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
 @_jit
 def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
              hessians, linear, constants, kl_all, ks, gain_all, scalars_all, work, theta_work, stage_hess, scratch, f_out,
-             s_out, screen, near):
+             s_out, screen, near, axes):
     """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.kernels._metrics)
     of one group (x_o etc. (1, dim)); also fills f_out, s_out and near (robots with some f_l > -screen)."""
     _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
          linear, constants, kl_all, ks, gain_all, scalars_all, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT],
-         work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True)
+         work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True, axes)
     scalars, kl, gain = scalars_all[0], kl_all[0], gain_all[0]
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
-    dim = q.shape[1]
+    dim = len(axes)
     kinetic = estimate = region = spacing = 0.0
     n_inside = 0
     for n in range(q.shape[0]):
@@ -362,11 +362,12 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_o
 
 @_jit
 def _terms(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
-           hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess, scratch, f_out, s_out):
+           hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess, scratch, f_out, s_out,
+           axes):
     """f (N, M) and s (N, dim) at one instant, x_o etc. (G, dim): what the metrics of several groups read."""
     _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
          linear, constants, kl, ks, gain, scalars, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS],
-         work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True)
+         work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True, axes)
 
 
 class FramePointMassKernel:
@@ -379,6 +380,9 @@ class FramePointMassKernel:
 
     def __init__(self, forms, gains, max_speed: float, dim: int, inter=(float("nan"), float("nan"))):
         self.dim = int(dim)
+        # the kernels take dim as len(axes): a tuple's length is a compile-time constant to numba,
+        # so each dimension gets its own machine code with the loops over coordinates unrolled
+        self._axes = tuple(range(self.dim))
         n_groups = len(forms)
         width = max(len(f[3]) for f in forms)
         self.n_objectives = np.array([len(f[3]) for f in forms], dtype=np.intp)
@@ -433,7 +437,7 @@ class FramePointMassKernel:
             q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
             self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
-            self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s)
+            self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s, self._axes)
         return int(status), int(steps), int(robot), float(speed)
 
     def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
@@ -447,7 +451,7 @@ class FramePointMassKernel:
             q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, self.group_of, self.n_objectives, self.inter,
             self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
             self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s, float(screen),
-            self._near)
+            self._near, self._axes)
         return float(value), int(n_inside), float(nearest2), self._near.copy()
 
     @property
@@ -462,7 +466,8 @@ class FramePointMassKernel:
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
         _terms(q, v, th, theta, xo, vo, ao, frame_row(None), False, pair_i, pair_j, self.group_of, self.n_objectives,
                self.inter, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
-               self.scalars, self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s)
+               self.scalars, self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s,
+               self._axes)
         return self._f.copy(), self._s.copy()
 
 
