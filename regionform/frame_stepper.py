@@ -114,7 +114,8 @@ class FrameCompiledStepper(CompiledStepper):
         from . import measure_kernels
 
         moving = len(frame) != 0
-        violation = measure_kernels.max_violation(q, np.ascontiguousarray(xo, dtype=float),
+        positions = np.ascontiguousarray(q[:, : engine.dim])  # q itself for point masses; a vessel's heading dropped
+        violation = measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float),
                                                   frame if moving else _STILL_FRAME, moving, self._kernel.objectives,
                                                   near, *self._distance)
         return {

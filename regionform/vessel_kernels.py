@@ -1,11 +1,14 @@
 """Compiled path of Fossen's 3-DOF surface vessel (regionform.dynamics.VesselModel): whole RK4 steps.
 
 The companion of regionform.kernels for the vessel (q = (x, y, psi), theta = (m11, m22, m33,
-d11, d22, d33, d11q, d22q, d33q)) in the paper's translating region: per stage, for every
-robot, in the numpy path's order of operations (regionform.controller, regionform.dynamics):
+d11, d22, d33, d11q, d22q, d33q)) in a translating, rotating or scaling region: per stage, for
+every robot, in the numpy path's order of operations (regionform.controller, regionform.frames,
+regionform.dynamics):
 
 - the region force dxi and its rate under quadratic objectives f_l(d) = d^T A_l d + b_l.d + c_l,
-  d = x - x_o - offset_l (eqs. 3, 8, 31-32), as regionform.kernels;
+  d = x - x_o - offset_l (eqs. 3, 8, 31-32), as regionform.kernels; a region turning by theta(t)
+  and scaling by s(t) is evaluated in its frame and carries the robot with w = v_o +
+  Omega (x - x_o) + (s'/s)(x - x_o) in v_o's place, as regionform.frame_kernels;
 - drho and its rate over the Verlet pair list (eqs. 9, 13, 33-34, the numpy path's two bincounts);
 - x_r', x_r'' (eqs. 14-15, zero in the heading), s (eq. 16);
 - u = -K_s s - k_p (alpha dxi + gamma drho) + Y theta_hat (eqs. 18-19) and theta_hat' =
@@ -14,15 +17,18 @@ robot, in the numpy path's order of operations (regionform.controller, regionfor
 - q'' from eq. 1 in the body frame, nu' = M_b^-1 (tau - C_b(nu) nu - D_b(nu) nu), then
   q'' = R (nu' + S(r) nu).
 
-cos psi and sin psi are computed once per robot and stage (the numpy path recomputes the same
-values in each model call). The pair-list rebuild rule and the divergence guard are those of
-regionform.kernels, whose status codes this file repeats. No allocation in the step loop.
+The caller passes x_o, x_o', x_o'' and the frame at every stage time: ``frames[k, stage]`` holds
+R (row-major 4), s, Omega (4), Omega' (4), s'/s, (s'/s)' (:data:`FRAME_WIDTH` values, the layout
+of regionform.frame_kernels). cos psi and sin psi are computed once per robot and stage (the
+numpy path recomputes the same values in each model call). The pair-list rebuild rule and the
+divergence guard are those of regionform.kernels, whose status codes this file repeats. No
+allocation in the step loop.
 
 Like kernels.py this file has no package-relative imports: the FMU loads it from a stable
 copy by path so that numba's on-disk cache keeps hitting. For the same reason it calls no
 compiled function of another file: numba checks a cached function against its own file only,
 so code compiled in from kernels.py would go stale unnoticed when kernels.py changes; the
-region and pair loops are kernels.py's, written out again.
+region, frame and pair loops are kernels.py's and frame_kernels.py's, written out again.
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ except ImportError:
 STATUS_DONE, STATUS_REBUILD, STATUS_NOT_FINITE, STATUS_TOO_FAST = 0, 1, 2, 3  # as regionform.kernels
 
 DOF, N_PARAMS = 3, 9
+FRAME_WIDTH = 15  # as regionform.frame_kernels
+_R, _S, _SPIN, _SPIN_RATE, _GROWTH, _GROWTH_RATE = 0, 4, 5, 9, 13, 14
 # work buffers, numbered as in regionform.kernels: (N, 3) for q and v, (N, 9) for theta_hat
 _QS, _VS, _TS = 0, 1, 2
 _K = 3                                        # k1..k4 of q, v, theta_hat: 3 + 3 * stage + {0, 1, 2}
@@ -83,28 +91,69 @@ def _spacing(x, vel, pair_i, pair_j, r, kij, sums):
 
 
 @_jit
-def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, offsets, hessians, linear, constants, kl,
-         ks, gain, scalars, kq, kv, kt, sums, f_out, s_out, record):
+def _stage_hessians(hessians, frame, moving, out):
+    """hess f_l in the frame: (R hess f0_l) R^T / s^2, as Region._evaluate_moving (frame_kernels)."""
+    if not moving:
+        out[:, :, :] = hessians
+        return
+    s2 = frame[_S] * frame[_S]
+    for m in range(hessians.shape[0]):
+        rh00 = frame[_R] * hessians[m, 0, 0] + frame[_R + 1] * hessians[m, 1, 0]
+        rh01 = frame[_R] * hessians[m, 0, 1] + frame[_R + 1] * hessians[m, 1, 1]
+        rh10 = frame[_R + 2] * hessians[m, 0, 0] + frame[_R + 3] * hessians[m, 1, 0]
+        rh11 = frame[_R + 2] * hessians[m, 0, 1] + frame[_R + 3] * hessians[m, 1, 1]
+        out[m, 0, 0] = (rh00 * frame[_R] + rh01 * frame[_R + 1]) / s2
+        out[m, 0, 1] = (rh00 * frame[_R + 2] + rh01 * frame[_R + 3]) / s2
+        out[m, 1, 0] = (rh10 * frame[_R] + rh11 * frame[_R + 1]) / s2
+        out[m, 1, 1] = (rh10 * frame[_R + 2] + rh11 * frame[_R + 3]) / s2
+
+
+@_jit
+def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, frame, moving, pair_i, pair_j, offsets, hessians, linear,
+         constants, kl, ks, gain, scalars, kq, kv, kt, sums, stage_hess, f_out, s_out, record):
     """Derivatives of (q, v, theta_hat) of all vessels at one stage (eqs. 1, 8-20)."""
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     n_robots, n_objectives = x.shape[0], offsets.shape[0]
     _spacing(x, vel, pair_i, pair_j, r, kij, sums)
+    _stage_hessians(hessians, frame, moving, stage_hess)
     plus, minus, plus_dot, minus_dot = sums[_PLUS], sums[_MINUS], sums[_PLUS_DOT], sums[_MINUS_DOT]
+    growth, growth_rate, scale = frame[_GROWTH], frame[_GROWTH_RATE], frame[_S]
     for n in range(n_robots):
         x0, x1 = x[n, 0], x[n, 1]
         v0, v1, v2 = vel[n, 0], vel[n, 1], vel[n, 2]
-        dv0, dv1 = v0 - vo0, v1 - vo1
+        rel0, rel1 = x0 - xo0, x1 - xo1
+        if moving:  # the carrier w and dw/dt of the moving frame (motion.MotionFrame), the robot in the frame
+            rv0, rv1 = v0 - vo0, v1 - vo1
+            carrier0 = vo0 + ((rel0 * frame[_SPIN] + rel1 * frame[_SPIN + 1]) + growth * rel0)
+            carrier1 = vo1 + ((rel0 * frame[_SPIN + 2] + rel1 * frame[_SPIN + 3]) + growth * rel1)
+            carrier_rate0 = ao0 + ((((rel0 * frame[_SPIN_RATE] + rel1 * frame[_SPIN_RATE + 1])
+                                     + (rv0 * frame[_SPIN] + rv1 * frame[_SPIN + 1])) + growth_rate * rel0)
+                                   + growth * rv0)
+            carrier_rate1 = ao1 + ((((rel0 * frame[_SPIN_RATE + 2] + rel1 * frame[_SPIN_RATE + 3])
+                                     + (rv0 * frame[_SPIN + 2] + rv1 * frame[_SPIN + 3])) + growth_rate * rel1)
+                                   + growth * rv1)
+            local0 = (rel0 * frame[_R] + rel1 * frame[_R + 2]) / scale
+            local1 = (rel0 * frame[_R + 1] + rel1 * frame[_R + 3]) / scale
+        else:
+            carrier0, carrier1, carrier_rate0, carrier_rate1 = vo0, vo1, ao0, ao1
+            local0 = local1 = 0.0
+        dv0, dv1 = v0 - carrier0, v1 - carrier1
         xi0 = xi1 = 0.0
         rate_a0 = rate_a1 = rate_b0 = rate_b1 = 0.0
         for m in range(n_objectives):
-            # eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A
-            d0 = x0 - (xo0 + offsets[m, 0])
-            d1 = x1 - (xo1 + offsets[m, 1])
-            h00, h01, h10, h11 = hessians[m, 0, 0], hessians[m, 0, 1], hessians[m, 1, 0], hessians[m, 1, 1]
+            # eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A (in the region's frame)
+            if moving:
+                d0, d1 = local0 - offsets[m, 0], local1 - offsets[m, 1]
+            else:
+                d0 = x0 - (xo0 + offsets[m, 0])
+                d1 = x1 - (xo1 + offsets[m, 1])
             b0, b1 = linear[m, 0], linear[m, 1]
-            g0 = (d0 * h00 + d1 * h10) + b0
-            g1 = (d0 * h01 + d1 * h11) + b1
+            g0 = (d0 * hessians[m, 0, 0] + d1 * hessians[m, 1, 0]) + b0
+            g1 = (d0 * hessians[m, 0, 1] + d1 * hessians[m, 1, 1]) + b1
             f = 0.5 * ((g0 + b0) * d0 + (g1 + b1) * d1) + constants[m]
+            if moving:  # grad f = R grad f0 / s
+                g0, g1 = ((g0 * frame[_R] + g1 * frame[_R + 1]) / scale,
+                          (g0 * frame[_R + 2] + g1 * frame[_R + 3]) / scale)
             if record:
                 f_out[n, m] = f
             w = kl[m] * max(f, 0.0)
@@ -114,15 +163,19 @@ def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, offset
             fdot = g0 * dv0 + g1 * dv1 if f > 0.0 else 0.0
             rate_a0 += (kl[m] * fdot) * g0
             rate_a1 += (kl[m] * fdot) * g1
-            rate_b0 += w * (h00 * dv0 + h01 * dv1)
-            rate_b1 += w * (h10 * dv0 + h11 * dv1)
+            rate_b0 += w * (stage_hess[m, 0, 0] * dv0 + stage_hess[m, 0, 1] * dv1)
+            rate_b1 += w * (stage_hess[m, 1, 0] * dv0 + stage_hess[m, 1, 1] * dv1)
+        xi_rate0, xi_rate1 = rate_a0 + rate_b0, rate_a1 + rate_b1
+        if moving:  # + (Omega - (s'/s) I) dxi: the frame turns and shrinks the gradients
+            xi_rate0 += xi0 * frame[_SPIN] + xi1 * frame[_SPIN + 1] - growth * xi0
+            xi_rate1 += xi0 * frame[_SPIN + 2] + xi1 * frame[_SPIN + 3] - growth * xi1
         rho0, rho1 = plus[n, 0] - minus[n, 0], plus[n, 1] - minus[n, 1]
         rho_dot0, rho_dot1 = plus_dot[n, 0] - minus_dot[n, 0], plus_dot[n, 1] - minus_dot[n, 1]
         # eqs. 14-16; the heading has no objective: x_r' = x_r'' = 0 there
-        xr_dot0 = vo0 - alpha * xi0 - gamma * rho0
-        xr_dot1 = vo1 - alpha * xi1 - gamma * rho1
-        xr_ddot0 = ao0 - alpha * (rate_a0 + rate_b0) - gamma * rho_dot0
-        xr_ddot1 = ao1 - alpha * (rate_a1 + rate_b1) - gamma * rho_dot1
+        xr_dot0 = carrier0 - alpha * xi0 - gamma * rho0
+        xr_dot1 = carrier1 - alpha * xi1 - gamma * rho1
+        xr_ddot0 = carrier_rate0 - alpha * xi_rate0 - gamma * rho_dot0
+        xr_ddot1 = carrier_rate1 - alpha * xi_rate1 - gamma * rho_dot1
         s0, s1, s2 = v0 - xr_dot0, v1 - xr_dot1, v2 - 0.0
         if record:
             s_out[n, 0], s_out[n, 1], s_out[n, 2] = s0, s1, s2
@@ -171,9 +224,10 @@ def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, offset
 
 
 @_jit
-def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, h, check_first, max_speed, offsets,
-             hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, sums, f_out, s_out):
-    """Up to len(xo) RK4 steps in place; xo[k] (3, 2) holds x_o at t_k, t_k + h/2, t_k + h.
+def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, reference, half_skin, h, check_first,
+             max_speed, offsets, hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, sums, stage_hess,
+             f_out, s_out):
+    """Up to len(xo) RK4 steps in place; xo[k] (3, 2) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2, t_k + h.
 
     The pair list is checked before every step (before the first only if ``check_first``).
     Returns (status, steps done, local robot or -1, speed), as regionform.kernels._advance.
@@ -209,8 +263,8 @@ def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, 
                 sq, sv, st = qs, vs, ts
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
             _rhs(sq, sv, st, theta, xo[k, when, 0], xo[k, when, 1], vo[k, when, 0], vo[k, when, 1],
-                 ao[k, when, 0], ao[k, when, 1], pair_i, pair_j, offsets, hessians, linear, constants, kl, ks,
-                 gain, scalars, kq, kv, kt, sums, f_out, s_out, False)
+                 ao[k, when, 0], ao[k, when, 1], frames[k, when], moving, pair_i, pair_j, offsets, hessians, linear,
+                 constants, kl, ks, gain, scalars, kq, kv, kt, sums, stage_hess, f_out, s_out, False)
         for n in range(n_robots):
             for c in range(DOF):
                 qn[n, c] = q[n, c] + sixth * (work[3, n, c] + 2.0 * (work[6, n, c] + work[9, n, c]) + work[12, n, c])
@@ -241,22 +295,22 @@ def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, 
 
 
 @_jit
-def _terms(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
-           work, theta_work, sums, f_out, s_out):
+def _terms(q, v, th, theta, reference, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks,
+           gain, scalars, work, theta_work, sums, stage_hess, f_out, s_out):
     """f (N, M) and s (N, 3) at one instant; reference is (3, 2): x_o, x_o', x_o''."""
     _rhs(q, v, th, theta, reference[0, 0], reference[0, 1], reference[1, 0], reference[1, 1], reference[2, 0],
-         reference[2, 1], pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
-         work[3], work[4], theta_work[5], sums, f_out, s_out, True)
+         reference[2, 1], frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
+         work[3], work[4], theta_work[5], sums, stage_hess, f_out, s_out, True)
 
 
 @_jit
-def _metrics(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
-             work, theta_work, sums, f_out, s_out, screen, near):
+def _metrics(q, v, th, theta, reference, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks,
+             gain, scalars, work, theta_work, sums, stage_hess, f_out, s_out, screen, near):
     """V of eq. 22, robots inside, nearest pair distance^2 at one instant, as regionform.kernels._metrics
     with the vessel's kinetic term 1/2 s^T M(q) s = 1/2 sum_k M_b,kk (R^T s)_k^2 (VesselModel.kinetic)
     and nine estimates; also fills f_out, s_out and near (robots with some f_l > -screen)."""
-    _terms(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
-           work, theta_work, sums, f_out, s_out)
+    _terms(q, v, th, theta, reference, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, ks,
+           gain, scalars, work, theta_work, sums, stage_hess, f_out, s_out)
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     kinetic = estimate = region = spacing = 0.0
     n_inside = 0
@@ -307,6 +361,7 @@ class VesselKernel:
         self.gain = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.adaptation_gain, dtype=float), (N_PARAMS,)))
         self.scalars = np.array([gains.kp, gains.kij, gains.alpha, gains.gamma, gains.r, 1.0 if gains.adapt else 0.0])
         self.max_speed = float(max_speed)
+        self._stage_hess = np.zeros_like(self.hessians)
         self._n = -1
 
     def _buffers(self, n_robots: int) -> None:
@@ -319,22 +374,42 @@ class VesselKernel:
             self._s = np.zeros((n_robots, DOF))
             self._near = np.zeros(n_robots, dtype=np.bool_)
 
-    def advance(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin: float, h: float,
+    def advance(self, q, v, th, theta, xo, vo, ao, frames, pair_i, pair_j, reference, half_skin: float, h: float,
                 check_first: bool):
-        """Advance (q, v, th) in place by up to len(xo) steps; see :func:`_advance` for the result."""
+        """Advance (q, v, th) in place by up to len(xo) steps; see :func:`_advance` for the result.
+
+        ``frames`` (K, 3, FRAME_WIDTH), or (K, 3, 0) for a translating region."""
         self._buffers(len(q))
+        moving = frames.shape[-1] != 0
+        frames = np.ascontiguousarray(frames, dtype=float) if moving else _identity_frames(frames.shape[:-1])
         status, steps, robot, speed = _advance(
-            q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, float(half_skin), float(h), bool(check_first),
-            self.max_speed, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
-            self.scalars, self._work, self._theta_work, self._sums, self._f, self._s)
+            q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, reference, float(half_skin), float(h),
+            bool(check_first), self.max_speed, self.offsets, self.hessians, self.linear, self.constants, self.kl,
+            self.ks, self.gain, self.scalars, self._work, self._theta_work, self._sums, self._stage_hess, self._f,
+            self._s)
         return int(status), int(steps), int(robot), float(speed)
 
-    def metrics(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, screen: float):
-        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen)."""
+    def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
+        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen);
+        ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
         self._buffers(len(q))
+        moving = frame.shape[-1] != 0
+        frame = np.ascontiguousarray(frame, dtype=float).reshape(-1) if moving else _identity_frames(())
         reference = np.array([xo, vo, ao], dtype=float).reshape(3, 2)
         value, n_inside, nearest2 = _metrics(
-            q, v, th, theta, reference, pair_i, pair_j, self.offsets, self.hessians, self.linear, self.constants,
-            self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work, self._sums, self._f, self._s,
-            float(screen), self._near)
+            q, v, th, theta, reference, frame, moving, pair_i, pair_j, self.offsets, self.hessians, self.linear,
+            self.constants, self.kl, self.ks, self.gain, self.scalars, self._work, self._theta_work, self._sums,
+            self._stage_hess, self._f, self._s, float(screen), self._near)
         return float(value), int(n_inside), float(nearest2), self._near.copy()
+
+    @property
+    def objectives(self) -> np.ndarray:
+        """f (N, M) of the last :meth:`metrics` call (the kernel's buffer)."""
+        return self._f
+
+
+def _identity_frames(shape) -> np.ndarray:
+    """R = I, s = 1 and no rates, in every row of ``shape``: the frame of a translating region."""
+    row = np.zeros(FRAME_WIDTH)
+    row[_R] = row[_R + 3] = row[_S] = 1.0
+    return np.ascontiguousarray(np.broadcast_to(row, tuple(shape) + (FRAME_WIDTH,)))

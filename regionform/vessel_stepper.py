@@ -1,19 +1,23 @@
 """The compiled stepper of Fossen's surface vessel (regionform.vessel_kernels).
 
 It plugs the vessel kernel into the engine's stepper interface (regionform.steppers) with the
-pair-list schedule, divergence guard and stage inputs of
-:class:`~regionform.steppers.CompiledStepper`: one numba call advances whole RK4 steps of
-q = (x, y, psi), q' and theta_hat between pair-list rebuilds; one more computes V (eq. 22), the
-robots inside and the nearest pair, as CompiledStepper.measure.
+pair-list schedule and divergence guard of :class:`~regionform.steppers.CompiledStepper` and the
+stage inputs (x_o and the region's frame) of
+:class:`~regionform.frame_stepper.FrameCompiledStepper`: one numba call advances whole RK4 steps
+of q = (x, y, psi), q' and theta_hat between pair-list rebuilds. Measuring is
+FrameCompiledStepper's (V of eq. 22, the robots inside and the nearest pair in one kernel call,
+the exact distance of the robots near the boundary in another), with the vessel's kinetic term
+and nine estimates in V.
 """
 
 from __future__ import annotations
 
-from .steppers import CompiledStepper
+from .frame_stepper import FrameCompiledStepper, compiled_distance
 
 
-class VesselCompiledStepper(CompiledStepper):
-    """Whole RK4 steps of a vessel swarm in a translating region in one numba call."""
+class VesselCompiledStepper(FrameCompiledStepper):
+    """Whole RK4 steps of a vessel swarm in one numba call, the region translating, rotating or
+    scaling (built in, or turned by a host): the stage inputs are FrameCompiledStepper's."""
 
     name = "numba"
 
@@ -28,8 +32,6 @@ class VesselCompiledStepper(CompiledStepper):
             return f"the compiled vessel path covers the vessel model only, not {name!r}"
         if not engine.swarm.uniform:
             return "the compiled vessel path has one region and one r for all robots, not [[groups]]"
-        if engine.swarm.moving:
-            return "the compiled vessel path has no rotating or scaling regions (region.rotation / region.scale)"
         if kernels.quadratic_forms(engine.region) is None:
             return "the region does not expose quadratic objectives"
         return None
@@ -39,3 +41,4 @@ class VesselCompiledStepper(CompiledStepper):
 
         self._kernel = vessel_kernels.VesselKernel(kernels.quadratic_forms(engine.region), engine.gains,
                                                    engine.max_speed)
+        self._distance = compiled_distance(engine.region, engine.dim)

@@ -71,6 +71,10 @@ CASES = {
     "crescent": dict(region={"shape": "crescent", "r1": 1.8, "r2": 1.1, "offset": [-0.8, -0.8]}),
     # 3 vessels leave at 0.1 s, 2 of them come back at 0.2 s where they left
     "join_leave": dict(events=[{"time": 0.1, "leave": [1, 2, 3]}, {"time": 0.2, "join": [1, 2]}]),
+    # a turning, breathing ellipse: objectives in the region's frame, the carrier w(x, t) in eqs. 14-15
+    "turning_breathing": dict(region={"shape": "ellipse", "a": 2.2, "b": 1.4, "angle": 10.0,
+                                      "rotation": {"kind": "rate", "rate": 40.0},
+                                      "scale": {"kind": "sinusoid", "mean": 1.0, "amplitude": 0.2, "period": 1.0}}),
 }
 
 
@@ -176,13 +180,20 @@ def test_the_registry_picks_the_vessel_kernel_as_it_does_for_other_models(monkey
 
 
 @needs_numba
-def test_a_turning_region_runs_vessels_on_numpy_and_forcing_numba_says_why(monkeypatch):
-    turning = vessel_scenario(count=4, region={"rotation": {"kind": "rate", "rate": 30.0}})
-    monkeypatch.delenv(kernels.KERNEL_ENV, raising=False)
-    assert type(Engine(turning).stepper) is RK4Stepper
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
-    with pytest.raises(ParameterError, match="vessel path has no rotating or scaling regions"):
-        Engine(turning)
+def test_a_host_turned_region_agrees(monkeypatch):
+    """A host turns and shrinks the region from t = 0.02 s on (Engine.set_external_motion): the
+    compiled vessels keep running, with the numpy path's numbers."""
+    slow, fast = _engines(vessel_scenario(), monkeypatch)
+    for engine in (slow, fast):
+        engine.advance(0.0, 0.02)
+        engine.set_external_motion(True, angle=0.3, omega=1.5, omega_dot=-0.5, scale=1.1, scale_rate=-0.2,
+                                   scale_accel=0.1)
+        assert engine.kernel_name == ("numba" if engine is fast else "numpy")
+        for k in range(10):
+            engine.advance(0.02 + 0.01 * k, 0.01)
+    for name in ("q", "v", "theta_hat"):
+        _close(getattr(fast, name), getattr(slow, name), name)
+    assert fast.measure() == pytest.approx(slow.measure(), rel=RTOL, abs=RTOL)
 
 
 # ----------------------------------------------------------------------------- the FMU's stable copy
