@@ -445,7 +445,7 @@ class FramePointMassKernel:
         of one group; ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
         self._buffers(len(q))
         moving = frame.shape[-1] != 0
-        frame = np.ascontiguousarray(frame, dtype=float) if moving else frame_row(None)
+        frame = np.ascontiguousarray(frame, dtype=float) if moving else IDENTITY_FRAME
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float).reshape(1, -1) for a in (xo, vo, ao))
         value, n_inside, nearest2 = _metrics(
             q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, self.group_of, self.n_objectives, self.inter,
@@ -464,7 +464,7 @@ class FramePointMassKernel:
         """(f (N, M), s (N, dim)) of a translating region at one instant, x_o etc. (G, dim)."""
         self._buffers(len(q))
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
-        _terms(q, v, th, theta, xo, vo, ao, frame_row(None), False, pair_i, pair_j, self.group_of, self.n_objectives,
+        _terms(q, v, th, theta, xo, vo, ao, IDENTITY_FRAME, False, pair_i, pair_j, self.group_of, self.n_objectives,
                self.inter, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
                self.scalars, self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s,
                self._axes)
@@ -477,5 +477,8 @@ def _per_group(samples, dim: int) -> np.ndarray:
     return np.ascontiguousarray(samples[:, :, None, :] if samples.ndim == 3 else samples)
 
 
+IDENTITY_FRAME = frame_row(None)  # a translating region's frame row, made once
+
+
 def _identity_frames(shape) -> np.ndarray:
-    return np.broadcast_to(frame_row(None), tuple(shape) + (FRAME_WIDTH,))
+    return np.broadcast_to(IDENTITY_FRAME, tuple(shape) + (FRAME_WIDTH,))

@@ -17,8 +17,6 @@ from .neighbours import nearest_spacing
 from .steppers import CompiledStepper
 from .swarm import VIOLATION_SCREEN, swarm_metrics
 
-# the frame row of a translating region (R = I, s = 1), what the compiled distance takes then
-_STILL_FRAME = np.array([1.0, 0.0, 0.0, 1.0, 1.0] + [0.0] * 10)
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
 
@@ -103,6 +101,8 @@ class FrameCompiledStepper(CompiledStepper):
     def measure(self, engine, q, v, th, theta) -> dict:
         """V, counts, the violation screen and the exact distance of the robots near the boundary
         in two kernel calls (regions with a compiled distance form; the others as CompiledStepper)."""
+        from . import frame_kernels, measure_kernels
+
         if self._distance is None:
             return super().measure(engine, q, v, th, theta)
         (xo, vo, ao, frame), _ = self._instant_inputs(engine, placement=False)
@@ -111,13 +111,12 @@ class FrameCompiledStepper(CompiledStepper):
         value, n_inside, nearest2, near = self._kernel.metrics(q, v, th, theta, xo, vo, ao, frame, pairs.i, pairs.j,
                                                                VIOLATION_SCREEN)
         nearest = math.sqrt(nearest2)
-        from . import measure_kernels
-
         moving = len(frame) != 0
         positions = np.ascontiguousarray(q[:, : engine.dim])  # q itself for point masses; a vessel's heading dropped
+        still = frame_kernels.IDENTITY_FRAME
         violation = measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float),
-                                                  frame if moving else _STILL_FRAME, moving, self._kernel.objectives,
-                                                  near, *self._distance)
+                                                  frame if moving else still, moving, self._kernel.objectives, near,
+                                                  *self._distance)
         return {
             "V": value,
             "max_violation": float(violation),
@@ -170,6 +169,8 @@ class GroupsCompiledStepper(FrameCompiledStepper):
         from . import frame_kernels, kernels
 
         swarm = engine.swarm
+        distances = [compiled_distance(group.region, engine.dim) for group in swarm.members]
+        self._distances = None if None in distances else distances
         self._kernel = frame_kernels.FramePointMassKernel(
             [kernels.quadratic_forms(group.region, engine.dim) for group in swarm.members],
             [group.gains for group in swarm.members], engine.max_speed, engine.dim,
@@ -194,4 +195,20 @@ class GroupsCompiledStepper(FrameCompiledStepper):
         r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
         details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
                    "k_pair": k_pair}
+        if self._distances is not None:
+            details["max_violation"] = self._max_violation(q[:, : engine.dim], f, xo, view.rows)
         return swarm_metrics(engine.model, view, pairs, q, theta, th, details)
+
+    def _max_violation(self, pos, f, xo, rows) -> float:
+        """Each robot's distance to its own group's region (0 where its f_l <= 0, as
+        _GroupsView.max_violation), one compiled call per group."""
+        from . import frame_kernels, measure_kernels
+
+        worst = 0.0
+        for g, (kind, geometry) in enumerate(self._distances):
+            if len(rows[g]):
+                mine, near = np.ascontiguousarray(pos[rows[g]]), np.ones(len(rows[g]), np.bool_)
+                worst = max(worst, measure_kernels.max_violation(
+                    mine, xo[g], frame_kernels.IDENTITY_FRAME, False, np.ascontiguousarray(f[rows[g]]), near, kind,
+                    geometry))
+        return float(worst)

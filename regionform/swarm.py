@@ -181,7 +181,8 @@ def swarm_metrics(model, view, pairs, q, theta, theta_hat, details) -> dict:
     weight = view.pair_weight(pairs.i, details["k_pair"])
     return {
         "V": lyapunov(model, q, details["s"], theta, theta_hat, details["f"], pair_g, details["gains"], weight),
-        "max_violation": view.max_violation(pos, details),
+        # a compiled stepper may hand in the distance it computed (the same numbers)
+        "max_violation": details["max_violation"] if "max_violation" in details else view.max_violation(pos, details),
         "min_spacing": nearest_spacing(pos, pairs),
         "n_inside": int(np.count_nonzero(np.all(details["f"] <= 0.0, axis=1))),
         "n_active": n_active,

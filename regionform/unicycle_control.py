@@ -16,7 +16,7 @@ import numpy as np
 from .swarm import swarm_metrics
 from .unicycle import point_from_pose, point_velocity, pose_from_point, saturation_factor, wheel_speeds
 
-__all__ = ["commands", "spacing_force", "advance_unicycle", "refresh_point_velocity", "point_details",
+__all__ = ["commands", "state_commands", "spacing_force", "advance_unicycle", "refresh_point_velocity", "point_details",
            "potential_rate", "UnicycleStepper"]
 
 
@@ -131,13 +131,32 @@ def _record(engine, name, active_values) -> None:
     setattr(engine, name, full)
 
 
+def state_commands(engine, t: float, q, theta) -> dict:
+    """:func:`commands` of the active robots (``q``, ``theta``) at time t, the pair list up to date.
+
+    The last refresh_point_velocity of a step and the measure() of the output point that
+    follows ask for the same commands: they are kept (``engine.unicycle_commands``) and handed
+    out again while the time, the state, the pair list, the swarm and its frame source's
+    state are the ones they were computed from (the same numbers, computed once).
+    """
+    frames = engine.swarm.frames
+    depends = (engine.pairs.i, engine.pairs.j, engine.swarm, frames.external, frames.motion, theta)
+    kept = getattr(engine, "unicycle_commands", None)
+    if (kept is not None and kept[0] == t and all(a is b for a, b in zip(kept[1], depends))
+            and np.array_equal(kept[2], q)):
+        return kept[3]
+    c = commands(engine.swarm, engine.pairs, t, q[:, :2], q[:, 2], theta)
+    engine.unicycle_commands = (t, depends, q.copy(), c)
+    return c
+
+
 def refresh_point_velocity(engine, t: float) -> None:
     """Set v = (p', th') of the current state at time t (the outputs robot[i].vx, .vy)."""
     q, v, th, theta = engine.active_state()
     if not len(q):
         return
     engine.pairs.update(q[:, :2], np.arange(len(q)))
-    c = commands(engine.swarm, engine.pairs, t, q[:, :2], q[:, 2], theta)
+    c = state_commands(engine, t, q, theta)
     v = np.empty_like(q)
     v[:, :2] = c["point_velocity"]
     v[:, 2] = c["speeds"][:, 1]
@@ -147,7 +166,7 @@ def refresh_point_velocity(engine, t: float) -> None:
 def point_details(engine, t, q, theta) -> dict:
     """The closed loop's terms that swarm.swarm_metrics reads: f, s (zero: no sliding vector),
     x_o, the region's frame, the gains and the pair constants."""
-    c = commands(engine.swarm, engine.pairs, t, q[:, :2], q[:, 2], theta)
+    c = state_commands(engine, t, q, theta)
     gains = engine.gains
     return {"f": c["f"], "s": np.zeros_like(q), "xo": c["xo"], "frame": c["frame"], "placement": c["placement"],
             "gains": gains, "r_pair": gains.r, "k_pair": gains.kij}
