@@ -27,6 +27,7 @@ from .engine import kernels_compile_first
 from .errors import (EXIT_BROKEN_PIPE, EXIT_FMU, EXIT_INCOMPLETE, EXIT_INPUT, EXIT_MISMATCH,  # noqa: F401
                      EXIT_SCHEDULER_LOST, DivergenceError, FMUError, RegionformError, ScenarioError)
 from .fmu_build import build_fmu
+from .fmu_driver import scenario_fits_fmu
 from .master import simulate
 from .native_build import check_supported
 from .result_folder import ResultSet
@@ -105,8 +106,10 @@ def cmd_run(args) -> int:
     if late:  # before the run, not after it
         raise RegionformError(f"--snapshots: {late[0]:g} s is outside the run ({scenario.start_time:g} .. "
                               f"{scenario.stop_time:g} s)")
-    if args.runtime == "native" and args.backend == "fmu":
-        check_supported(scenario)  # before building anything
+    if args.backend == "fmu" and args.runtime == "native":  # before building anything
+        check_supported(scenario)
+    elif args.backend == "fmu":  # before building anything, and before saying the kernels compile
+        scenario_fits_fmu(scenario)
     if not args.quiet:
         if kernels_compile_first(scenario, args.backend, args.runtime):
             print("compiling the numba kernels (first run after installing, ~15 s; cached afterwards) ...",

@@ -196,6 +196,23 @@ def test_a_host_turned_region_agrees(monkeypatch):
     assert fast.measure() == pytest.approx(slow.measure(), rel=RTOL, abs=RTOL)
 
 
+def test_a_vessel_run_on_the_fmu_is_refused_in_one_line_before_any_compile_notice(tmp_path, monkeypatch, capsys):
+    """The FMU has no vessel model: the refusal comes first, not after "compiling the numba kernels"
+    (which a vessel scenario now triggers, its kernel not yet in the FMU's empty cache)."""
+    from regionform.cli import EXIT_INPUT, main
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(kernels.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.delenv(kernels.KERNEL_ENV, raising=False)
+    args = ["run", "triangle", "--set", 'robots.model="vessel"', "--out", "out", "--no-figures"]
+    assert type(Engine(load_scenario("triangle", overrides={"robots.model": "vessel"})).stepper) is (
+        VesselCompiledStepper if kernels.AVAILABLE else RK4Stepper)
+    assert main(args) == EXIT_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "robots.model" in err[0] and "--backend engine" in err[0], err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "dist").exists()
+
+
 # ----------------------------------------------------------------------------- the FMU's stable copy
 
 _CACHE_PROBE = """
