@@ -63,6 +63,19 @@ def compiled_distance(region, dim: int):
     return kind, np.array(form[1], dtype=float)
 
 
+def compiled_distances(regions, dim: int):
+    """(kinds (G,), coefficients (G, width), zero-padded) of one region per group, what
+    measure_kernels.max_violation takes; None when some region has no compiled form."""
+    forms = [compiled_distance(region, dim) for region in regions]
+    if None in forms:
+        return None
+    width = max(len(coefficients) for _, coefficients in forms)
+    geometries = np.zeros((len(forms), width))
+    for g, (_, coefficients) in enumerate(forms):
+        geometries[g, : len(coefficients)] = coefficients
+    return np.array([kind for kind, _ in forms], dtype=np.intp), geometries
+
+
 def _point_mass_reason(model) -> str | None:
     from . import kernels  # its AVAILABLE is the one switch of the compiled paths
 
@@ -96,7 +109,7 @@ class FrameCompiledStepper(CompiledStepper):
 
         self._kernel = frame_kernels.FramePointMassKernel(
             [kernels.quadratic_forms(engine.region, engine.dim)], [engine.gains], engine.max_speed, engine.dim)
-        self._distance = compiled_distance(engine.region, engine.dim)
+        self._distance = compiled_distances([engine.region], engine.dim)
 
     def measure(self, engine, q, v, th, theta) -> dict:
         """V, counts, the violation screen and the exact distance of the robots near the boundary
@@ -114,9 +127,12 @@ class FrameCompiledStepper(CompiledStepper):
         moving = len(frame) != 0
         positions = np.ascontiguousarray(q[:, : engine.dim])  # q itself for point masses; a vessel's heading dropped
         still = frame_kernels.IDENTITY_FRAME
-        violation = measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float),
-                                                  frame if moving else still, moving, self._kernel.objectives, near,
-                                                  *self._distance)
+        if len(getattr(self, "_one_group", ())) != len(q):
+            self._one_group = np.zeros(len(q), dtype=np.intp)  # every robot follows the one region
+        kinds, geometries = self._distance
+        violation = measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float).reshape(1, -1),
+                                                  self._one_group, frame if moving else still, moving,
+                                                  self._kernel.objectives, near, kinds, geometries)
         return {
             "V": value,
             "max_violation": float(violation),
@@ -169,8 +185,8 @@ class GroupsCompiledStepper(FrameCompiledStepper):
         from . import frame_kernels, kernels
 
         swarm = engine.swarm
-        distances = [compiled_distance(group.region, engine.dim) for group in swarm.members]
-        self._distances = None if None in distances else distances
+        self._distances = compiled_distances([group.region for group in swarm.members], engine.dim)
+        self._everyone = np.ones(0, dtype=np.bool_)  # the near mask of the groups' distance: every robot
         self._kernel = frame_kernels.FramePointMassKernel(
             [kernels.quadratic_forms(group.region, engine.dim) for group in swarm.members],
             [group.gains for group in swarm.members], engine.max_speed, engine.dim,
@@ -195,20 +211,12 @@ class GroupsCompiledStepper(FrameCompiledStepper):
         r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
         details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
                    "k_pair": k_pair}
-        if self._distances is not None:
-            details["max_violation"] = self._max_violation(q[:, : engine.dim], f, xo, view.rows)
+        if self._distances is not None:  # each robot's distance to its own group's region, as _GroupsView's
+            from . import frame_kernels, measure_kernels
+
+            if len(self._everyone) != len(q):
+                self._everyone = np.ones(len(q), dtype=np.bool_)
+            details["max_violation"] = float(measure_kernels.max_violation(
+                np.ascontiguousarray(q[:, : engine.dim]), xo, self._kernel.group_of, frame_kernels.IDENTITY_FRAME,
+                False, f, self._everyone, *self._distances))
         return swarm_metrics(engine.model, view, pairs, q, theta, th, details)
-
-    def _max_violation(self, pos, f, xo, rows) -> float:
-        """Each robot's distance to its own group's region (0 where its f_l <= 0, as
-        _GroupsView.max_violation), one compiled call per group."""
-        from . import frame_kernels, measure_kernels
-
-        worst = 0.0
-        for g, (kind, geometry) in enumerate(self._distances):
-            if len(rows[g]):
-                mine, near = np.ascontiguousarray(pos[rows[g]]), np.ones(len(rows[g]), np.bool_)
-                worst = max(worst, measure_kernels.max_violation(
-                    mine, xo[g], frame_kernels.IDENTITY_FRAME, False, np.ascontiguousarray(f[rows[g]]), near, kind,
-                    geometry))
-        return float(worst)

@@ -110,15 +110,27 @@ def _ellipse_distances(u, v, a, b, out):
 
 
 @_jit
-def max_violation(q, xo, frame, moving, f, near, kind, geometry):
-    """The largest distance of the robots ``near`` the boundary to the region (Region.distance:
+def max_violation(q, xo, group_of, frame, moving, f, near, kinds, geometries):
+    """The largest distance of the robots ``near`` the boundary to their region (Region.distance:
     0 where every f_l <= 0, else at least the smallest normal float), in the region's own frame
-    when it turns and scales (distances scale with s); 0 when no robot is near."""
+    when it turns and scales (distances scale with s); 0 when no robot is near.
+
+    Robot n follows group ``group_of[n]``: its x_o ``xo[g]``, distance kind ``kinds[g]`` and
+    coefficients ``geometries[g]``; each group's robots are one Region.distance call (one
+    Newton iteration count for an ellipse's points), as _GroupsView.max_violation makes them."""
+    worst = 0.0
+    for g in range(xo.shape[0]):
+        rows = np.flatnonzero(near & (group_of == g))
+        if rows.shape[0]:
+            worst = max(worst, _group_violation(q, rows, xo[g], frame, moving, f, kinds[g], geometries[g]))
+    return worst
+
+
+@_jit
+def _group_violation(q, rows, xo, frame, moving, f, kind, geometry):
+    """max_violation of the robots ``rows`` of one region."""
     dim = q.shape[1]
-    rows = np.flatnonzero(near)
     n = rows.shape[0]
-    if n == 0:
-        return 0.0
     p = np.empty((n, dim))
     for k in range(n):
         for c in range(dim):

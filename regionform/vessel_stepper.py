@@ -12,7 +12,7 @@ and nine estimates in V.
 
 from __future__ import annotations
 
-from .frame_stepper import FrameCompiledStepper, compiled_distance
+from .frame_stepper import FrameCompiledStepper, compiled_distances
 
 
 class VesselCompiledStepper(FrameCompiledStepper):
@@ -41,4 +41,4 @@ class VesselCompiledStepper(FrameCompiledStepper):
 
         self._kernel = vessel_kernels.VesselKernel(kernels.quadratic_forms(engine.region), engine.gains,
                                                    engine.max_speed)
-        self._distance = compiled_distance(engine.region, engine.dim)
+        self._distance = compiled_distances([engine.region], engine.dim)

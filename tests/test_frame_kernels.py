@@ -230,17 +230,28 @@ def test_compiled_max_violation_is_region_distance(shape, moving):
     f = region.evaluate(points, xo, *placement)[0]
     expected = region.distance(points, xo, *placement)
     assert 0 < np.count_nonzero(expected) < len(points)
+    frame_row = frame if len(frame) else frame_kernels.frame_row(None)
+    kinds, geometries, one = np.array([kind]), geometry[None, :], np.zeros(1, np.intp)
     for k in range(len(points)):
         q = np.ascontiguousarray(points[k:k + 1])
-        got = measure_kernels.max_violation(q, xo, frame if len(frame) else frame_kernels.frame_row(None),
-                                           len(frame) > 0, np.ascontiguousarray(f[k:k + 1]), np.ones(1, np.bool_),
-                                           kind, geometry)
+        got = measure_kernels.max_violation(q, xo[None, :], one, frame_row, len(frame) > 0,
+                                            np.ascontiguousarray(f[k:k + 1]), np.ones(1, np.bool_), kinds, geometries)
         assert (got == 0.0) == (expected[k] == 0.0)
         assert got == pytest.approx(expected[k], rel=1e-12, abs=1e-15)
-    all_points = measure_kernels.max_violation(np.ascontiguousarray(points), xo, frame if len(frame) else
-                                              frame_kernels.frame_row(None), len(frame) > 0, f,
-                                              np.ones(len(points), np.bool_), kind, geometry)
+    everyone = np.ones(len(points), np.bool_)
+    all_points = measure_kernels.max_violation(np.ascontiguousarray(points), xo[None, :],
+                                               np.zeros(len(points), np.intp), frame_row, len(frame) > 0, f, everyone,
+                                               kinds, geometries)
     assert all_points == pytest.approx(expected.max(), rel=1e-12)
+    # two groups of the same region, each with its own x_o: the largest of each group's distances
+    other = xo + 0.7
+    f_other = region.evaluate(points, other, *placement)[0]
+    halves = np.arange(len(points)) % 2
+    both = measure_kernels.max_violation(np.ascontiguousarray(points), np.stack([xo, other]), halves.astype(np.intp),
+                                         frame_row, len(frame) > 0, np.where(halves[:, None] == 1, f_other, f),
+                                         everyone, np.array([kind, kind]), np.stack([geometry, geometry]))
+    split = max(expected[halves == 0].max(), region.distance(points[halves == 1], other, *placement).max())
+    assert both == pytest.approx(split, rel=1e-12)
 
 
 def test_shapes_without_a_compiled_distance_say_so():
