@@ -35,52 +35,31 @@ from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS, differenced_hold  # noqa:
 from __PACKAGE__.scenario import parse_scenario  # noqa: E402
 from __PACKAGE__.robot_registry import make_model  # noqa: E402
 from __PACKAGE__ import fmu_state  # noqa: E402
+from __PACKAGE__.fmi_value_store import ValueStore, VariableLayout  # noqa: E402
 
-_TYPES = {"Real": 0, "Integer": 1, "Boolean": 2}
 _MODEL = make_model(MODEL_NAME)
 _VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL, groups=GROUPS)
-_KIND = np.array([_TYPES[v.type] for v in _VARIABLES], dtype=np.int8)
-_SLOT = np.zeros(len(_VARIABLES), dtype=np.intp)
-for _k in range(3):
-    _SLOT[_KIND == _k] = np.arange(int(np.count_nonzero(_KIND == _k)))
-_PARAMETER = np.array([v.causality == "parameter" for v in _VARIABLES])
-_TUNABLE = np.array([v.variability == "tunable" for v in _VARIABLES])
-_OUTPUT = np.array([v.causality == "output" for v in _VARIABLES])
-_VR = {v.name: vr for vr, v in enumerate(_VARIABLES)}
-_TYPE_NAMES = ("Real", "Integer", "Boolean")
-# The table's own start values per type (outputs start at 0); defaults.json overrides them.
-_STARTS = [np.array([0 if v.start is None else v.start for v in _VARIABLES if _TYPES[v.type] == k], dtype=t)
-           for k, t in enumerate((float, np.int32, bool))]
-
-
-def _slots(names):
-    return np.array([_SLOT[_VR[n]] for n in names], dtype=np.intp)
-
-
+_LAYOUT = VariableLayout(_VARIABLES, METRIC_NAMES)
 _DIM = _MODEL.dim  # 2, or 3 for FMUs built with --dim 3 (robot[i].z, robot[i].vz, ...)
 _AXES = ("x", "y", "z")[:_DIM]
-_ROBOT_OUT = _slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1)
+_ROBOT_OUT = _LAYOUT.slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1)
                      for a in (*_AXES, *(f"v{a}" for a in _AXES))]).reshape(N_ROBOTS, 2 * _DIM)
-_ACTIVE = _slots([f"robot[{i}].active" for i in range(1, N_ROBOTS + 1)])
-_ENTRY = _slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in _AXES]).reshape(N_ROBOTS, _DIM)
-_REF = _slots([f"reference.{p}{a}" for p in ("", "v", "a") for a in _AXES])
-_USE_EXTERNAL = _SLOT[_VR["reference.use_external"]]
-_DIFFERENCED = _SLOT[_VR["reference.derivatives"]]  # 1: velocity and acceleration from the positions
+_ACTIVE = _LAYOUT.slots([f"robot[{i}].active" for i in range(1, N_ROBOTS + 1)])
+_ENTRY = _LAYOUT.slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in _AXES]).reshape(N_ROBOTS, _DIM)
+_REF = _LAYOUT.slots([f"reference.{p}{a}" for p in ("", "v", "a") for a in _AXES])
+_USE_EXTERNAL = _LAYOUT.slot_of("reference.use_external")
+_DIFFERENCED = _LAYOUT.slot_of("reference.derivatives")  # 1: velocity and acceleration from the positions
 _SAMPLES_KEPT = 3  # the quadratic of motion.differenced_hold
 # planar FMUs: the host may turn and scale the region (reference.use_external_motion, angle, ...)
 _MOTION_KEYS = EXTERNAL_MOTION_INPUTS
-_MOTION_IN = _slots([f"reference.{k}" for k in _MOTION_KEYS]) if "reference.angle" in _VR else None
+_MOTION_IN = _LAYOUT.slots([f"reference.{k}" for k in _MOTION_KEYS]) if "reference.angle" in _LAYOUT.reference else None
 # unicycles (regionform.unicycle) also publish their headings, the stored coordinate after p
-_HEADING_OUT = _slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) if "robot[1].heading" in _VR else None
-# The metric outputs need a full Engine.measure(): computed on the first read after a step
-# (positions and velocities are copied at every step, which is cheap).
-_METRIC = np.zeros(len(_VARIABLES), dtype=bool)
-_METRIC[[_VR[n] for n in METRIC_NAMES]] = True
-_PARAMETER_SLOTS = [_SLOT[(_KIND == k) & _PARAMETER] for k in range(3)]  # per value type
-_TUNABLE_SLOTS = [_SLOT[(_KIND == k) & _TUNABLE] for k in range(3)]
+_HEADING_OUT = _LAYOUT.slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) if "robot[1].heading" in _LAYOUT.reference else None
+_METRIC_SLOT = {name: _LAYOUT.slot_of(name) for name in METRIC_NAMES}
+_USE_EXTERNAL_MOTION = _LAYOUT.slot_of("reference.use_external_motion") if _MOTION_IN is not None else None
 _STATE_LAYOUT = fmu_state.StateLayout(
     guid=GUID, model_identifier="__CLASS_NAME__", n_robots=N_ROBOTS, dim=_DIM, dof=_MODEL.dof,
-    n_params=len(_MODEL.param_names), value_counts=tuple(int(np.count_nonzero(_KIND == k)) for k in range(3)),
+    n_params=len(_MODEL.param_names), value_counts=_LAYOUT.value_counts,
 )
 
 
@@ -128,16 +107,9 @@ class __CLASS_NAME__(Fmi2Slave):
         _follow_this_extraction(kwargs.get("resources"))
         self.guid = GUID
         self.log(*_KERNEL_NOTICE)
-        # No pythonfmu variable objects: every value lives in self._values (one array per
-        # type, indexed by _SLOT), and the get_*/set_* overrides below serve them vectorised.
-        # The value reference of a variable is its position in the table (_VARIABLES).
-        self._values = [starts.copy() for starts in _STARTS]
-        self._get_cache = [None, None, None]  # (value references, slots) of the last get per type
-        defaults = _read_defaults(kwargs.get("resources"))
-        for name, start in defaults.items():
-            vr = _VR.get(name)
-            if vr is not None:
-                self._values[_KIND[vr]][_SLOT[vr]] = start
+        # No pythonfmu variable objects: every value lives in the store (one array per type),
+        # and the get_*/set_* overrides below serve them vectorised.
+        self._store = ValueStore(_LAYOUT, _read_defaults(kwargs.get("resources")))
         self._engine = None
         self._phase = "instantiated"
         self._start_time = 0.0
@@ -152,50 +124,22 @@ class __CLASS_NAME__(Fmi2Slave):
     def _get(self, vrs, kind):
         if self._phase == "initialization" and self._initial_dirty:
             self._initial_outputs()
-        # A master asks for the same outputs at every output point: remember the last checked
-        # request per type, so a repeat costs one list comparison instead of the checks.
-        cached = self._get_cache[kind]
-        if cached is not None and isinstance(vrs, list) and cached[0] == vrs:
-            if cached[2] and self._stale:
-                self._measure()
-            return self._values[kind][cached[1]].tolist()
-        array = np.asarray(vrs, dtype=np.intp)
-        self._check_refs(array, kind)
-        slots = _SLOT[array]
-        metrics = bool(_METRIC[array].any())
-        self._get_cache[kind] = (list(vrs), slots, metrics)
+        slots, metrics = self._store.lookup(vrs, kind)
+        # The metric outputs need a full Engine.measure(): computed on the first read after a
+        # step (positions and velocities are copied at every step, which is cheap).
         if metrics and self._stale:
             self._measure()
-        return self._values[kind][slots].tolist()
+        return self._store.values[kind][slots].tolist()
 
     def _set(self, vrs, values, kind):
-        vrs = np.asarray(vrs, dtype=np.intp)
-        self._check_refs(vrs, kind)
-        if _OUTPUT[vrs].any():
-            raise RegionformError(f"{_VARIABLES[vrs[_OUTPUT[vrs]][0]].name} is an output and cannot be set")
-        if self._phase == "terminated":  # FMI 2.0: after fmi2Terminate only gets, states and reset
-            raise RegionformError(f"{_VARIABLES[vrs[0]].name}: no variable can be set after fmi2Terminate")
-        if self._phase == "stepping" and _PARAMETER[vrs].any():
-            fixed = vrs[_PARAMETER[vrs] & ~_TUNABLE[vrs]]
-            if len(fixed):
-                name = _VARIABLES[fixed[0]].name
-                raise RegionformError(f"{name} is a fixed parameter and cannot be set after initialisation")
+        if self._store.set(vrs, values, kind, self._phase):
             self._retune = True  # a tunable parameter: applied at the next step
         if self._phase == "initialization":
             self._initial_dirty = True
-        self._values[kind][_SLOT[vrs]] = values
-
-    def _check_refs(self, vrs, kind):
-        if len(vrs) and (vrs.min() < 0 or vrs.max() >= len(_VARIABLES)):
-            raise RegionformError(f"unknown value reference {int(vrs.max() if vrs.max() >= len(_VARIABLES) else vrs.min())}")
-        wrong = _KIND[vrs] != kind
-        if wrong.any():
-            vr = int(vrs[wrong][0])
-            raise RegionformError(f"{_VARIABLES[vr].name} (vr {vr}) is a {_VARIABLES[vr].type}, not a {_TYPE_NAMES[kind]}")
 
     def real_output_references(self):
         """The Real outputs' value references: the C wrapper buffers these between changes."""
-        return np.flatnonzero(_OUTPUT & (_KIND == 0)).tolist()
+        return _LAYOUT.real_outputs()
 
     def get_real(self, vrs):
         return self._get(vrs, 0)
@@ -247,7 +191,7 @@ class __CLASS_NAME__(Fmi2Slave):
             self.log(f"invalid parameters: {exc}", Fmi2Status.error)
             raise
         self._engine = engine
-        self._applied_tunables = self._tunable_values()
+        self._applied_tunables = self._store.tunable_values()
         self._reference_samples = []
         self._apply_reference_inputs(self._start_time)
         self._initial_dirty = False
@@ -256,16 +200,16 @@ class __CLASS_NAME__(Fmi2Slave):
     def _scenario(self, with_inactive=False):
         """The scenario the parameter values describe (the scenario validation checks them)."""
         doc = fv.document_from_parameters(
-            self._parameter_values(), N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
+            self._store.parameter_values(), N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
         )
         if with_inactive:
-            doc["robots"]["inactive"] = [int(i) + 1 for i in np.flatnonzero(~self._values[2][_ACTIVE])]
+            doc["robots"]["inactive"] = [int(i) + 1 for i in np.flatnonzero(~self._store.values[2][_ACTIVE])]
         return parse_scenario(doc, source="FMU parameters")
 
     def _apply_reference_inputs(self, time):
         """The host's region reference and motion inputs at communication point ``time``."""
         engine = self._engine
-        reals, ints, bools = self._values
+        reals, ints, bools = self._store.values
         use = bool(bools[_USE_EXTERNAL])
         ref = reals[_REF]
         position, velocity, acceleration = ref[0:_DIM], ref[_DIM:2 * _DIM], ref[2 * _DIM:3 * _DIM]
@@ -278,20 +222,17 @@ class __CLASS_NAME__(Fmi2Slave):
         engine.set_external_reference(use, position, velocity, acceleration)
         if _MOTION_IN is not None:
             try:
-                engine.set_external_motion(bool(bools[_SLOT[_VR["reference.use_external_motion"]]]),
+                engine.set_external_motion(bool(bools[_USE_EXTERNAL_MOTION]),
                                            **dict(zip(_MOTION_KEYS, reals[_MOTION_IN].tolist())))
             except rf.errors.ParameterError as exc:  # an input out of range: name it as the host sees it
                 message = f"reference.{exc.key}: {exc.message}"
                 self.log(message, Fmi2Status.error)
                 raise RegionformError(message) from None
 
-    def _tunable_values(self):
-        return [self._values[k][slots].copy() for k, slots in enumerate(_TUNABLE_SLOTS)]
-
     def _apply_tunables(self):
         """Gains set since the last step act from this step on (Engine.retune); values equal to
         those the engine has leave it as it is."""
-        now = self._tunable_values()
+        now = self._store.tunable_values()
         if self._applied_tunables is not None and all(np.array_equal(a, b) for a, b in zip(now, self._applied_tunables)):
             self._retune = False
             return
@@ -313,7 +254,7 @@ class __CLASS_NAME__(Fmi2Slave):
         engine = self._engine
         if self._retune:
             self._apply_tunables()
-        reals, bools = self._values[0], self._values[2]
+        reals, bools = self._store.values[0], self._store.values[2]
         engine.apply_inputs(bools[_ACTIVE], reals[_ENTRY])
         self._apply_reference_inputs(current_time)
         start = (engine.q.copy(), engine.v.copy(), engine.theta_hat.copy())
@@ -339,14 +280,11 @@ class __CLASS_NAME__(Fmi2Slave):
             raise RegionformError(f"fmi2Terminate called in state '{self._phase}' (only after initialisation)")
         self._phase = "terminated"
 
-    def _parameter_values(self):
-        return {v.name: self._values[_KIND[vr]][_SLOT[vr]].item() for vr, v in enumerate(_VARIABLES) if _PARAMETER[vr]}
-
     def _publish(self, metrics=True):
         """Copy the engine's state into the output variables, and its metrics (``metrics``) or
         mark them stale, for the first read of one of them to compute (:meth:`_measure`)."""
         e = self._engine
-        reals = self._values[0]
+        reals = self._store.values[0]
         reals[_ROBOT_OUT[:, 0:_DIM]] = e.q[:, 0:_DIM]
         reals[_ROBOT_OUT[:, _DIM:]] = e.v[:, 0:_DIM]
         if _HEADING_OUT is not None:
@@ -359,19 +297,19 @@ class __CLASS_NAME__(Fmi2Slave):
     def _measure(self):
         """Copy the engine's metrics into V, max_violation, min_spacing, n_inside, n_active.
         The engine only changes in do_step, so a late read sees the same numbers as at the step."""
-        reals, ints = self._values[0], self._values[1]
+        reals, ints = self._store.values[0], self._store.values[1]
         m = self._engine.measure()
         spacing = m["min_spacing"] if np.isfinite(m["min_spacing"]) else fv.NO_PAIR_SPACING
         for name in REAL_METRICS:
-            reals[_SLOT[_VR[name]]] = spacing if name == "min_spacing" else m[name]
+            reals[_METRIC_SLOT[name]] = spacing if name == "min_spacing" else m[name]
         for name in COUNT_METRICS:
-            ints[_SLOT[_VR[name]]] = m[name]
+            ints[_METRIC_SLOT[name]] = m[name]
         self._stale = False
 
     # ---- FMU state: the engine's arrays and every variable value --------------------
     def _get_fmu_state(self):
         return {
-            "values": [a.copy() for a in self._values],
+            "values": self._store.copy_values(),
             "phase": self._phase,
             "start_time": self._start_time,
             "failed": self._failed,
@@ -386,27 +324,25 @@ class __CLASS_NAME__(Fmi2Slave):
         reused = False
         if state["engine"] is not None:
             engine = self._engine
-            reused = engine is not None and state["start_time"] == self._start_time and all(
-                np.array_equal(state["values"][k][slots], self._values[k][slots], equal_nan=k == 0)
-                for k, slots in enumerate(_PARAMETER_SLOTS))
+            reused = (engine is not None and state["start_time"] == self._start_time
+                      and self._store.same_parameters(state["values"]))
             if not reused:
                 # A state saved after initialisation, set into a fresh instance or one that was
                 # initialised with other parameters: the engine of the state's parameters.
-                parameters = {v.name: state["values"][_KIND[vr]][_SLOT[vr]].item()
-                              for vr, v in enumerate(_VARIABLES) if _PARAMETER[vr]}
+                parameters = self._store.parameter_values(state["values"])
                 doc = fv.document_from_parameters(
                     parameters, N_ROBOTS, _MODEL, start_time=state["start_time"], stop_time=state["start_time"] + 1e9
                 )
                 engine = Engine(parse_scenario(doc, source="FMU parameters"))
             engine.set_state(state["engine"])
-        self._values = [a.copy() for a in state["values"]]
+        self._store.restore(state["values"])
         self._phase = state["phase"]
         self._start_time = state["start_time"]
         self._failed = state["failed"]
         self._stale = state["stale"]
         self._engine = engine
         if engine is not None and not reused:  # built from the state's own values
-            self._applied_tunables = self._tunable_values()
+            self._applied_tunables = self._store.tunable_values()
         self._reference_samples = list(state.get("reference_samples", ()))
         self._initial_dirty = self._phase == "initialization" or engine is None
         self._retune = False

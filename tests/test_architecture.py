@@ -34,7 +34,7 @@ LAYERS = {
                "unicycle_kernels", "vessel_stepper", "vessel_kernels", "measure_kernels"},
     "scenario": {"scenario", "overrides", "scenario_checks", "starts", "scenario_groups", "leader"},
     "fmi": {"fmi_codes", "fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_files",
-            "fmu_build", "native_build", "fmu_state", "fmu_description", "fmu_driver"},
+            "fmu_build", "native_build", "fmu_state", "fmu_description", "fmu_driver", "fmi_value_store"},
     "sim": {"master", "results", "result_folder", "cosim", "ssp", "leader_fmu"},
     "analysis, campaign": {"plots", "animation", "compare", "crosscheck", "campaign", "campaign_dask", "campaign_task",
                            "campaign_plots"},
