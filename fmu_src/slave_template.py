@@ -40,6 +40,7 @@ from __PACKAGE__.fmi_value_store import ValueStore, VariableLayout  # noqa: E402
 _MODEL = make_model(MODEL_NAME)
 _VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL, groups=GROUPS)
 _LAYOUT = VariableLayout(_VARIABLES, METRIC_NAMES)
+_REAL_OUTPUT_SLOTS = _LAYOUT.slot[_LAYOUT.real_outputs()]  # real_output_bytes' order
 _DIM = _MODEL.dim  # 2, or 3 for FMUs built with --dim 3 (robot[i].z, robot[i].vz, ...)
 _AXES = ("x", "y", "z")[:_DIM]
 _ROBOT_OUT = _LAYOUT.slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1)
@@ -140,6 +141,15 @@ class __CLASS_NAME__(Fmi2Slave):
     def real_output_references(self):
         """The Real outputs' value references: the C wrapper buffers these between changes."""
         return _LAYOUT.real_outputs()
+
+    def real_output_bytes(self):
+        """Every Real output, in real_output_references() order, as native doubles: the C
+        wrapper copies them into its buffer at once (no Python float per value)."""
+        if self._phase == "initialization" and self._initial_dirty:
+            self._initial_outputs()
+        if self._stale:  # the metrics are among them
+            self._measure()
+        return self._store.values[0][_REAL_OUTPUT_SLOTS].tobytes()
 
     def get_real(self, vrs):
         return self._get(vrs, 0)

@@ -154,6 +154,21 @@ def test_the_variable_index_reads_what_fmpy_reads(fmu9, fmu_folder):
     assert native_build.is_native(_same_as_fmpy(native))
 
 
+def test_the_fast_and_the_expat_reading_of_a_regionform_description_agree(fmu9, tmp_path):
+    with zipfile.ZipFile(fmu9) as archive:
+        xml = archive.read("modelDescription.xml").decode()
+    fast = read_variable_index(fmu9)
+    # another writer's name, or a comment among the variables: read by expat instead
+    for k, text in enumerate((xml.replace('generationTool="regionform ', 'generationTool="another tool '),
+                              xml.replace("<ModelVariables>", "<ModelVariables><!-- by hand -->"))):
+        folder = tmp_path / str(k)
+        folder.mkdir()
+        (folder / "modelDescription.xml").write_text(text)
+        slow = read_variable_index(folder)
+        assert (slow.names, slow.value_references, slow.types, slow.causalities, slow.variabilities) == (
+            fast.names, fast.value_references, fast.types, fast.causalities, fast.variabilities)
+
+
 HAND_WRITTEN = """<?xml version="1.0" encoding="UTF-8"?>
 <!-- attributes in another order, defaults left out, a comment and a String -->
 <fmiModelDescription guid="g-1" fmiVersion="2.0" modelName="m">

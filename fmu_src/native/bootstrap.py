@@ -9,6 +9,7 @@ its log queue and formatting exceptions. The C side only moves values across.
 It may use the standard library only: it runs before any site-packages are on sys.path.
 """
 
+import array
 import importlib
 import json
 import os
@@ -182,6 +183,16 @@ def real_output_references(slave):
     """
     listed = getattr(slave, "real_output_references", None)
     return sorted({int(vr) for vr in listed()}) if listed is not None else []
+
+
+def real_output_bytes(slave):
+    """Every buffered Real output (real_output_references' order) as native doubles, for the
+    C wrapper to copy at once: the slave's own ``real_output_bytes()`` when it has one (no
+    Python float per value), else its get_real of them packed the same way."""
+    own = getattr(slave, "real_output_bytes", None)
+    if own is not None:
+        return own()
+    return array.array("d", slave.get_real(real_output_references(slave))).tobytes()
 
 
 def drain(queue):

@@ -24,13 +24,16 @@ typedef struct {
     PyObject *string_buffer; /* keeps fmi2GetString results alive until the next call */
     double last_successful_time;
     fmi2Boolean slave_wants_to_stop;
-    /* Real outputs served from one get_real call per change of the slave (fmi2_calls.c):
-       the slave's output value references (sorted, unique), their values, and whether those
-       values are still the slave's. Every entry point that may change an output clears
-       outputs_valid (ENTER); only the reading ones (ENTER_READING) keep it. */
+    /* Real outputs served from one Python call per change of the slave (fmi2_calls.c):
+       the slave's output value references (sorted, unique), their values, the position of
+       each in them by value reference (output_slots[vr], -1 for none; n_slots = largest + 1)
+       and whether those values are still the slave's. Every entry point that may change an
+       output clears outputs_valid (ENTER); only the reading ones (ENTER_READING) keep it. */
     fmi2ValueReference *output_references;
     size_t n_outputs;
     fmi2Real *output_values;
+    long *output_slots;
+    size_t n_slots;
     int outputs_valid;
 } Component;
 

@@ -49,10 +49,23 @@ static PyObject *get_values(Component *c, const char *method, const fmi2ValueRef
 void forget_outputs(Component *c) {
     release_memory(&c->callbacks, c->output_references);
     release_memory(&c->callbacks, c->output_values);
+    release_memory(&c->callbacks, c->output_slots);
     c->output_references = NULL;
     c->output_values = NULL;
-    c->n_outputs = 0;
+    c->output_slots = NULL;
+    c->n_outputs = c->n_slots = 0;
     c->outputs_valid = 0;
+}
+
+/* output_slots from output_references (sorted, unique): a read looks each reference up in
+   O(1), so a host reading 40,000 outputs in one call pays no search per value. */
+static int index_outputs(Component *c, size_t count) {
+    c->n_slots = count > 0 ? (size_t)c->output_references[count - 1] + 1 : 0;
+    c->output_slots = c->n_slots ? allocate_memory(&c->callbacks, c->n_slots, sizeof(long)) : NULL;
+    if (c->n_slots && c->output_slots == NULL) return 0;
+    for (size_t vr = 0; vr < c->n_slots; ++vr) c->output_slots[vr] = -1;
+    for (size_t i = 0; i < count; ++i) c->output_slots[c->output_references[i]] = (long)i;
+    return 1;
 }
 
 /* The slave's Real output value references (bootstrap.real_output_references: sorted, unique;
@@ -82,8 +95,35 @@ fmi2Status load_output_references(Component *c) {
         }
         c->output_references[i] = (fmi2ValueReference)vr;
     }
+    if (count > 0 && !index_outputs(c, (size_t)count)) {
+        forget_outputs(c); /* no buffer: every read goes to the slave, still correct */
+        count = 0;
+    }
     if (count > 0) c->n_outputs = (size_t)count;
     PY(Py_DecRef)(list);
+    return status;
+}
+
+/* c->output_values from ONE bootstrap.real_output_bytes(slave) call: every buffered output
+   as native doubles in output_references order, copied at once (no Python float per value).
+   Needs the GIL. */
+static fmi2Status fill_outputs(Component *c) {
+    PyObject *data = call_method(bootstrap, "real_output_bytes", tuple_of(1, new_ref(c->slave)));
+    if (data == NULL) return python_failure(c, "get_real (the buffered outputs)");
+    char *bytes = NULL;
+    Py_ssize_t length = -1;
+    fmi2Status status = fmi2OK;
+    if (PY(PyBytes_AsStringAndSize)(data, &bytes, &length) != 0) {
+        status = python_failure(c, "get_real (the buffered outputs)");
+    } else if ((size_t)length != c->n_outputs * sizeof(fmi2Real)) {
+        log_format(c, fmi2Error, "logStatusError", "real_output_bytes returned %zd bytes for %zu outputs",
+                   length, c->n_outputs);
+        status = fmi2Error;
+    } else {
+        memcpy(c->output_values, bytes, (size_t)length);
+        status = drain_log_queue(c);
+    }
+    PY(Py_DecRef)(data);
     return status;
 }
 
@@ -106,30 +146,16 @@ static fmi2Status python_get_real(Component *c, const fmi2ValueReference vr[], s
     return status;
 }
 
-/* Binary search of the sorted output value references. */
-static int find_output(const Component *c, fmi2ValueReference vr, size_t *index) {
-    size_t low = 0, high = c->n_outputs;
-    while (low < high) {
-        size_t middle = low + (high - low) / 2;
-        if (c->output_references[middle] < vr) low = middle + 1;
-        else high = middle;
-    }
-    if (low == c->n_outputs || c->output_references[low] != vr) return 0;
-    *index = low;
-    return 1;
-}
-
 static int all_outputs(const Component *c, const fmi2ValueReference vr[], size_t nvr) {
-    size_t index;
     for (size_t i = 0; i < nvr; ++i)
-        if (!find_output(c, vr[i], &index)) return 0;
+        if (vr[i] >= c->n_slots || c->output_slots[vr[i]] < 0) return 0;
     return 1;
 }
 
 /*
  * A host reading outputs one fmi2GetReal call at a time (the FMU Compliance Checker does)
  * would pay a Python call per value. So a request for outputs only is served from
- * c->output_values, filled by ONE get_real call for all outputs the first time outputs are
+ * c->output_values, filled by ONE Python call for all outputs the first time outputs are
  * read after an entry point that may have changed them (ENTER clears outputs_valid). A
  * buffered read takes no GIL: it touches no Python object, and FMI 2.0 forbids calling one
  * instance from two threads at once.
@@ -142,16 +168,12 @@ fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], s
     if (nvr > 0 && all_outputs(c, vr, nvr)) {
         if (!c->outputs_valid) {
             PyGILState_STATE gil = PY(PyGILState_Ensure)();
-            status = python_get_real(c, c->output_references, c->n_outputs, c->output_values);
+            status = fill_outputs(c);
             c->outputs_valid = status <= fmi2Warning;
             PY(PyGILState_Release)(gil);
         }
         if (!c->outputs_valid) return status;
-        size_t index;
-        for (size_t i = 0; i < nvr; ++i) {
-            find_output(c, vr[i], &index);
-            value[i] = c->output_values[index];
-        }
+        for (size_t i = 0; i < nvr; ++i) value[i] = c->output_values[c->output_slots[vr[i]]];
         return status;
     }
     PyGILState_STATE gil = PY(PyGILState_Ensure)();
