@@ -64,6 +64,7 @@ PATH_KEYS = {  # kind -> (allowed keys, required keys)
 PATHS: tuple[str, ...] = tuple(PATH_KEYS)
 
 _DIM = 2
+MAX_COORDINATE = 1e9  # m; beyond any arena: a spline through points this far out overflows
 
 
 # ----------------------------------------------------------------------------- validation
@@ -362,6 +363,8 @@ def _build_waypoints(params):
     points = _real_array("points", params["points"], "a list of [x, y] points")
     if points.ndim != 2 or points.shape[1] != _DIM:
         raise ParameterError("points", f"must be a list of [x, y] points, got shape {points.shape}")
+    if not np.all(np.abs(points) <= MAX_COORDINATE):
+        raise ParameterError("points", f"must lie within {MAX_COORDINATE:g} m of the origin, got {points.tolist()}")
     count = points.shape[0]
     if count < 2:
         raise ParameterError("points", f"needs at least 2 points, got {count}")

@@ -11,9 +11,9 @@ from typing import Mapping
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .paths import MAX_COORDINATE  # beyond any arena; the neighbour search's squared distances overflow
 from .scenario_checks import _describe
 
-MAX_COORDINATE = 1e9      # m; beyond any arena, and the neighbour search's squared distances overflow
 MIN_SEPARATION = 1e-3    # closer starts are "on top of each other": the repulsion vanishes there
 _INITIAL_KEYS = {"grid": ("kind", "spacing", "center"), "random": ("kind", "center", "radius", "min_distance"),
                  "file": ("kind", "path"), "list": ("kind", "positions")}

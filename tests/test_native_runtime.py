@@ -444,6 +444,8 @@ def test_foreign_truncated_and_corrupted_states_refused(native_fmu, small_native
     ({"region.r2": 0.5}, "region.r2"),
     ({"path.kind": 99}, "path.kind"),
     ({"simulation.step": float("nan")}, "simulation.step: expected a finite number"),
+    ({"path.kind": 6, "path.n_waypoints": 2, "path.waypoint[1].t": 0.0, "path.waypoint[2].t": 5.0,
+      "path.waypoint[1].x": 2e9}, "path.points: must lie within 1e+09 m of the origin"),
 ])
 def test_invalid_parameters_refused_at_initialisation(small_native_fmu, values, named):
     from fmpy.fmi1 import FMICallException

@@ -346,3 +346,12 @@ def test_waypoints_with_repeated_points_are_fine_with_times():
     path = make_path("waypoints", points=[[0, 0], [1, 1], [1, 1], [2, 0]], times=[0, 1, 2, 3])
     np.testing.assert_allclose(path(1.5)[0][0], 1.0, atol=0.2)
     np.testing.assert_allclose(path(2.0)[0], [1.0, 1.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("far", [2e9, -5.6e307])
+def test_waypoints_beyond_any_arena_are_refused_by_name(far):
+    """A spline through points near the float range overflows (scipy's error, not ours): refused
+    up front, with the bound robot starts have too."""
+    with pytest.raises(ParameterError, match=r"points: must lie within 1e\+09 m of the origin"):
+        make_path("waypoints", points=[[far, 0.0], [0.0, 1.0]], times=[0.0, 5.0])
+    make_path("waypoints", points=[[1e9, 0.0], [0.0, 1.0]], times=[0.0, 5.0])  # the bound itself is fine

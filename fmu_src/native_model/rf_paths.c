@@ -12,6 +12,7 @@
 #include <string.h>
 
 #define RF_PI 3.14159265358979323846
+#define RF_MAX_COORDINATE 1e9 /* paths.MAX_COORDINATE */
 
 /* paths._vector: both coordinates finite */
 static int check_vector(const char *key, const double v[2], char *err, size_t err_len)
@@ -107,7 +108,8 @@ static int build_waypoints(rf_path *out, const rf_path_params *p, char *err, siz
     if (n < 2 || n > RF_MAX_WAYPOINTS)
         return rf_fail(err, err_len, "path.n_waypoints: %d is not in 2..%d", n, RF_MAX_WAYPOINTS);
     for (i = 0; i < n; ++i) {
-        if (!isfinite(p->waypoint_x[i]) || !isfinite(p->waypoint_y[i])) {
+        int finite = isfinite(p->waypoint_x[i]) && isfinite(p->waypoint_y[i]);
+        if (!finite || fabs(p->waypoint_x[i]) > RF_MAX_COORDINATE || fabs(p->waypoint_y[i]) > RF_MAX_COORDINATE) {
             int k;
             snprintf(text, sizeof text, "[");
             for (k = 0; k < n; ++k) {
@@ -118,7 +120,8 @@ static int build_waypoints(rf_path *out, const rf_path_params *p, char *err, siz
                 rf_repr_list(point, 2, text, sizeof text);
             }
             strncat(text, "]", sizeof text - strlen(text) - 1);
-            return rf_fail(err, err_len, "path.points: must be finite, got %s", text);
+            if (!finite) return rf_fail(err, err_len, "path.points: must be finite, got %s", text);
+            return rf_fail(err, err_len, "path.points: must lie within %g m of the origin, got %s", RF_MAX_COORDINATE, text);
         }
     }
     for (i = 0; i < n; ++i) {
