@@ -22,14 +22,15 @@ validated before anything runs: a mistake is a :class:`ScenarioError` naming the
 the key, with a did-you-mean.
 
 A run is identified by a hash of its fully validated scenario (base plus overrides, defaults
-filled in) and the backend; its folder ``DIR/runs/<run_id>/`` holds ``result.csv`` and
-``summary.json``. A worker writes a run into a temporary folder and renames it into place,
-so a run is either there completely or not at all; a run whose folder exists is never
-computed again (resume), and a task retried after its worker died finds the folder and
-stops. ``DIR/summary.csv`` (one row per run of the sweep: the varied values, the summary
-metrics, ``status`` complete / incomplete / failed / not run and ``error``) is rewritten as
-runs finish and once more at the end, also after Ctrl-C or a lost scheduler. ``DIR/runs.log`` is a journal of every
-attempt (JSON lines: start, finish, skip, duplicate, fail; duplicate: a second attempt
+filled in), the backend and, on the fmu backend, the FMU runtime (python or native); its
+folder ``DIR/runs/<run_id>/`` holds ``result.csv`` and ``summary.json``. A worker writes a
+run into a temporary folder and renames it into place, so a run is either there completely
+or not at all; a run whose folder exists is never computed again (resume), and a task
+retried after its worker died finds the folder and stops. ``DIR/summary.csv`` (one row per
+run of the sweep: backend, runtime, the varied values, the summary metrics, ``status``
+complete / incomplete / failed / not run and ``error``) is rewritten as runs finish and once
+more at the end, also after Ctrl-C or a lost scheduler. ``DIR/runs.log`` is a journal of
+every attempt (JSON lines: start, finish, skip, duplicate, fail; duplicate: a second attempt
 finished after another one had stored the run, and was discarded). Failed runs leave no folder and are tried
 again by the next campaign in the same folder.
 """
@@ -54,7 +55,10 @@ from . import package_data
 from .campaign_dask import SchedulerLost, run_pending
 from .campaign_task import canonical_json, execute_run  # noqa: F401 - execute_run: the worker task, public here too
 from .campaign_plots import METRICS, RESULT_STATUSES, plot_campaign, finished_on_disk, summary_frame, write_summary
+from .engine import COMPILE_NOTICE, kernels_compile_first
 from .errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST, ParameterError, ScenarioError, did_you_mean
+from .fmu_build import RUNTIMES
+from .native_build import check_supported
 from .overrides import lookup
 from .scenario import apply_overrides, parse_scenario, read_toml_file, scenario_path
 from .scenario_checks import check_top_level
@@ -77,8 +81,10 @@ class RunSpec:
     raw: dict           # Scenario.raw: validated, defaults filled in (parsing it again gives the scenario)
     digest: str         # hash of raw
 
-    def run_id(self, backend: str) -> str:
-        return hashlib.sha256(f"{self.digest}|{backend}".encode()).hexdigest()[:16]
+    def run_id(self, backend: str, runtime: str = "python") -> str:
+        # The Python runtime keeps the ids campaigns had before there was a choice of runtime.
+        setting = backend if runtime == "python" else f"{backend}|{runtime}"
+        return hashlib.sha256(f"{self.digest}|{setting}".encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -264,22 +270,55 @@ def _check_options(options: dict, known) -> None:
         raise ParameterError(key, f"unknown keyword argument{did_you_mean(key, known)}")
 
 
+def _scenario(spec: RunSpec, sweep: Sweep):
+    return parse_scenario(spec.raw, source=sweep.base, base_dir=Path(sweep.base_dir))
+
+
+def _layout(value):
+    """A scenario document with its numbers and lists left out: what picks the kernels a run compiles."""
+    if isinstance(value, dict):
+        return {k: _layout(v) for k, v in value.items()}
+    return value if isinstance(value, (str, bool)) else None
+
+
+def _kernels_compile_first(sweep: Sweep, todo, backend: str, runtime: str) -> bool:
+    """Whether one of the ``todo`` runs will first compile the numba kernels (one run of each layout asked)."""
+    seen = set()
+    for spec in todo:
+        layout = canonical_json(_layout(spec.raw))
+        if layout not in seen:
+            seen.add(layout)
+            if kernels_compile_first(_scenario(spec, sweep), backend, runtime):
+                return True
+    return False
+
+
 def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str | None = None,
-        workers: int | None = None, fmu_dir=None, progress: bool = False, figures: bool = True, **options):
+        workers: int | None = None, fmu_dir=None, progress: bool = False, figures: bool = True,
+        runtime: str = "python", **options):
     """Run a sweep (file or :class:`Sweep`) and return its summary as a pandas DataFrame.
 
     ``client``: a dask ``distributed.Client`` to use; else ``scheduler`` (``tcp://host:port``)
     to connect to; else a LocalCluster of ``workers`` processes (default: one per core), one
     thread each. ``out``: the campaign folder (default ``results/<sweep name>``). ``fmu_dir``:
     where workers build or find FMUs (default ``out/fmu``; a shared folder lets campaigns
-    reuse them). Runs already in ``out`` are not run again. Ctrl-C writes the summary of what
+    reuse them). ``runtime``: the fmu backend's FMU, "python" (pythonfmu) or "native" (the
+    self-contained C one; every run's scenario is checked against it before anything runs).
+    Runs already in ``out`` are not run again. ``progress``: progress on stderr, and a line
+    before the runs when they will first compile the numba kernels. Ctrl-C writes the summary of what
     finished and raises KeyboardInterrupt; a lost scheduler writes it and raises
     :class:`SchedulerLost`. The summary marks runs without a result ``not run``.
     """
-    _check_options(options, ("client", "out", "backend", "scheduler", "workers", "fmu_dir", "progress", "figures"))
+    _check_options(options, ("client", "out", "backend", "scheduler", "workers", "fmu_dir", "progress", "figures",
+                             "runtime"))
     if backend not in BACKENDS:
         raise ParameterError("backend", f"expected one of {', '.join(BACKENDS)}, got {backend!r}"
                                         f"{did_you_mean(backend, BACKENDS)}")
+    if runtime not in RUNTIMES:
+        raise ParameterError("runtime", f"expected one of {', '.join(RUNTIMES)}, got {runtime!r}"
+                                        f"{did_you_mean(runtime, RUNTIMES)}")
+    if runtime != "python" and backend != "fmu":
+        raise ParameterError("runtime", "only applies to the fmu backend")
     if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
         raise ParameterError("workers", f"expected a whole number >= 1, got {workers!r}")
     if client is not None and scheduler is not None:
@@ -288,20 +327,26 @@ def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str
 
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
+    if runtime == "native":  # before anything runs or is built: the same refusal as `regionform run`
+        for spec in sweep.runs:
+            check_supported(_scenario(spec, sweep))
     out = Path(out) if out is not None else Path("results") / sweep.name
     fmu_dir = Path(fmu_dir) if fmu_dir is not None else out / "fmu"
     (out / "runs").mkdir(parents=True, exist_ok=True)
     for stale in (out / "runs").glob(".tmp-*"):  # left by workers that died; one campaign per folder at a time
         shutil.rmtree(stale, ignore_errors=True)
-    run_ids = {spec.index: spec.run_id(backend) for spec in sweep.runs}
+    run_ids = {spec.index: spec.run_id(backend, runtime) for spec in sweep.runs}
     rows = finished_on_disk(out, run_ids.values())
     todo = [spec for spec in sweep.runs if run_ids[spec.index] not in rows]
+    if progress and todo and _kernels_compile_first(sweep, todo, backend, runtime):
+        print(COMPILE_NOTICE, file=sys.stderr, flush=True)
     try:
         if todo:
-            run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, scheduler, workers, progress)
+            run_pending(sweep, todo, run_ids, rows, out, backend, runtime, fmu_dir, client, scheduler, workers,
+                        progress)
     finally:  # also after Ctrl-C: what finished, read back from the run folders
         rows.update(finished_on_disk(out, run_ids.values()))
-        frame = summary_frame(sweep, run_ids, rows)
+        frame = summary_frame(sweep, run_ids, rows, backend, runtime)
         write_summary(out, frame)
         if figures and frame["status"].isin(RESULT_STATUSES).any():
             plot_campaign(frame, sweep.varied_keys, out / "figures")
@@ -335,6 +380,8 @@ def add_parser(sub) -> None:
     c.add_argument("--backend", choices=BACKENDS, default="engine",
                    help="engine: in-process on every worker; fmu: each worker builds or reuses the FMU once "
                         "(`run` defaults to fmu, the shipped product; a campaign to engine, no FMU build per worker)")
+    c.add_argument("--runtime", choices=RUNTIMES, default="python",
+                   help="FMU runtime of the fmu backend: python (pythonfmu) or native (self-contained C)")
     c.add_argument("--fmu-dir", help="where workers build or find FMUs (default: OUT/fmu)")
     c.add_argument("--no-figures", action="store_true", help="write no campaign figures")
     c.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
@@ -345,20 +392,23 @@ def cmd_campaign(args) -> int:
     if args.scheduler is not None and args.workers is not None:
         print("regionform: --workers only applies without --scheduler", file=sys.stderr)
         return EXIT_INPUT
+    if args.runtime != "python" and args.backend != "fmu":
+        print("regionform: --runtime only applies to the fmu backend (add --backend fmu)", file=sys.stderr)
+        return EXIT_INPUT
     sweep = load_sweep(args.sweep)
     for w in sweep.warnings:
         print(f"warning: {w}", file=sys.stderr)
     out = Path(args.out) if args.out else Path("results") / sweep.name
     try:
         frame = run(sweep, out=out, backend=args.backend, scheduler=args.scheduler, workers=args.workers,
-                    fmu_dir=args.fmu_dir, progress=not args.quiet, figures=not args.no_figures)
+                    fmu_dir=args.fmu_dir, progress=not args.quiet, figures=not args.no_figures, runtime=args.runtime)
     except KeyboardInterrupt:
-        finished = _count_finished(out, sweep, args.backend)
+        finished = _count_finished(out, sweep, args.backend, args.runtime)
         print(f"regionform: campaign interrupted: {finished} of {len(sweep.runs)} runs finished, summary in "
               f"{out / 'summary.csv'}; run the same command again to resume", file=sys.stderr)
         return EXIT_INCOMPLETE
     except SchedulerLost as exc:
-        finished = _count_finished(out, sweep, args.backend)
+        finished = _count_finished(out, sweep, args.backend, args.runtime)
         command = shlex.join(["regionform", *getattr(args, "argv", ["campaign", args.sweep])])
         print(f"regionform: {exc}: {finished} of {len(sweep.runs)} runs finished and are kept in {out} (summary.csv "
               f"marks the other {len(sweep.runs) - finished} 'not run'); once the scheduler is back, resume with the "
@@ -376,5 +426,5 @@ def cmd_campaign(args) -> int:
     return 0
 
 
-def _count_finished(out: Path, sweep: Sweep, backend: str) -> int:
-    return sum((out / "runs" / spec.run_id(backend) / "summary.json").is_file() for spec in sweep.runs)
+def _count_finished(out: Path, sweep: Sweep, backend: str, runtime: str) -> int:
+    return sum((out / "runs" / spec.run_id(backend, runtime) / "summary.json").is_file() for spec in sweep.runs)

@@ -113,7 +113,7 @@ class _LineProgress:
         pass
 
 
-def run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, scheduler, workers, progress):
+def run_pending(sweep, todo, run_ids, rows, out, backend, runtime, fmu_dir, client, scheduler, workers, progress):
     """Run ``todo`` (RunSpecs) on dask, filling ``rows`` (run id -> summary row) as runs finish.
 
     Raises :class:`SchedulerLost` when the connection to the scheduler goes: the runs that had
@@ -133,8 +133,8 @@ def run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, sched
         for spec in todo:
             rid = run_ids[spec.index]
             task = {"run_id": rid, "raw": spec.raw, "source": sweep.base, "base_dir": sweep.base_dir,
-                    "out": str(out.resolve()), "backend": backend, "fmu_dir": str(Path(fmu_dir).resolve()),
-                    "overrides": spec.overrides}
+                    "out": str(out.resolve()), "backend": backend, "runtime": runtime,
+                    "fmu_dir": str(Path(fmu_dir).resolve()), "overrides": spec.overrides}
             futures[client.submit(execute_run, task, key=f"regionform-run-{rid}-{token}", pure=False)] = rid
         if progress:
             kind = _BarProgress if sys.stderr.isatty() else _LineProgress
@@ -170,7 +170,7 @@ def run_pending(sweep, todo, run_ids, rows, out, backend, fmu_dir, client, sched
             if reporter is not None:
                 reporter.update(finished, pending, failed)
             if finished and time.monotonic() - last_write >= SUMMARY_REFRESH_SECONDS:
-                write_summary(out, summary_frame(sweep, run_ids, rows))
+                write_summary(out, summary_frame(sweep, run_ids, rows, backend, runtime))
                 last_write = time.monotonic()
     except KeyboardInterrupt:
         try:

@@ -39,16 +39,19 @@ def failed_row(error: str) -> dict:
     return {"status": "failed", **{m: None for m in METRICS}, "error": " ".join(str(error).split())}
 
 
-def summary_frame(sweep, run_ids: dict, rows: dict):
+def summary_frame(sweep, run_ids: dict, rows: dict, backend: str, runtime: str):
+    """summary.csv: one row per run of the sweep, with the campaign's backend and FMU runtime
+    (empty for the engine backend, which runs no FMU)."""
     import pandas as pd
 
+    settings = {"backend": backend, "runtime": runtime if backend == "fmu" else ""}
     records = []
     for spec in sweep.runs:  # sweep order, whatever order the runs finished in
         rid = run_ids[spec.index]
         varied = {k: v if v is None or isinstance(v, (str, bool, numbers.Real)) else json.dumps(v, sort_keys=True)
                   for k, v in spec.varied.items()}
-        records.append({"run_id": rid, **varied, **rows.get(rid, NOT_RUN)})
-    columns = ["run_id", *sweep.varied_keys, "status", *METRICS, "error"]
+        records.append({"run_id": rid, **settings, **varied, **rows.get(rid, NOT_RUN)})
+    columns = ["run_id", *settings, *sweep.varied_keys, "status", *METRICS, "error"]
     return pd.DataFrame.from_records(records, columns=columns)
 
 

@@ -23,7 +23,7 @@ from .errors import RegionformError
 from .fmu_build import ensure_fmu
 from .scenario import parse_scenario
 
-_WORKER_FMUS: dict = {}  # (robots, model, folder) -> FMU path: each worker builds or finds it once
+_WORKER_FMUS: dict = {}  # (robots, model, folder, groups, runtime) -> FMU path: each worker builds or finds it once
 
 
 def canonical_json(value) -> str:
@@ -47,23 +47,26 @@ def _journal(out: Path, event: str, run_id: str, **extra) -> None:
         os.close(fd)
 
 
-def _worker_fmu(n_robots: int, model: str, folder: Path, groups: bool = False) -> Path:
-    """Build or reuse the FMU of this size (with group parameters when ``groups``); a lock file
-    serialises builds across processes."""
-    key = (n_robots, model, str(folder), groups)
+def _worker_fmu(n_robots: int, model: str, folder: Path, groups: bool = False, runtime: str = "python") -> Path:
+    """Build or reuse the FMU of this size and runtime (with group parameters when ``groups``);
+    a lock file serialises builds across processes, so the first run builds it and every other
+    run, on any worker, finds it."""
+    key = (n_robots, model, str(folder), groups, runtime)
     if key not in _WORKER_FMUS:
         folder.mkdir(parents=True, exist_ok=True)
-        with open(folder / f".build-{model}-{n_robots}{'-groups' if groups else ''}.lock", "w") as lock:
+        suffix = ("-groups" if groups else "") + ("" if runtime == "python" else f"-{runtime}")
+        with open(folder / f".build-{model}-{n_robots}{suffix}.lock", "w") as lock:
             if fcntl is not None:
                 fcntl.flock(lock, fcntl.LOCK_EX)  # released if the process dies: no stale locks
-            _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder, groups=groups)
+            _WORKER_FMUS[key] = ensure_fmu(n_robots, model, dist=folder, groups=groups, runtime=runtime)
     return _WORKER_FMUS[key]
 
 
 def execute_run(task: dict) -> dict:
     """Run one scenario and write ``runs/<run_id>/``; the dask task. Never raises: a failure is a row.
 
-    ``task``: run_id, raw (the scenario document), source, base_dir, out, backend, fmu_dir.
+    ``task``: run_id, raw (the scenario document), source, base_dir, out, backend, fmu_dir and
+    runtime (the fmu backend's FMU runtime, "python" or "native"; default python).
     Idempotent: a run already in place is read back, not computed again.
     """
     out, run_id = Path(task["out"]), task["run_id"]
@@ -74,14 +77,15 @@ def execute_run(task: dict) -> dict:
             return summary_row(json.loads((final / "summary.json").read_text(encoding="utf-8")))
         _journal(out, "start", run_id)
         scenario = parse_scenario(task["raw"], source=task["source"], base_dir=Path(task["base_dir"]))
-        fmu_path = None
+        fmu_path, runtime, settings = None, task.get("runtime", "python"), {}
         if task["backend"] == "fmu":
             fmu_path = _worker_fmu(scenario.n_robots, scenario.model.name, Path(task["fmu_dir"]),
-                                   getattr(scenario, "groups", None) is not None)
-        result = master.simulate(scenario, task["backend"], fmu_path=fmu_path)
+                                   getattr(scenario, "groups", None) is not None, runtime)
+            settings["runtime"] = runtime
+        result = master.simulate(scenario, task["backend"], fmu_path=fmu_path, runtime=runtime)
         if result.status != "complete" and str(result.message).startswith("interrupted"):
             raise RegionformError(result.message)  # not a result: the next campaign runs it again
-        result.extra.update(run_id=run_id, overrides=task.get("overrides", {}))
+        result.extra.update(run_id=run_id, overrides=task.get("overrides", {}), **settings)
         staging = out / "runs" / f".tmp-{run_id}-{uuid.uuid4().hex[:8]}"
         result.write_csv(staging / "result.csv")
         result.write_summary(staging / "summary.json")

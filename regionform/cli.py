@@ -23,7 +23,7 @@ from .animation import animate
 from .campaign import add_parser as add_campaign_parser
 from .compare import compare_files, format_report
 from .crosscheck import write_cross_check
-from .engine import kernels_compile_first
+from .engine import COMPILE_NOTICE, kernels_compile_first
 from .errors import (EXIT_BROKEN_PIPE, EXIT_FMU, EXIT_INCOMPLETE, EXIT_INPUT, EXIT_MISMATCH,  # noqa: F401
                      EXIT_SCHEDULER_LOST, DivergenceError, FMUError, RegionformError, ScenarioError)
 from .fmu_build import build_fmu
@@ -112,8 +112,7 @@ def cmd_run(args) -> int:
         scenario_fits_fmu(scenario)
     if not args.quiet:
         if kernels_compile_first(scenario, args.backend, args.runtime):
-            print("compiling the numba kernels (first run after installing, ~15 s; cached afterwards) ...",
-                  file=sys.stderr, flush=True)
+            print(COMPILE_NOTICE, file=sys.stderr, flush=True)
     result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet, runtime=args.runtime)
     return _write_result(result, out, args)
 

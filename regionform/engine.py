@@ -47,6 +47,9 @@ def substep_count(interval: float, step: float) -> int:
     return max(1, math.ceil(interval / step * (1.0 - SUBSTEP_TOLERANCE)))
 
 
+COMPILE_NOTICE = "compiling the numba kernels (first run after installing, ~15 s; cached afterwards) ..."
+
+
 def kernels_compile_first(scenario, backend: str, runtime: str = "python") -> bool:
     """True when running ``scenario`` on ``backend`` will first compile the numba kernels
     (never for the native FMU runtime, which is C)."""
