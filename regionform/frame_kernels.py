@@ -480,5 +480,11 @@ def _per_group(samples, dim: int) -> np.ndarray:
 IDENTITY_FRAME = frame_row(None)  # a translating region's frame row, made once
 
 
+_IDENTITY_FRAMES = [np.empty((0, 3, FRAME_WIDTH))]  # the longest run of identity frames asked for yet
+
+
 def _identity_frames(shape) -> np.ndarray:
-    return np.broadcast_to(IDENTITY_FRAME, tuple(shape) + (FRAME_WIDTH,))
+    """Identity frames of shape (K, 3, FRAME_WIDTH), contiguous: a slice of one array kept."""
+    if len(_IDENTITY_FRAMES[0]) < shape[0] or _IDENTITY_FRAMES[0].shape[1:-1] != tuple(shape[1:]):
+        _IDENTITY_FRAMES[0] = np.ascontiguousarray(np.broadcast_to(IDENTITY_FRAME, tuple(shape) + (FRAME_WIDTH,)))
+    return _IDENTITY_FRAMES[0][: shape[0]]

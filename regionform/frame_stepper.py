@@ -195,7 +195,9 @@ class GroupsCompiledStepper(FrameCompiledStepper):
     def _stage_inputs(self, engine, times) -> tuple:
         self._use_members(engine)
         samples = [group.frames.reference_samples(times) for group in engine.swarm.members]
-        xo, vo, ao = (np.stack([sample[k] for sample in samples], axis=-2) for k in range(3))
+        xo, vo, ao = (np.empty(np.shape(times) + (len(samples), engine.dim)) for _ in range(3))
+        for g, sample in enumerate(samples):  # over groups: (K, 3, G, dim), as np.stack(..., axis=-2)
+            xo[..., g, :], vo[..., g, :], ao[..., g, :] = sample
         return xo, vo, ao, np.empty(np.shape(times) + (0,))
 
     def _use_members(self, engine) -> None:

@@ -180,6 +180,7 @@ class _GroupsView:
         self.pair_i = None
         self.pair_j = None
         self.pair_r = self.pair_k = None
+        self._weight_of = (None, None, None)  # (pairs i, k_ij, weights) of the last pair_weight
 
     def forcing(self, t, pos, vel) -> Forcing:
         """Each robot's own group's x_o and region (eqs. 3, 8, 31-32), padded with inactive objectives."""
@@ -204,8 +205,11 @@ class _GroupsView:
         return self.pair_r, self.pair_k
 
     def pair_weight(self, pi, k_pair):
-        """gamma kp k_ij per pair (kp gamma is the same in every group, docs/groups.md)."""
-        return (self.gains.gamma * self.gains.kp)[pi, 0] * k_pair
+        """gamma kp k_ij per pair (kp gamma is the same in every group, docs/groups.md); kept
+        while the pairs and their k_ij are the same arrays (V and inter_group_rate both ask)."""
+        if pi is not self._weight_of[0] or k_pair is not self._weight_of[1]:
+            self._weight_of = (pi, k_pair, (self.gains.gamma * self.gains.kp)[pi, 0] * k_pair)
+        return self._weight_of[2]
 
     def max_violation(self, pos, details) -> float:
         """Each robot's distance to its own group's region (0 inside)."""
@@ -226,8 +230,11 @@ class _GroupsView:
         """
         gid, vo = self.gid, details["vo"]
         pi, pj = pairs.i, pairs.j
-        dx = pos[pi] - pos[pj]
-        g = details["r_pair"] ** 2 - np.einsum("pk,pk->p", dx, dx)
+        if "pair_g" in details:  # swarm_metrics' own dx and g of these pairs
+            dx, g = details["pair_dx"], details["pair_g"]
+        else:
+            dx = pos[pi] - pos[pj]
+            g = details["r_pair"] ** 2 - np.einsum("pk,pk->p", dx, dx)
         across = (gid[pi] != gid[pj]) & (g > 0.0)
         weight = self.pair_weight(pi, details["k_pair"])
         relative = vo[gid[pi]] - vo[gid[pj]]

@@ -90,18 +90,21 @@ class VerletPairs:
         self.builds = state["builds"]
 
 
-def nearest_spacing(positions: np.ndarray, pairs: VerletPairs | None = None) -> float:
+def nearest_spacing(positions: np.ndarray, pairs: VerletPairs | None = None, pair_distance2=None) -> float:
     """Smallest distance between any two of ``positions`` (inf for fewer than two).
 
     With ``pairs`` (a list up to date for these positions, indices into them) the minimum
     over its pairs is exact whenever it is below the cutoff, since every closer pair is in
-    the list; only otherwise is a tree built.
+    the list; only otherwise is a tree built. ``pair_distance2``: the pairs' squared distances,
+    when the caller has them already.
     """
     if len(positions) < 2:
         return float("inf")
     if pairs is not None and len(pairs.i):
-        dx = positions[pairs.i] - positions[pairs.j]
-        nearest = float(np.sqrt(np.min(np.einsum("pk,pk->p", dx, dx))))
+        if pair_distance2 is None:
+            dx = positions[pairs.i] - positions[pairs.j]
+            pair_distance2 = np.einsum("pk,pk->p", dx, dx)
+        nearest = float(np.sqrt(np.min(pair_distance2)))
         if nearest < pairs.cutoff:
             return nearest
     dist, _ = cKDTree(positions).query(positions, k=2)

@@ -40,6 +40,17 @@ def speed_bound(v, dim: int) -> float:
     return 1.5 * math.sqrt(float(speed2.max())) if len(speed2) else 0.0
 
 
+def stage_times(t: float, h: float, n: int) -> np.ndarray:
+    """(n, 3): t_k, t_k + h/2, t_k + h with t_k = t + k h, the numpy loop's stage times (filled
+    column by column: np.stack's call costs more than the arithmetic at a few steps)."""
+    tk = t + np.arange(n) * h
+    times = np.empty((n, 3))
+    times[:, 0] = tk
+    times[:, 1] = tk + 0.5 * h
+    times[:, 2] = tk + h
+    return times
+
+
 def rk4_step(rhs, t, h, q, v, th, theta):
     """One classical RK4 step of (q, v, theta_hat) under ``rhs(t, q, v, th, theta)``."""
     k1 = rhs(t, q, v, th, theta)
@@ -148,8 +159,7 @@ class CompiledStepper(RK4Stepper):
         if not len(q):
             return
         pairs, dim = engine.pairs, engine.dim
-        tk = t + np.arange(n) * h  # t + k h, as the numpy loop's stage times
-        stages = self._stage_inputs(engine, np.stack([tk, tk + 0.5 * h, tk + h], axis=1))
+        stages = self._stage_inputs(engine, stage_times(t, h, n))
 
         def call(done, check):
             return self._kernel.advance(q, v, th, theta, *(stage[done:] for stage in stages), pairs.i, pairs.j,

@@ -177,13 +177,15 @@ def swarm_metrics(model, view, pairs, q, theta, theta_hat, details) -> dict:
         return empty_metrics()
     pos = q[:, : view.dim]
     dx = pos[pairs.i] - pos[pairs.j]
-    pair_g = details["r_pair"] ** 2 - np.einsum("pk,pk->p", dx, dx)
+    dx2 = np.einsum("pk,pk->p", dx, dx)
+    pair_g = details["r_pair"] ** 2 - dx2
+    details = {**details, "pair_dx": dx, "pair_g": pair_g}  # what extra_metrics may reuse
     weight = view.pair_weight(pairs.i, details["k_pair"])
     return {
         "V": lyapunov(model, q, details["s"], theta, theta_hat, details["f"], pair_g, details["gains"], weight),
         # a compiled stepper may hand in the distance it computed (the same numbers)
         "max_violation": details["max_violation"] if "max_violation" in details else view.max_violation(pos, details),
-        "min_spacing": nearest_spacing(pos, pairs),
+        "min_spacing": nearest_spacing(pos, pairs, dx2),
         "n_inside": int(np.count_nonzero(np.all(details["f"] <= 0.0, axis=1))),
         "n_active": n_active,
         **view.extra_metrics(pos, pairs, details),

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .frame_stepper import frame_rows
-from .steppers import run_compiled_steps
+from .steppers import run_compiled_steps, stage_times
 from .unicycle import pose_from_point
 from .unicycle_control import UnicycleStepper, _record, refresh_point_velocity, speed_limit
 
@@ -46,8 +46,7 @@ class UnicycleCompiledStepper(UnicycleStepper):
             return
         pose = pose_from_point(q, theta[:, 0])
         margin = 1.5 * speed_limit(theta) * h
-        tk = t + np.arange(n) * h
-        times = np.stack([tk, tk + 0.5 * h, tk + h], axis=1)
+        times = stage_times(t, h, n)
         xo, vo, _ = engine.swarm.frames.reference_samples(times)
         motion = engine.swarm.motion
         frames = frame_rows(motion, times) if motion is not None else np.empty(times.shape + (0,))
