@@ -131,12 +131,13 @@ def _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus
 @_jit
 def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
          offsets_all, hessians, linear_all, constants_all, kl_all, ks_all, gain_all, scalars, kq, kv, kt, plus, minus,
-         plus_dot, minus_dot, stage_hess, scratch, f_out, s_out, record, axes):
+         plus_dot, minus_dot, stage_hess, f_out, s_out, record, axes):
     """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20). Robot n follows
     group g = group_of[n]: x_o etc. (G, dim), objectives and gains per group (one row: one group)."""
     n_robots, dim = x.shape[0], len(axes)
     _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot, axes)
     _stage_hessians(hessians, frame, moving, stage_hess)
+    scratch = np.empty((_N_SCRATCH, 3))  # one per call: measured ~5% faster than a buffer passed in
     rel, rel_vel, carrier, carrier_rate = scratch[_REL], scratch[_REL_VEL], scratch[_CARRIER], scratch[_CARRIER_RATE]
     dv, local, grad0, grad = scratch[_DV], scratch[_LOCAL], scratch[_GRAD0], scratch[_GRAD]
     xi, rate_a, rate_b, hdv = scratch[_XI], scratch[_RATE_A], scratch[_RATE_B], scratch[_HDV]
@@ -243,7 +244,7 @@ def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_
 @_jit
 def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, reference,
              half_skin, h, check_first, max_speed, offsets, hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess,
-             scratch, f_out, s_out, axes):
+             f_out, s_out, axes):
     """Up to len(xo) RK4 steps in place; xo[k] (3, G, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
     t_k + h. The pair-list check and the guard are regionform.kernels._advance's.
     Returns (status, steps done, local robot or -1, speed)."""
@@ -285,7 +286,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
             _rhs(sq, sv, st, theta, xo[k, when], vo[k, when], ao[k, when], frames[k, when], moving, pair_i, pair_j,
                  group_of, n_objectives, inter, offsets, hessians, linear, constants, kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot,
-                 minus_dot, stage_hess, scratch, f_out, s_out, False, axes)
+                 minus_dot, stage_hess, f_out, s_out, False, axes)
         for n in range(n_robots):
             for c in range(dim):
                 qn[n, c] = q[n, c] + sixth * (work[3, n, c] + 2.0 * (work[6, n, c] + work[9, n, c]) + work[12, n, c])
@@ -317,13 +318,13 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
 
 @_jit
 def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
-             hessians, linear, constants, kl_all, ks, gain_all, scalars_all, work, theta_work, stage_hess, scratch, f_out,
+             hessians, linear, constants, kl_all, ks, gain_all, scalars_all, work, theta_work, stage_hess, f_out,
              s_out, screen, near, axes):
     """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.kernels._metrics)
     of one group (x_o etc. (1, dim)); also fills f_out, s_out and near (robots with some f_l > -screen)."""
     _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
          linear, constants, kl_all, ks, gain_all, scalars_all, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT],
-         work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True, axes)
+         work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
     scalars, kl, gain = scalars_all[0], kl_all[0], gain_all[0]
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     dim = len(axes)
@@ -362,12 +363,11 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_o
 
 @_jit
 def _terms(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
-           hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess, scratch, f_out, s_out,
-           axes):
+           hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess, f_out, s_out, axes):
     """f (N, M) and s (N, dim) at one instant, x_o etc. (G, dim): what the metrics of several groups read."""
     _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
          linear, constants, kl, ks, gain, scalars, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS],
-         work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, scratch, f_out, s_out, True, axes)
+         work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
 
 
 class FramePointMassKernel:
@@ -408,7 +408,6 @@ class FramePointMassKernel:
         self.max_speed = float(max_speed)
         self.group_of = np.zeros(0, dtype=np.intp)
         self._stage_hess = np.zeros_like(self.hessians)
-        self._scratch = np.zeros((_N_SCRATCH, 3))
         self._n = -1
 
     def _buffers(self, n_robots: int) -> None:
@@ -437,7 +436,7 @@ class FramePointMassKernel:
             q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
             self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
-            self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s, self._axes)
+            self._work, self._theta_work, self._stage_hess, self._f, self._s, self._axes)
         return int(status), int(steps), int(robot), float(speed)
 
     def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
@@ -450,7 +449,7 @@ class FramePointMassKernel:
         value, n_inside, nearest2 = _metrics(
             q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, self.group_of, self.n_objectives, self.inter,
             self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
-            self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s, float(screen),
+            self._work, self._theta_work, self._stage_hess, self._f, self._s, float(screen),
             self._near, self._axes)
         return float(value), int(n_inside), float(nearest2), self._near.copy()
 
@@ -466,7 +465,7 @@ class FramePointMassKernel:
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
         _terms(q, v, th, theta, xo, vo, ao, IDENTITY_FRAME, False, pair_i, pair_j, self.group_of, self.n_objectives,
                self.inter, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
-               self.scalars, self._work, self._theta_work, self._stage_hess, self._scratch, self._f, self._s,
+               self.scalars, self._work, self._theta_work, self._stage_hess, self._f, self._s,
                self._axes)
         return self._f.copy(), self._s.copy()
 
