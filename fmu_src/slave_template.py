@@ -36,10 +36,12 @@ from __PACKAGE__.scenario import parse_scenario  # noqa: E402
 from __PACKAGE__.robot_registry import make_model  # noqa: E402
 from __PACKAGE__ import fmu_state  # noqa: E402
 from __PACKAGE__.fmi_value_store import ValueStore, VariableLayout  # noqa: E402
+from __PACKAGE__.fmi_table import paused_gc  # noqa: E402
 
 _MODEL = make_model(MODEL_NAME)
 _VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL, groups=GROUPS)
-_LAYOUT = VariableLayout(_VARIABLES, METRIC_NAMES)
+with paused_gc():  # 130,000 variables at 10,000 robots (regionform.fmi_table.paused_gc)
+    _LAYOUT = VariableLayout(_VARIABLES, METRIC_NAMES)
 _REAL_OUTPUT_SLOTS = _LAYOUT.slot[_LAYOUT.real_outputs()]  # real_output_bytes' order
 _DIM = _MODEL.dim  # 2, or 3 for FMUs built with --dim 3 (robot[i].z, robot[i].vz, ...)
 _AXES = ("x", "y", "z")[:_DIM]
@@ -110,7 +112,8 @@ class __CLASS_NAME__(Fmi2Slave):
         self.log(*_KERNEL_NOTICE)
         # No pythonfmu variable objects: every value lives in the store (one array per type),
         # and the get_*/set_* overrides below serve them vectorised.
-        self._store = ValueStore(_LAYOUT, _read_defaults(kwargs.get("resources")))
+        with paused_gc():
+            self._store = ValueStore(_LAYOUT, _read_defaults(kwargs.get("resources")))
         self._engine = None
         self._phase = "instantiated"
         self._start_time = 0.0
@@ -209,9 +212,10 @@ class __CLASS_NAME__(Fmi2Slave):
 
     def _scenario(self, with_inactive=False):
         """The scenario the parameter values describe (the scenario validation checks them)."""
-        doc = fv.document_from_parameters(
-            self._store.parameter_values(), N_ROBOTS, _MODEL, start_time=self._start_time, stop_time=self._start_time + 1e9
-        )
+        with paused_gc():  # every parameter by name: 90,000 of them at 10,000 robots
+            doc = fv.document_from_parameters(
+                self._store.parameter_values(), N_ROBOTS, _MODEL, start_time=self._start_time,
+                stop_time=self._start_time + 1e9)
         if with_inactive:
             doc["robots"]["inactive"] = [int(i) + 1 for i in np.flatnonzero(~self._store.values[2][_ACTIVE])]
         return parse_scenario(doc, source="FMU parameters")

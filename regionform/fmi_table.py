@@ -11,7 +11,9 @@ regionform.fmi_variables maps scenarios to and from these variables.
 
 from __future__ import annotations
 
+import gc
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from .fmi_codes import (AXES, MAX_VERTICES, MAX_WAYPOINTS, PATH_CODES, PATH_CODES_3D, REFERENCE_DERIVATIVE_CODES,
@@ -45,7 +47,25 @@ def tunable_names(variables) -> list[str]:
     return [v.name for v in variables if v.variability == "tunable"]
 
 
+@contextmanager
+def paused_gc():
+    """No cyclic garbage collection inside: building a table of 130,000 variables (10,000
+    robots) triggers collections that walk every object made so far, a third of the time."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def fmu_variables(n_robots: int, model, *, groups: bool = False) -> list[Variable]:
+    with paused_gc():
+        return _fmu_variables(n_robots, model, groups=groups)
+
+
+def _fmu_variables(n_robots: int, model, *, groups: bool = False) -> list[Variable]:
     """Every variable of an FMU for ``n_robots`` robots of ``model``, in value-reference order;
     ``groups`` adds the [[groups]] parameters (regionform.fmi_groups).
 

@@ -23,6 +23,7 @@ from typing import NamedTuple
 from xml.parsers import expat
 
 from .errors import FMUError
+from .fmi_table import paused_gc
 
 _VALUE_TYPES = frozenset(("Real", "Integer", "Boolean", "String", "Enumeration"))
 
@@ -64,7 +65,11 @@ class _Done(Exception):
 
 def read_variable_index(fmu_path) -> VariableIndex:
     """The :class:`VariableIndex` of the FMU (a .fmu file, or an extracted FMU folder)."""
-    path = Path(fmu_path)
+    with paused_gc():
+        return _read_variable_index(Path(fmu_path))
+
+
+def _read_variable_index(path: Path) -> VariableIndex:
     data = _description_bytes(path)
     root: dict = {}
     co_simulation: dict = {}
