@@ -13,9 +13,10 @@ import pytest
 import regionform
 from regionform import frame_kernels, kernels, measure_kernels
 from regionform.engine import Engine
-from regionform.errors import DivergenceError
 from regionform.frame_stepper import FrameCompiledStepper
 from regionform.scenario import load_scenario
+from kernel_parity import divergence_messages
+from kernel_parity import numpy_and_numba_engines as _engines
 
 TOLERANCE = 1e-12
 
@@ -106,13 +107,6 @@ def test_compiled_frame_path_equals_numpy_path(case, monkeypatch):
     assert np.max(np.abs(fast.positions[-1] - fast.positions[0])) > 1e-3  # the robots moved
 
 
-def _engines(scenario, monkeypatch):
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
-    slow = Engine(scenario)
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
-    fast = Engine(scenario)
-    assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
-    return slow, fast
 
 
 @needs_numba
@@ -140,12 +134,7 @@ def test_divergence_in_space_is_reported_alike(monkeypatch):
         "robots.count": 27, "simulation.max_speed": 40.0,
         "robots.initial": {"kind": "grid", "spacing": 0.35, "center": [7.0, 0.0, 0.0]}})
     slow, fast = _engines(scenario, monkeypatch)
-    errors = []
-    for engine in (slow, fast):
-        with pytest.raises(DivergenceError) as info:
-            for k in range(200):
-                engine.advance(0.01 * k, 0.01)
-        errors.append(str(info.value))
+    errors = divergence_messages((slow, fast), 200)
     assert errors[0] == errors[1]
     np.testing.assert_allclose(fast.q, slow.q, rtol=0, atol=1e-9)
     assert np.all(np.isfinite(fast.q))

@@ -24,6 +24,8 @@ from regionform.engine import Engine
 from regionform.errors import DivergenceError, ParameterError
 from regionform.neighbours import VerletPairs, nearest_spacing
 from regionform.scenario import load_scenario
+from kernel_parity import advance_both_from
+from kernel_parity import numpy_and_numba_engines as _engines
 
 REPO = Path(__file__).resolve().parent.parent
 TOLERANCE = 1e-9
@@ -79,13 +81,6 @@ def test_numba_path_equals_numpy_path(case, monkeypatch):
         assert set(np.unique(fast.metrics["n_active"])) == {90, 92, 89}
 
 
-def _engines(scenario, monkeypatch):
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
-    slow = Engine(scenario)
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
-    fast = Engine(scenario)
-    assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
-    return slow, fast
 
 
 REGIONS = [
@@ -115,15 +110,7 @@ def test_random_swarms_agree_over_one_communication_step(n, region, seed, spread
     q, v = rng.uniform(-spread, spread, (n, 2)), rng.normal(0.0, 0.5, (n, 2))
     th = np.column_stack([rng.uniform(0.5, 1.5, n), rng.uniform(0.0, 0.5, n)])
     theta = np.column_stack([rng.uniform(0.5, 2.0, n), rng.uniform(0.0, 1.0, n)])
-    failures = []
-    for engine in (slow, fast):
-        engine.q, engine.v, engine.theta_hat, engine.theta = q.copy(), v.copy(), th.copy(), theta.copy()
-        engine.pairs.invalidate()
-        try:
-            engine.advance(0.0, 0.02)
-            failures.append(None)
-        except DivergenceError as exc:  # a violent random start: both must fail alike
-            failures.append(str(exc))
+    failures = advance_both_from((slow, fast), q, v, th, theta)  # a violent random start: both fail alike
     assert failures[0] == failures[1]
     for name in ("q", "v", "theta_hat"):
         np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=TOLERANCE, atol=TOLERANCE)

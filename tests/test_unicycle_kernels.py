@@ -13,9 +13,10 @@ import pytest
 import regionform
 from regionform import kernels
 from regionform.engine import Engine
-from regionform.errors import DivergenceError, ParameterError
+from regionform.errors import ParameterError
 from regionform.scenario import load_scenario
 from regionform.unicycle_stepper import UnicycleCompiledStepper
+from kernel_parity import divergence_messages, numpy_and_numba_engines
 
 needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 
@@ -31,13 +32,7 @@ CASES = {
 
 
 def _engines(scenario, monkeypatch):
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
-    slow = Engine(scenario)
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
-    fast = Engine(scenario)
-    assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
-    assert isinstance(fast.stepper, UnicycleCompiledStepper)
-    return slow, fast
+    return numpy_and_numba_engines(scenario, monkeypatch, compiled=UnicycleCompiledStepper)
 
 
 @needs_numba
@@ -75,12 +70,7 @@ def test_unicycle_divergence_is_reported_alike(monkeypatch):
     """max_speed below what the wheels reach: the guard stops both at the same step and robot."""
     scenario = load_scenario("unicycle_ring", overrides={"simulation.max_speed": 0.05})
     slow, fast = _engines(scenario, monkeypatch)
-    errors = []
-    for engine in (slow, fast):
-        with pytest.raises(DivergenceError) as info:
-            for k in range(100):
-                engine.advance(0.01 * k, 0.01)
-        errors.append(str(info.value))
+    errors = divergence_messages((slow, fast), 100)
     assert errors[0] == errors[1] and "exceeds max_speed" in errors[0]
     np.testing.assert_array_equal(fast.q, slow.q)
     np.testing.assert_array_equal(fast.v, slow.v)

@@ -21,10 +21,11 @@ from hypothesis import strategies as st
 import regionform
 from regionform import kernels, vessel_kernels
 from regionform.engine import Engine
-from regionform.errors import DivergenceError, ParameterError
+from regionform.errors import ParameterError
 from regionform.scenario import load_scenario, parse_scenario
 from regionform.steppers import RK4Stepper
 from regionform.vessel_stepper import VesselCompiledStepper
+from kernel_parity import advance_both_from, divergence_messages, numpy_and_numba_engines
 
 REPO = Path(__file__).resolve().parent.parent
 RTOL = 1e-12
@@ -50,12 +51,7 @@ def vessel_scenario(stop_time=0.3, count=100, adapt=True, vessel=None, events=No
 
 
 def _engines(scenario, monkeypatch):
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
-    slow = Engine(scenario)
-    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
-    fast = Engine(scenario)
-    assert type(slow.stepper) is RK4Stepper and type(fast.stepper) is VesselCompiledStepper
-    return slow, fast
+    return numpy_and_numba_engines(scenario, monkeypatch, compiled=VesselCompiledStepper)
 
 
 def _close(fast, slow, name=""):
@@ -132,15 +128,7 @@ def test_random_vessel_swarms_agree_over_one_communication_step(n, seed, spread,
     v = rng.normal(0.0, 0.5, (n, 3))
     th = rng.uniform(0.5, 1.5, (n, 9)) * np.asarray(ESTIMATES)
     theta = rng.uniform(0.5, 2.0, (n, 9)) * np.asarray(ESTIMATES)
-    failures = []
-    for engine in (slow, fast):
-        engine.q, engine.v, engine.theta_hat, engine.theta = q.copy(), v.copy(), th.copy(), theta.copy()
-        engine.pairs.invalidate()
-        try:
-            engine.advance(0.0, 0.02)
-            failures.append(None)
-        except DivergenceError as exc:  # a violent random start: both must fail alike
-            failures.append(str(exc))
+    failures = advance_both_from((slow, fast), q, v, th, theta)  # a violent random start: both fail alike
     assert failures[0] == failures[1]
     for name in ("q", "v", "theta_hat"):
         _close(getattr(fast, name), getattr(slow, name), name)
@@ -153,12 +141,7 @@ def test_vessel_divergence_is_reported_alike(monkeypatch):
     """max_speed below what the vessels reach: both stop at the same step and robot."""
     scenario = vessel_scenario(simulation={"max_speed": 0.3})
     slow, fast = _engines(scenario, monkeypatch)
-    errors = []
-    for engine in (slow, fast):
-        with pytest.raises(DivergenceError) as info:
-            for k in range(100):
-                engine.advance(0.01 * k, 0.01)
-        errors.append(str(info.value))
+    errors = divergence_messages((slow, fast), 100)
     assert errors[0] == errors[1] and "exceeds max_speed" in errors[0]
     _close(fast.q, slow.q, "q")
 

@@ -1,0 +1,52 @@
+"""What the compiled-path tests share: one scenario on the numpy and on the numba path, started
+alike, advanced alike, and failing alike (the two paths must give the same numbers)."""
+
+from __future__ import annotations
+
+from regionform import kernels
+from regionform.engine import Engine
+from regionform.errors import DivergenceError
+
+
+def numpy_and_numba_engines(scenario, monkeypatch, compiled=None):
+    """(numpy engine, numba engine) of ``scenario``; ``compiled``: the stepper class the numba
+    engine must have chosen."""
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    slow = Engine(scenario)
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    fast = Engine(scenario)
+    assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
+    if compiled is not None:
+        assert isinstance(fast.stepper, compiled), type(fast.stepper).__name__
+    return slow, fast
+
+
+def advance_both_from(engines, q, v, theta_hat, theta, span: float = 0.02) -> list:
+    """Start every engine from the same state and advance it over ``span``: its divergence
+    message, or None. A violent random start may diverge: the paths must then fail alike."""
+    failures = []
+    for engine in engines:
+        engine.q, engine.v, engine.theta_hat, engine.theta = q.copy(), v.copy(), theta_hat.copy(), theta.copy()
+        engine.pairs.invalidate()
+        try:
+            engine.advance(0.0, span)
+            failures.append(None)
+        except DivergenceError as exc:
+            failures.append(str(exc))
+    return failures
+
+
+def divergence_messages(engines, steps: int, h: float = 0.01) -> list[str]:
+    """Each engine's divergence message, stepping from t = 0 by ``h`` until it diverges (within
+    ``steps`` steps, else AssertionError)."""
+    messages = []
+    for engine in engines:
+        for k in range(steps):
+            try:
+                engine.advance(h * k, h)
+            except DivergenceError as exc:
+                messages.append(str(exc))
+                break
+        else:
+            raise AssertionError(f"no divergence within {steps} steps")
+    return messages
