@@ -15,10 +15,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 
-from regionform.animation import animate
-from regionform.master import simulate
-from regionform.plots import _pyplot, region_outline
-from regionform.scenario import load_scenario
+from regionform.analysis.animation import animate
+from regionform.sim.master import simulate
+from regionform.analysis.plots import _pyplot, region_outline
+from regionform.scenario.core import load_scenario
 
 
 def previous_animate(result, path, fps=20, max_frames=400):

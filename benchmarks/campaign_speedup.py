@@ -4,7 +4,7 @@
 
 The sweep: the paper's ring, kp x kij x robots.seed = 3 x 2 x 2 = 12 runs. "Serial" runs the
 campaign's own task (simulate, write result.csv and summary.json) twelve times in this
-process; "dask" runs the same sweep through ``regionform.campaign.run`` on a LocalCluster of
+process; "dask" runs the same sweep through ``regionform.campaign.sweep.run`` on a LocalCluster of
 2 processes with one thread each. The cluster's start-up is timed on its own and included in
 the end-to-end speed-up. Timings are wall seconds on whatever else the machine is doing.
 """
@@ -47,7 +47,7 @@ def main(argv=None) -> int:
 
     from distributed import Client, LocalCluster
 
-    from regionform import campaign
+    from regionform.campaign import sweep as campaign
 
     with tempfile.TemporaryDirectory(prefix="campaign_speedup_") as tmp:
         tmp = Path(tmp)

@@ -38,7 +38,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from run import machine_info  # noqa: E402  (benchmarks/run.py)
 
-from regionform.fmu_build import ensure_fmu  # noqa: E402
+from regionform.fmi.fmu_build import ensure_fmu  # noqa: E402
 
 SIZES = (100, 10_000)
 RUNTIMES = ("python", "native")

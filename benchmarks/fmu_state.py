@@ -9,7 +9,7 @@ N = 10,000) for 20 steps of 0.01 s through fmpy's FMU2Slave, then, best of ``--r
 fmi2GetFMUstate; fmi2SerializedFMUstateSize + fmi2SerializeFMUstate; fmi2DeSerializeFMUstate;
 fmi2SetFMUstate in the same instance; deserialize + set into a fresh instance. One
 fmi2DoStep of 0.01 s is timed alongside, so each figure also reads as a fraction of a step.
-For the Python runtime the same state is also encoded in-process by regionform.fmu_state and
+For the Python runtime the same state is also encoded in-process by regionform.fmi.fmu_state and
 by pickle (the format it replaces): bytes and time, ratio in this run.
 """
 
@@ -29,8 +29,8 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from native_fmu import scenario_for  # noqa: E402
 
-from regionform import fmi_variables as fv  # noqa: E402
-from regionform.fmu_build import build_fmu  # noqa: E402
+from regionform.fmi import variables as fv  # noqa: E402
+from regionform.fmi.fmu_build import build_fmu  # noqa: E402
 
 SIZES = (100, 10_000)
 STEPS = 20
@@ -107,11 +107,11 @@ def measure(runtime: str, n: int, work: Path, repeat: int) -> dict:
 
 
 def _against_pickle(instance: Instance, n: int, repeat: int) -> dict:
-    """The same state dict encoded in-process by regionform.fmu_state and by pickle."""
+    """The same state dict encoded in-process by regionform.fmi.fmu_state and by pickle."""
     import numpy as np
 
-    from regionform.engine import Engine
-    from regionform.fmu_state import StateLayout, state_from_bytes, state_to_bytes
+    from regionform.engine.core import Engine
+    from regionform.fmi.fmu_state import StateLayout, state_from_bytes, state_to_bytes
 
     engine = Engine(scenario_for(n, 1.0))
     for k in range(STEPS):

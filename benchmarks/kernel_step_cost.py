@@ -26,7 +26,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from scenario_costs import scenario_named  # noqa: E402  (benchmarks/scenario_costs.py)
 
-from regionform.engine import Engine  # noqa: E402
+from regionform.engine.core import Engine  # noqa: E402
 
 
 def kernel_cost(name: str, steps: int, repeat: int) -> tuple[int, float]:

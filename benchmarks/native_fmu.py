@@ -3,7 +3,7 @@
     python benchmarks/native_fmu.py              # N = 100 (2 s simulated) and N = 10,000 (0.2 s)
     python benchmarks/native_fmu.py --json out.json
 
-Each runtime runs the same scenario through the master's loop (regionform.master's drivers:
+Each runtime runs the same scenario through the master's loop (regionform.sim.master's drivers:
 fmpy for the FMUs, output every 0.01 s): the paper's ring at N = 100; at N = 10,000 a 0.1 m grid in
 a ring as good as a circle (inner radius 0.1 m, outer radius holding everyone), as
 benchmarks/run.py does for its larger sizes. The FMUs are built and every path warmed (numba
@@ -29,9 +29,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from regionform.fmu_build import build_fmu  # noqa: E402
-from regionform.master import communication_points, make_driver  # noqa: E402
-from regionform.scenario import load_scenario  # noqa: E402
+from regionform.fmi.fmu_build import build_fmu  # noqa: E402
+from regionform.sim.master import communication_points, make_driver  # noqa: E402
+from regionform.scenario.core import load_scenario  # noqa: E402
 
 SIZES = {100: 2.0, 10_000: 0.2}  # robots: simulated seconds
 WARM_UP = 0.02
@@ -46,7 +46,7 @@ def scenario_for(n: int, stop: float):
 
 
 def timed(scenario, backend: str, fmu) -> tuple[float, float]:
-    """(start-up, stepping) wall seconds of the master's loop (regionform.master.simulate's)."""
+    """(start-up, stepping) wall seconds of the master's loop (regionform.sim.master.simulate's)."""
     began = time.perf_counter()
     driver = make_driver(scenario, backend, fmu)
     ready = time.perf_counter()

@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO / "tests" / "native_host"))
 
 from hostlib import clean_environment, extract_fmu, fmi2_include_dir, read_fmu_info  # noqa: E402
 
-from regionform.fmu_build import build_fmu  # noqa: E402
+from regionform.fmi.fmu_build import build_fmu  # noqa: E402
 
 HOST_SOURCE = Path(__file__).resolve().parent / "one_at_a_time_host.c"
 

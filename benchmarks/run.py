@@ -122,7 +122,7 @@ def main_job(n: int, stop: float, backend: str, workdir: Path, figures: bool = F
 
 def in_process(n: int, stop: float, backend: str, workdir: Path) -> float:
     import regionform
-    from regionform.fmu_build import ensure_fmu
+    from regionform.fmi.fmu_build import ensure_fmu
 
     overrides = {"simulation.stop_time": stop, "robots.count": n}
     if n != 100:
@@ -141,7 +141,7 @@ def in_process(n: int, stop: float, backend: str, workdir: Path) -> float:
 def scaling(n: int, stop: float) -> dict:
     """Engine cost per robot per simulated second (advance + measure every 0.01 s)."""
     import regionform
-    from regionform.engine import Engine
+    from regionform.engine.core import Engine
 
     spacing = 0.25
     scenario = regionform.load_scenario("ring", overrides={

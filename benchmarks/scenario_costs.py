@@ -32,9 +32,9 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 from run import machine_info  # noqa: E402  (benchmarks/run.py)
 
 import regionform  # noqa: E402
-from regionform import kernels  # noqa: E402
-from regionform.engine import Engine  # noqa: E402
-from regionform.scenario import load_scenario, parse_scenario  # noqa: E402
+from regionform.engine import kernels  # noqa: E402
+from regionform.engine.core import Engine  # noqa: E402
+from regionform.scenario.core import load_scenario, parse_scenario  # noqa: E402
 
 TARGET = 2.0  # at most 2x the ring's cost per robot per simulated second
 # benchmark-only scenarios: (the shipped scenario they start from, the keys they change)

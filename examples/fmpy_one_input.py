@@ -8,7 +8,7 @@ Robot 7 leaves at t = 2 s and rejoins where it left at t = 4 s.
 import numpy as np
 from fmpy import read_model_description, simulate_fmu
 
-from regionform.fmu_build import ensure_fmu
+from regionform.fmi.fmu_build import ensure_fmu
 
 fmu = ensure_fmu(100)
 inputs = [v for v in read_model_description(str(fmu)).modelVariables if v.causality == "input"]

@@ -3,7 +3,7 @@ import sys
 
 from fmpy import simulate_fmu
 
-from regionform.fmu_build import ensure_fmu
+from regionform.fmi.fmu_build import ensure_fmu
 
 fmu = ensure_fmu(100)  # builds dist/regionform_n100_<hash>.fmu on first use, then reuses it
 stop_time = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0

@@ -19,28 +19,28 @@ from pythonfmu.enums import Fmi2Status
 N_ROBOTS = __N_ROBOTS__
 MODEL_NAME = "__MODEL_NAME__"
 GROUPS = __GROUPS__  # built with the [[groups]] parameters
-# This build's GUID, the content hash of its modelDescription.xml (regionform.model_description):
+# This build's GUID, the content hash of its modelDescription.xml (regionform.fmi.model_description):
 # serialized states carry it.
 GUID = "__GUID__"
 rf = importlib.import_module("__PACKAGE__")
 # numba keys its compilation cache by source path, and this package copy sits in a fresh
 # temporary folder per extraction: the engine's kernels load from a stable copy instead
 # (REGIONFORM_CACHE_DIR, default ~/.cache/regionform), so a warm start skips compilation.
-_KERNELS = importlib.import_module("__PACKAGE__.kernels").use_stable_copy("__PACKAGE__")
-from __PACKAGE__ import fmi_variables as fv  # noqa: E402
-from __PACKAGE__.engine import Engine  # noqa: E402
+_KERNELS = importlib.import_module("__PACKAGE__.engine.kernels").use_stable_copy("__PACKAGE__.engine")
+from __PACKAGE__.fmi import variables as fv  # noqa: E402
+from __PACKAGE__.engine.core import Engine  # noqa: E402
 from __PACKAGE__.metrics import COUNT_METRICS, METRIC_NAMES, REAL_METRICS  # noqa: E402
 from __PACKAGE__.errors import RegionformError  # noqa: E402
-from __PACKAGE__.motion import EXTERNAL_MOTION_INPUTS, differenced_hold  # noqa: E402
-from __PACKAGE__.scenario import parse_scenario  # noqa: E402
-from __PACKAGE__.robot_registry import make_model  # noqa: E402
-from __PACKAGE__ import fmu_state  # noqa: E402
-from __PACKAGE__.fmi_value_store import ValueStore, VariableLayout  # noqa: E402
-from __PACKAGE__.fmi_table import paused_gc  # noqa: E402
+from __PACKAGE__.motion.region_motion import EXTERNAL_MOTION_INPUTS, differenced_hold  # noqa: E402
+from __PACKAGE__.scenario.core import parse_scenario  # noqa: E402
+from __PACKAGE__.robots.robot_registry import make_model  # noqa: E402
+from __PACKAGE__.fmi import fmu_state  # noqa: E402
+from __PACKAGE__.fmi.value_store import ValueStore, VariableLayout  # noqa: E402
+from __PACKAGE__.fmi.table import paused_gc  # noqa: E402
 
 _MODEL = make_model(MODEL_NAME)
 _VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL, groups=GROUPS)
-with paused_gc():  # 130,000 variables at 10,000 robots (regionform.fmi_table.paused_gc)
+with paused_gc():  # 130,000 variables at 10,000 robots (regionform.fmi.table.paused_gc)
     _LAYOUT = VariableLayout(_VARIABLES, METRIC_NAMES)
 _REAL_OUTPUT_SLOTS = _LAYOUT.slot[_LAYOUT.real_outputs()]  # real_output_bytes' order
 _DIM = _MODEL.dim  # 2, or 3 for FMUs built with --dim 3 (robot[i].z, robot[i].vz, ...)
@@ -56,7 +56,7 @@ _SAMPLES_KEPT = 3  # the quadratic of motion.differenced_hold
 # planar FMUs: the host may turn and scale the region (reference.use_external_motion, angle, ...)
 _MOTION_KEYS = EXTERNAL_MOTION_INPUTS
 _MOTION_IN = _LAYOUT.slots([f"reference.{k}" for k in _MOTION_KEYS]) if "reference.angle" in _LAYOUT.reference else None
-# unicycles (regionform.unicycle) also publish their headings, the stored coordinate after p
+# unicycles (regionform.robots.unicycle) also publish their headings, the stored coordinate after p
 _HEADING_OUT = _LAYOUT.slots([f"robot[{i}].heading" for i in range(1, N_ROBOTS + 1)]) if "robot[1].heading" in _LAYOUT.reference else None
 _METRIC_SLOT = {name: _LAYOUT.slot_of(name) for name in METRIC_NAMES}
 _USE_EXTERNAL_MOTION = _LAYOUT.slot_of("reference.use_external_motion") if _MOTION_IN is not None else None
@@ -369,7 +369,7 @@ class __CLASS_NAME__(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        # Data only: a versioned binary layout checked field by field (regionform.fmu_state).
+        # Data only: a versioned binary layout checked field by field (regionform.fmi.fmu_state).
         return fmu_state.state_from_bytes(data, _STATE_LAYOUT)
 
 

@@ -9,7 +9,7 @@ The math (regions, paths, dynamics, controller, engine) is plain numpy/scipy; th
 the fmpy master are layers around it.
 """
 
-from .version import __version__  # noqa: F401
 from .errors import DivergenceError, FMUError, ParameterError, RegionformError, ScenarioError  # noqa: F401
-from .scenario import load_scenario  # noqa: F401  a scenario by file path or by name
-from .master import simulate  # noqa: F401  run a scenario on the in-process engine or the FMU
+from .scenario.core import load_scenario  # noqa: F401  a scenario by file path or by name
+from .sim.master import simulate  # noqa: F401  run a scenario on the in-process engine or the FMU
+from .version import __version__  # noqa: F401

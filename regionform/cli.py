@@ -18,22 +18,22 @@ import tempfile
 import tomllib
 from pathlib import Path
 
-from . import plots
-from .animation import animate
-from .campaign import add_parser as add_campaign_parser
-from .compare import compare_files, format_report
-from .crosscheck import write_cross_check
-from .engine import COMPILE_NOTICE, kernels_compile_first
+from .analysis import plots
+from .analysis.animation import animate
+from .analysis.compare import compare_files, format_report
+from .analysis.crosscheck import write_cross_check
+from .campaign.sweep import add_parser as add_campaign_parser
+from .engine.core import COMPILE_NOTICE, kernels_compile_first
 from .errors import (EXIT_BROKEN_PIPE, EXIT_FMU, EXIT_INCOMPLETE, EXIT_INPUT, EXIT_MISMATCH,  # noqa: F401
                      EXIT_SCHEDULER_LOST, DivergenceError, FMUError, RegionformError, ScenarioError)
-from .fmu_build import build_fmu
-from .fmu_driver import scenario_fits_fmu
-from .master import simulate
-from .native_build import check_supported
-from .result_folder import ResultSet
-from .results import load_result
-from .scenario import list_scenarios, load_scenario
-from .ssp import read_ssp, scenario_system, swarm_component, swarm_scenario, write_ssp
+from .fmi.fmu_build import build_fmu
+from .fmi.fmu_driver import scenario_fits_fmu
+from .fmi.native_build import check_supported
+from .scenario.core import list_scenarios, load_scenario
+from .sim.master import simulate
+from .sim.result_folder import ResultSet
+from .sim.results import load_result
+from .sim.ssp import read_ssp, scenario_system, swarm_component, swarm_scenario, write_ssp
 from .version import __version__
 
 
@@ -118,7 +118,7 @@ def cmd_run(args) -> int:
 
 
 def _run_ssp(args) -> int:
-    """regionform run X.ssp: the archive's system in the master (regionform.ssp, regionform.cosim)."""
+    """regionform run X.ssp: the archive's system in the master (regionform.sim.ssp, regionform.sim.cosim)."""
     for option, given in (("--set", args.set), ("--robots", args.robots), ("--fmu", args.fmu),
                           ("--backend engine", args.backend == "engine"),
                           ("--runtime native", args.runtime != "python")):
@@ -139,7 +139,7 @@ def _write_result(result, out: Path, args) -> int:
     summary = result.summary()
 
     # The set (CSV, summary, figures) replaces the old one in one step; Ctrl-C meanwhile takes
-    # effect once it is in place. Other files in the folder are kept (regionform.result_folder).
+    # effect once it is in place. Other files in the folder are kept (regionform.sim.result_folder).
     with _signals_deferred(), ResultSet(out) as files:
         result.write_csv(files.path("result.csv"))
         result.write_summary(files.path("summary.json"), summary)

@@ -29,14 +29,14 @@ def fmu_folder(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def fmu100(fmu_folder):
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     return build_fmu(100, fmu_folder)
 
 
 @pytest.fixture(scope="session")
 def fmu9(fmu_folder):
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     return build_fmu(9, fmu_folder)
 
@@ -166,7 +166,7 @@ def engine_outputs(engine) -> np.ndarray:
 
 def ring_scenario(n_robots=100, **overrides):
     """The paper's ring for ``n_robots`` robots: what the FMU's start values describe."""
-    from regionform.scenario import load_scenario
+    from regionform.scenario.core import load_scenario
 
     return load_scenario("ring", overrides={"robots.count": n_robots, **overrides})
 
@@ -174,7 +174,7 @@ def ring_scenario(n_robots=100, **overrides):
 @pytest.fixture(scope="session")
 def ring_engine_1s():
     """The paper's ring, 100 robots, 1 s on the in-process engine (shared by several tests)."""
-    from regionform.master import simulate
+    from regionform.sim.master import simulate
 
     return simulate(ring_scenario(100, **{"simulation.stop_time": 1.0}), "engine")
 
@@ -185,8 +185,8 @@ def assert_fmu_equals_engine_and_replays(handle, scenario, steps: int = 30, save
     is bit-identical."""
     import itertools
 
-    from regionform import fmi_variables as fv
-    from regionform.engine import Engine
+    from regionform.fmi import variables as fv
+    from regionform.engine.core import Engine
 
     points = np.arange(0, steps + 1) * 0.01
     engine = Engine(scenario)

@@ -3,8 +3,8 @@ alike, advanced alike, and failing alike (the two paths must give the same numbe
 
 from __future__ import annotations
 
-from regionform import kernels
-from regionform.engine import Engine
+from regionform.engine import kernels
+from regionform.engine.core import Engine
 from regionform.errors import DivergenceError
 
 

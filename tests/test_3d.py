@@ -17,13 +17,13 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from regionform.robot_registry import make_model
+from regionform.robots.robot_registry import make_model
 from regionform.errors import ParameterError, ScenarioError
-from regionform.master import simulate
-from regionform.path_registry import make_path
-from regionform.shape_registry import SHAPES_3D, make_region
-from regionform.regions3d import projected_outline
-from regionform.scenario import load_scenario, parse_scenario
+from regionform.sim.master import simulate
+from regionform.motion.path_registry import make_path
+from regionform.geometry.shape_registry import SHAPES_3D, make_region
+from regionform.geometry.regions3d import projected_outline
+from regionform.scenario.core import load_scenario, parse_scenario
 
 ORIGIN = np.zeros(3)
 lengths = st.floats(0.3, 2.5)
@@ -364,7 +364,7 @@ def test_sphere_shell_scenario_converges_with_v_non_increasing(tmp_path):
                                      "robot[1].vz", "robot[1].active"]
     result.write_csv(tmp_path / "result.csv")
     result.write_summary(tmp_path / "summary.json")
-    from regionform.results import load_result
+    from regionform.sim.results import load_result
 
     back = load_result(tmp_path)
     np.testing.assert_array_equal(back.positions, result.positions)
@@ -445,7 +445,7 @@ def test_fmu_parameters_of_3d_scenarios():
     import dataclasses
 
     from regionform.errors import RegionformError
-    from regionform.fmi_variables import parameters_from_scenario
+    from regionform.fmi.variables import parameters_from_scenario
 
     line = small_3d_scenario(path={"kind": "line", "start": [0, 0, 0], "velocity": [0.1, 0, 0.2]})
     values = parameters_from_scenario(line)
@@ -461,7 +461,7 @@ def test_the_snapshot_figure_keeps_its_title_and_labels_apart(tmp_path, monkeypa
     """The 3-D view's labels must not run into the next panel, and the title must lie inside the figure."""
     from pathlib import Path
 
-    from regionform import plots
+    from regionform.analysis import plots
 
     figures = []
     monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or Path(path))

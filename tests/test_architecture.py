@@ -2,7 +2,7 @@
 inside functions included), import cycles, what the engine may import, module sizes.
 
 The engine's loop names no feature: robot models, swarm structures, frame sources and
-steppers plug in through interfaces (regionform.dynamics, swarm, frames, steppers), so the
+steppers plug in through interfaces (regionform.robots.dynamics, swarm, frames, steppers), so the
 engine module must not import a feature module by name.
 """
 
@@ -18,26 +18,29 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "regionform"
 
-# What the engine module may import: the interfaces and the core it is built from.
-ENGINE_IMPORTS = {"controller", "errors", "metrics", "neighbours", "steppers", "stepper_registry", "swarm"}
-FEATURE_MODULES = {"groups", "unicycle", "unicycle_control", "unicycle_stepper", "motion", "frames", "kernels",
-                   "frame_kernels", "frame_stepper", "unicycle_kernels", "vessel_kernels", "vessel_stepper", "measure_kernels", "regions", "regions3d", "shape_registry", "paths",
-                   "path_registry", "dynamics", "robot_registry", "scenario"}
+# What the engine's core may import: the interfaces and the core it is built from.
+ENGINE = "engine.core"
+ENGINE_IMPORTS = {"control.controller", "control.neighbours", "control.swarm", "engine.stepper_registry",
+                  "engine.steppers", "errors", "metrics"}
+FEATURE_MODULES = {"control.groups", "control.unicycle_control", "engine.frame_kernels", "engine.frame_stepper",
+                   "engine.kernels", "engine.measure_kernels", "engine.unicycle_kernels", "engine.unicycle_stepper",
+                   "engine.vessel_kernels", "engine.vessel_stepper", "geometry.regions", "geometry.regions3d",
+                   "geometry.shape_registry", "motion.frames", "motion.path_registry", "motion.paths",
+                   "motion.region_motion", "robots.dynamics", "robots.robot_registry", "robots.unicycle",
+                   "scenario.core"}
 # The layers, in the order imports may run (a module imports from its own layer or earlier
-# ones); the engine and the scenario sit side by side and never import each other.
+# ones): each subpackage of regionform/ is a layer or part of one; the package root holds the
+# base modules and the command line. The engine and the scenario sit side by side and never
+# import each other.
 LAYERS = {
     "base": {"errors", "version", "metrics", "package_data"},
-    "geometry, motion, robots": {"regions", "regions3d", "region_geometry", "shape_registry", "paths", "paths3d",
-                                 "path_registry", "motion", "frames", "dynamics", "unicycle", "robot_registry"},
-    "control": {"controller", "neighbours", "swarm", "groups", "unicycle_control"},
-    "engine": {"engine", "steppers", "stepper_registry", "kernels", "frame_stepper", "frame_kernels", "unicycle_stepper",
-               "unicycle_kernels", "vessel_stepper", "vessel_kernels", "measure_kernels"},
-    "scenario": {"scenario", "overrides", "scenario_checks", "starts", "scenario_groups", "leader"},
-    "fmi": {"fmi_codes", "fmi_variables", "fmi_table", "fmi_units", "fmi_groups", "model_description", "fmu_files",
-            "fmu_build", "native_build", "fmu_state", "fmu_description", "fmu_driver", "fmi_value_store"},
-    "sim": {"master", "results", "result_folder", "cosim", "ssp", "leader_fmu"},
-    "analysis, campaign": {"plots", "animation", "compare", "crosscheck", "campaign", "campaign_dask", "campaign_task",
-                           "campaign_plots"},
+    "geometry, motion, robots": {"geometry", "motion", "robots"},
+    "control": {"control"},
+    "engine": {"engine"},
+    "scenario": {"scenario"},
+    "fmi": {"fmi"},
+    "sim": {"sim"},
+    "analysis, campaign": {"analysis", "campaign"},
     "cli": {"cli", "__main__", ""},  # "" is the package's __init__
 }
 SIDE_BY_SIDE = ("engine", "scenario")
@@ -121,10 +124,16 @@ def _cycles(graph) -> list[frozenset]:
     return found
 
 
+def _placed(module: str) -> str:
+    """What LAYERS lists a module under: its subpackage, or its own name at the package root."""
+    return module.split(".")[0] if "." in module or (PACKAGE / module).is_dir() else module
+
+
 def test_the_import_parser_sees_imports_inside_functions():
     graph = _graph()
-    assert "kernels" in graph["steppers"]  # imported inside functions only (numba is optional)
-    assert {"controller", "swarm", "steppers"} <= graph["engine"]
+    assert "engine.kernels" in graph["engine.steppers"]  # imported inside functions only (numba is optional)
+    assert {"control.controller", "control.swarm", "engine.steppers"} <= graph[ENGINE]
+    assert {"errors", "motion.paths"} <= graph["motion.path_registry"]  # `from ..errors`, `from .paths`
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [frozenset("abc")]
 
 
@@ -135,12 +144,14 @@ def test_no_import_cycle():
 
 def test_every_module_has_a_layer():
     placed = set().union(*LAYERS.values())
-    assert set(_modules()) <= placed, sorted(set(_modules()) - placed)
+    assert {_placed(m) for m in _modules()} <= placed, sorted({_placed(m) for m in _modules()} - placed)
+    subpackages = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file() and not p.name.startswith("_")}
+    assert subpackages <= placed, sorted(subpackages - placed)
 
 
 def test_imports_run_one_way_through_the_layers():
-    rank = {m: k for k, modules in enumerate(LAYERS.values()) for m in modules}
-    layer = {m: name for name, modules in LAYERS.items() for m in modules}
+    rank = {m: k for k, modules in enumerate(LAYERS.values()) for m in _modules() if _placed(m) in modules}
+    layer = {m: name for name, modules in LAYERS.items() for m in _modules() if _placed(m) in modules}
     backwards = []
     for module, imported in _graph().items():
         for target in imported:
@@ -151,15 +162,16 @@ def test_imports_run_one_way_through_the_layers():
 
 
 def test_the_engine_imports_no_feature_module():
-    imported = _graph()["engine"]
+    imported = _graph()[ENGINE]
     assert not imported & FEATURE_MODULES, sorted(imported & FEATURE_MODULES)
     assert imported <= ENGINE_IMPORTS, sorted(imported - ENGINE_IMPORTS)
 
 
 @pytest.mark.parametrize("name", sorted(_modules()))
 def test_no_module_over_the_size_limit(name):
-    lines = len(_modules()[name].read_text(encoding="utf-8").splitlines())
-    assert lines <= MAX_LINES, f"regionform/{name}.py has {lines} lines"
+    path = _modules()[name]
+    lines = len(path.read_text(encoding="utf-8").splitlines())
+    assert lines <= MAX_LINES, f"{path.relative_to(PACKAGE.parent)} has {lines} lines"
 
 
 # Imports inside functions are for optional heavy third-party packages only, which a command
@@ -184,9 +196,12 @@ NUMBA_KERNEL_MODULES = {name for name, path in _modules().items() if _imports_nu
 LAZY_PACKAGE_MODULES = NUMBA_KERNEL_MODULES | {"_fmu_src"}
 
 
-def _imports_inside_functions(source: str) -> set[tuple[int, str]]:
-    """(line, what) of every import inside a function that the rule above does not allow;
-    ``what`` is ``.module`` for the package's own modules, the module name otherwise."""
+def _imports_inside_functions(source: str, name: str = "") -> set[tuple[int, str]]:
+    """(line, what) of every import inside a function (of module ``name``) that the rule above
+    does not allow; ``what`` is ``.module`` (its full name in the package) for the package's
+    own modules, the module name otherwise."""
+    package = name.rpartition(".")[0].split(".") if name else []
+    package = [p for p in package if p]
     found = set()
     for fn in ast.walk(ast.parse(source)):
         if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
@@ -195,36 +210,44 @@ def _imports_inside_functions(source: str) -> set[tuple[int, str]]:
             if isinstance(node, ast.Import):
                 names = [(alias.name, False) for alias in node.names]
             elif isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("regionform")):
-                module = (node.module or "").removeprefix("regionform").lstrip(".")
-                names = [(module or alias.name, True) for alias in node.names]
+                if node.level:
+                    base = package[: len(package) - node.level + 1]
+                    module = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    module = (node.module or "").removeprefix("regionform").lstrip(".")
+                names = [(f"{module}.{alias.name}" if f"{module}.{alias.name}".lstrip(".") in _modules()
+                          else module, True) for alias in node.names]
+                names = [(n.lstrip("."), own) for n, own in names]
             elif isinstance(node, ast.ImportFrom):
                 names = [(node.module, False)]
             else:
                 continue
             for name, own in names:
                 allowed = LAZY_PACKAGE_MODULES if own else LAZY_THIRD_PARTY
-                if name.split(".")[0] not in allowed:
+                if (name if own else name.split(".")[0]) not in allowed and name.split(".")[0] not in allowed:
                     found.add((node.lineno, f".{name}" if own else name))
     return found
 
 
 def test_the_function_import_check_sees_what_the_rule_forbids():
     source = ("import numpy\n"
-              "def f():\n    from .scenario import load_scenario\n    import json\n    from fmpy import extract\n"
-              "    from . import kernels, results\n    from ._fmu_src.native import build_native\n"
-              "def g():\n    def h():\n        from regionform.master import simulate\n    import matplotlib.pyplot\n")
-    assert _imports_inside_functions(source) == {(3, ".scenario"), (4, "json"), (6, ".results"), (10, ".master")}
+              "def f():\n    from ..scenario.core import load_scenario\n    import json\n    from fmpy import extract\n"
+              "    from . import kernels, core\n    from .._fmu_src.native import build_native\n"
+              "def g():\n    def h():\n        from regionform.sim.master import simulate\n    import matplotlib.pyplot\n")
+    assert _imports_inside_functions(source, "engine.steppers") == {
+        (3, ".scenario.core"), (4, "json"), (6, ".engine.core"), (10, ".sim.master")}
 
 
 @pytest.mark.parametrize("name", sorted(_modules()))
 def test_imports_inside_functions_are_only_of_heavy_optional_packages(name):
-    found = _imports_inside_functions(_modules()[name].read_text(encoding="utf-8"))
-    assert not found, f"regionform/{name}.py imports inside functions: {sorted(found)} (move them to the top)"
+    path = _modules()[name]
+    found = _imports_inside_functions(path.read_text(encoding="utf-8"), name)
+    assert not found, f"{path.relative_to(PACKAGE.parent)} imports inside functions: {sorted(found)} (move them to the top)"
 
 
 def test_the_kernel_files_are_the_modules_that_import_numba():
-    assert {"kernels", "frame_kernels", "unicycle_kernels"} <= NUMBA_KERNEL_MODULES
-    assert not NUMBA_KERNEL_MODULES & {"engine", "steppers", "scenario", "master"}
+    assert {"engine.kernels", "engine.frame_kernels", "engine.unicycle_kernels"} <= NUMBA_KERNEL_MODULES
+    assert not NUMBA_KERNEL_MODULES & {"engine.core", "engine.steppers", "scenario.core", "sim.master"}
 
 
 # What a command imports of the heavy packages: nothing it does not use.
@@ -251,3 +274,27 @@ def test_a_command_imports_only_the_heavy_packages_it_uses(tmp_path, args, expec
     status, *imported = done.stdout.split("\n")[-2].split()
     assert status == "0", done.stderr
     assert set(imported) == expected, f"regionform {' '.join(args)} imported {imported}"
+
+
+def _layout_tree_modules() -> set[str]:
+    """Module files README's Layout tree names, as paths below regionform/."""
+    text = (PACKAGE.parent / "README.md").read_text(encoding="utf-8")
+    tree = text[text.index("## Layout\n"):]
+    tree = tree[tree.index("```\n") + 4:]
+    tree = tree[:tree.index("```")]
+    found, folder = set(), ""
+    for line in tree.splitlines()[1:]:  # below the regionform/ line
+        words = line.split()
+        if not words:
+            continue
+        if len(line) - len(line.lstrip()) == 2:  # a subpackage's first line, or the root's modules
+            folder = words[0] if words[0].endswith("/") else ""
+        found |= {folder + w for w in words if w.endswith(".py")}
+    return found
+
+
+def test_the_readme_layout_names_every_module():
+    modules = {p.relative_to(PACKAGE).as_posix() for p in PACKAGE.rglob("*.py")
+               if "__pycache__" not in p.parts and p.name != "__init__.py"}
+    named = _layout_tree_modules()
+    assert named == modules, f"missing from README's Layout: {sorted(modules - named)}; gone: {sorted(named - modules)}"

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import BOUNDED, dask_environment, start_scheduler, start_workers, stop_process
-from regionform import campaign
+from regionform.campaign import sweep as campaign
 from regionform.cli import main
 from regionform.errors import ParameterError, ScenarioError
 
@@ -165,16 +165,16 @@ def test_bad_arguments_are_parameter_errors(tmp_path):
 def test_a_failed_run_does_not_stop_the_campaign_and_is_retried(tmp_path, monkeypatch):
     from distributed import Client, LocalCluster
 
-    import regionform.master
+    import regionform.sim.master
 
-    real = regionform.master.simulate
+    real = regionform.sim.master.simulate
 
     def flaky(scenario, *args, **kwargs):  # fails for one gain only
         if scenario.kp == 10.0 and scenario.n_robots == 16:
             raise RuntimeError("injected\nfailure")
         return real(scenario, *args, **kwargs)
 
-    monkeypatch.setattr(regionform.master, "simulate", flaky)
+    monkeypatch.setattr(regionform.sim.master, "simulate", flaky)
     sweep = write(tmp_path, TINY)
     out = tmp_path / "out"
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False) as cluster, Client(cluster) as client:
@@ -184,7 +184,7 @@ def test_a_failed_run_does_not_stop_the_campaign_and_is_retried(tmp_path, monkey
         on_disk = pd.read_csv(out / "summary.csv")
         assert list(on_disk["status"]) == list(frame["status"])
         assert len(list((out / "runs").iterdir())) == 3  # a failed run leaves no folder
-        monkeypatch.setattr(regionform.master, "simulate", real)
+        monkeypatch.setattr(regionform.sim.master, "simulate", real)
         again = campaign.run(sweep, client=client, out=out)
     assert list(again["status"]) == ["complete"] * 4
     starts = [e["run_id"] for e in journal(out) if e["event"] == "start"]
@@ -197,8 +197,8 @@ def test_summary_matches_each_run_folder_and_a_direct_simulation(tmp_path):
     """An independent computation: the same scenario simulated here, without dask."""
     from distributed import Client, LocalCluster
 
-    from regionform.master import simulate
-    from regionform.scenario import load_scenario
+    from regionform.sim.master import simulate
+    from regionform.scenario.core import load_scenario
 
     sweep = campaign.load_sweep(write(tmp_path, TINY))
     out = tmp_path / "out"
@@ -337,7 +337,7 @@ def test_killing_a_worker_still_gives_every_run_exactly_once(tmp_path, cluster):
 def test_an_attempt_that_loses_the_race_is_journalled_as_a_duplicate(tmp_path, monkeypatch):
     """dask runs a task at least once: a second attempt may overlap the first (a worker taken for
     dead while it still runs). The run is stored once, and only the stored attempt says "finish"."""
-    import regionform.master
+    import regionform.sim.master
 
     sweep = campaign.load_sweep(write(tmp_path, TINY))
     spec = sweep.runs[0]
@@ -345,7 +345,7 @@ def test_an_attempt_that_loses_the_race_is_journalled_as_a_duplicate(tmp_path, m
     (out / "runs").mkdir(parents=True)
     task = {"run_id": "r0", "raw": spec.raw, "source": sweep.base, "base_dir": sweep.base_dir, "out": str(out),
             "backend": "engine", "fmu_dir": str(tmp_path / "fmus"), "overrides": spec.overrides}
-    real = regionform.master.simulate
+    real = regionform.sim.master.simulate
     overlapped = []
 
     def overlapping(scenario, *args, **kwargs):  # the other attempt starts and stores the run meanwhile
@@ -354,7 +354,7 @@ def test_an_attempt_that_loses_the_race_is_journalled_as_a_duplicate(tmp_path, m
             overlapped[0] = campaign.execute_run(dict(task))
         return real(scenario, *args, **kwargs)
 
-    monkeypatch.setattr(regionform.master, "simulate", overlapping)
+    monkeypatch.setattr(regionform.sim.master, "simulate", overlapping)
     first = campaign.execute_run(dict(task))
     assert first["status"] == overlapped[0]["status"] == "complete", (first, overlapped)
     assert [e["event"] for e in journal(out)] == ["start", "start", "finish", "duplicate"]

@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from regionform import campaign
+from regionform.campaign import sweep as campaign
 from regionform.cli import main
-from regionform.engine import COMPILE_NOTICE
+from regionform.engine.core import COMPILE_NOTICE
 from regionform.errors import ParameterError
 
 REPO = Path(__file__).resolve().parent.parent

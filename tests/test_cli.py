@@ -19,7 +19,7 @@ import pytest
 from conftest import ring_scenario
 
 from regionform.cli import EXIT_INPUT, main
-from regionform.fmu_build import default_fmu_path
+from regionform.fmi.fmu_build import default_fmu_path
 
 REPO = Path(__file__).resolve().parent.parent
 RING = REPO / "scenarios" / "ring.toml"
@@ -170,7 +170,7 @@ def test_robots_option_builds_and_uses_a_16_robot_fmu(workdir):
 
 
 def test_readme_fmpy_example_runs(tmp_path, fmu100):
-    from regionform.master import simulate
+    from regionform.sim.master import simulate
 
     script = REPO / "examples" / "fmpy_script.py"
     assert len(script.read_text().splitlines()) <= 15

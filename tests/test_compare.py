@@ -18,10 +18,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from regionform.cli import EXIT_MISMATCH, main
-from regionform.compare import compare_results, read_result_csv
-from regionform.crosscheck import reference_columns
-from regionform.master import simulate
-from regionform.results import write_csv
+from regionform.analysis.compare import compare_results, read_result_csv
+from regionform.analysis.crosscheck import reference_columns
+from regionform.sim.master import simulate
+from regionform.sim.results import write_csv
 
 DATA = Path(__file__).resolve().parent / "data"
 REFERENCE = DATA / "ring_reference.csv"

@@ -1,4 +1,4 @@
-"""Tests of regionform.controller (eqs. 8-22, 31-34) against numerical derivatives.
+"""Tests of regionform.control.controller (eqs. 8-22, 31-34) against numerical derivatives.
 
 Every quantity the controller differentiates in closed form (dxi' and drho' of eqs. 31-34,
 x_r'' of eq. 15) is compared with a central difference of the undifferentiated quantity,
@@ -16,7 +16,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from regionform.controller import (
+from regionform.control.controller import (
     Gains,
     control,
     lyapunov,
@@ -24,11 +24,11 @@ from regionform.controller import (
     region_terms,
     spacing_terms,
 )
-from regionform.robot_registry import make_model
-from regionform.engine import Engine
-from regionform.path_registry import make_path
-from regionform.shape_registry import make_region
-from regionform.scenario import parse_scenario
+from regionform.robots.robot_registry import make_model
+from regionform.engine.core import Engine
+from regionform.motion.path_registry import make_path
+from regionform.geometry.shape_registry import make_region
+from regionform.scenario.core import parse_scenario
 
 # Shapes with several objectives, offsets (crescent), rotations and half-planes (square, triangle).
 SHAPES = {

@@ -6,7 +6,7 @@ import numpy as np
 from fmpy.util import read_csv, read_ref_opt_file
 
 from regionform.cli import main
-from regionform.compare import compare_files
+from regionform.analysis.compare import compare_files
 
 SMALL = """
 name = "tiny_ring"
@@ -30,7 +30,7 @@ def test_crosscheck_writes_the_vendor_tree_that_fmpys_validator_accepts(tmp_path
     from fmpy.cross_check.validate_vendor_repo import validate_repo
 
     from regionform import __version__
-    from regionform.crosscheck import platform
+    from regionform.analysis.crosscheck import platform
 
     scenario = tmp_path / "tiny_ring.toml"
     scenario.write_text(SMALL)
@@ -61,7 +61,7 @@ def test_crosscheck_writes_the_vendor_tree_that_fmpys_validator_accepts(tmp_path
 
 
 def test_a_reference_over_the_size_limit_is_thinned_keeping_both_ends(tmp_path):
-    from regionform.crosscheck import MAX_FILE_BYTES, _write_reference
+    from regionform.analysis.crosscheck import MAX_FILE_BYTES, _write_reference
 
     table = np.column_stack([np.arange(30001) * 0.01, np.random.default_rng(3).normal(size=(30001, 4))])
     path, stride = _write_reference(tmp_path / "big_ref.csv", ["time", "a", "b", "c", "d"], table)

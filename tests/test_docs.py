@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from regionform.path_registry import PATHS, PATHS_3D, make_path
-from regionform.shape_registry import SHAPES, SHAPES_3D, make_region
+from regionform.motion.path_registry import PATHS, PATHS_3D, make_path
+from regionform.geometry.shape_registry import SHAPES, SHAPES_3D, make_region
 
 REPO = Path(__file__).resolve().parent.parent
 README = (REPO / "README.md").read_text(encoding="utf-8")

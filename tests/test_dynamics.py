@@ -1,4 +1,4 @@
-"""Tests of regionform.dynamics: eqs. 1, 2, 18 and Properties 1-3 for both models."""
+"""Tests of regionform.robots.dynamics: eqs. 1, 2, 18 and Properties 1-3 for both models."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from regionform.dynamics import DynamicsModel
-from regionform.robot_registry import MODELS, make_model
+from regionform.robots.dynamics import DynamicsModel
+from regionform.robots.robot_registry import MODELS, make_model
 from regionform.errors import ParameterError
 
 value = st.floats(-3.0, 3.0, allow_nan=False)

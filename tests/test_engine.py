@@ -1,4 +1,4 @@
-"""Tests of regionform.engine: energy balance (eq. 30), agreement with the naive all-pairs
+"""Tests of regionform.engine.core: energy balance (eq. 30), agreement with the naive all-pairs
 baseline, independence of r_N and of the Verlet skin, heterogeneous swarms, robots joining
 and leaving, and the divergence guard.
 
@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 from scipy.integrate import simpson
 
-from regionform import kernels
-from regionform.engine import Engine
+from regionform.engine import kernels
+from regionform.engine.core import Engine
 from regionform.errors import DivergenceError
-from regionform.master import simulate
+from regionform.sim.master import simulate
 from regionform.metrics import lyapunov_increase
-from regionform.scenario import load_scenario, parse_scenario
+from regionform.scenario.core import load_scenario, parse_scenario
 
 _NAIVE_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "naive.py"
 
@@ -115,7 +115,7 @@ _BALANCE_CASES = {
                      controller={"Ks": 5.0, "kp": 5.0, "kij": 50.0}),
 }
 # Fossen's vessel: dof 3, M(q) turning with the heading, C != 0, D(q') nonlinear, on both
-# paths (the compiled one is regionform.vessel_kernels). Its estimate term (the masses are tens of kg) dominates V(0), hence
+# paths (the compiled one is regionform.engine.vessel_kernels). Its estimate term (the masses are tens of kg) dominates V(0), hence
 # the balance is judged against the energy that moved, not against V(0).
 _VESSEL = dict(robots={"model": "vessel", "heading": 30.0},
                controller={"Ks": [10.0, 10.0, 5.0], "theta_hat0": [13, 17, 1.4, 0.4, 0.4, 1, 0.7, 18, 0.4]})

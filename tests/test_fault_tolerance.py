@@ -21,7 +21,7 @@ import pandas as pd
 import pytest
 
 from conftest import BOUNDED, start_scheduler, start_workers, stop_process
-from regionform.result_folder import RUN_FILES, ResultSet
+from regionform.sim.result_folder import RUN_FILES, ResultSet
 from test_reliability import cli_env, edit
 
 REPO = Path(__file__).resolve().parent.parent
@@ -197,7 +197,7 @@ def test_an_old_set_left_aside_is_put_back_before_anything_else(tmp_path):
 
 
 def test_the_rename_fallback_gives_the_same_folder(tmp_path, monkeypatch):
-    import regionform.result_folder as rf
+    import regionform.sim.result_folder as rf
 
     monkeypatch.setattr(rf, "_exchange", lambda a, b: False)  # a system without RENAME_EXCHANGE
     out = tmp_path / "out"

@@ -13,8 +13,8 @@ import pytest
 
 import fmi_call_sequences as fcs
 from native_host import hostlib
-from regionform.fmu_build import build_fmu
-from regionform.fmu_state import StateLayout, state_to_bytes
+from regionform.fmi.fmu_build import build_fmu
+from regionform.fmi.fmu_state import StateLayout, state_to_bytes
 
 CI_SEEDS = range(16)  # about 30 s on 2 cores; the script runs any number
 CALLS = 80

@@ -16,8 +16,8 @@ import pytest
 
 import fmi_hosts
 from native_host import hostlib
-from regionform import native_build
-from regionform.fmu_build import build_fmu
+from regionform.fmi import native_build
+from regionform.fmi.fmu_build import build_fmu
 
 OUTPUTS = ["robot[1].x", "robot[1].y", "robot[9].vx", "V", "max_violation", "min_spacing"]
 STEP = 0.01

@@ -1,7 +1,7 @@
 """System tests of the FMU itself, driven through fmpy (issue 3).
 
 The FMU runs the same engine as the in-process backend, so every numerical check here
-compares the FMU with an :class:`~regionform.engine.Engine` advanced over the same
+compares the FMU with an :class:`~regionform.engine.core.Engine` advanced over the same
 communication points (a second, independent path through fmpy, pythonfmu or our native
 wrapper, the FMU's copy of the package and its parameter mapping), or the FMU with itself
 (replays). The FMUs are built once per session by the fixtures in ``conftest.py``.
@@ -22,7 +22,7 @@ from fmpy.fmi1 import FMICallException
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from regionform.engine import Engine, substep_count
+from regionform.engine.core import Engine, substep_count
 
 H = 0.01  # the FMU's default communication step (DefaultExperiment stepSize)
 
@@ -110,7 +110,7 @@ def test_fmu_carries_requirements_and_the_package(fmu9):
         requirements = z.read("resources/requirements.txt").decode()
     packages = {re.split(r"[<>=! ]", line)[0] for line in requirements.split()}
     assert {"numpy", "scipy"} <= packages
-    assert any(re.fullmatch(r"resources/regionform_[0-9a-f]+/engine\.py", n) for n in names)
+    assert any(re.fullmatch(r"resources/regionform_[0-9a-f]+/engine/core\.py", n) for n in names)
 
 
 def test_fmu_carries_checked_bytecode_of_every_python_source(fmu9):
@@ -122,7 +122,7 @@ def test_fmu_carries_checked_bytecode_of_every_python_source(fmu9):
     with zipfile.ZipFile(fmu9) as z:
         names = set(z.namelist())
         sources = sorted(n for n in names if n.startswith("resources/") and n.endswith(".py"))
-        assert any(n.endswith("/engine.py") for n in sources) and any(n.endswith("/fmi2slave.py") for n in sources)
+        assert any(n.endswith("/engine/core.py") for n in sources) and any(n.endswith("/fmi2slave.py") for n in sources)
         for name in sources:
             folder, _, file = name.rpartition("/")
             pyc = z.read(f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc")
@@ -135,8 +135,8 @@ def test_a_run_unpacks_reads_and_instantiates_the_fmu_once(fmu9, monkeypatch):
     import fmpy
     import fmpy.fmi2
 
-    from regionform import fmu_driver
-    from regionform.master import simulate
+    from regionform.fmi import fmu_driver
+    from regionform.sim.master import simulate
 
     calls = {"extract": 0, "read_model_description": 0, "read_variable_index": 0, "instantiate": 0}
 
@@ -155,7 +155,7 @@ def test_a_run_unpacks_reads_and_instantiates_the_fmu_once(fmu9, monkeypatch):
     counted(fmpy.fmi2.FMU2Slave, "instantiate")
     result = simulate(ring_scenario(9, **{"simulation.stop_time": 0.05}), "fmu", fmu_path=fmu9)
     assert result.status == "complete" and len(result.time) == 6
-    # the description is read once, in one pass (regionform.fmu_description), not by fmpy's full parse
+    # the description is read once, in one pass (regionform.fmi.fmu_description), not by fmpy's full parse
     assert calls == {"extract": 1, "read_model_description": 0, "read_variable_index": 1, "instantiate": 1}
 
 

@@ -347,8 +347,8 @@ SECOND_EXTRACTION = """
 import os
 import sys
 from fmpy import simulate_fmu
-from regionform.fmi_variables import parameters_from_scenario
-from regionform.scenario import load_scenario
+from regionform.fmi.variables import parameters_from_scenario
+from regionform.scenario.core import load_scenario
 
 fmu = sys.argv[1]
 os.environ["REGIONFORM_KERNEL"] = "numpy"  # the first instance imports no compiled stepper

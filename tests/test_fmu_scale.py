@@ -14,17 +14,17 @@ import numpy as np
 import pytest
 from conftest import ring_scenario
 
-from regionform import native_build
+from regionform.fmi import native_build
 from regionform.errors import FMUError
-from regionform.fmi_table import fmu_variables
-from regionform.fmu_build import PYTHON_CO_SIMULATION
-from regionform.fmu_description import read_variable_index
-from regionform.fmu_files import default_values
-from regionform.fmi_groups import mirror_top_level
-from regionform.fmi_units import base_unit_attributes
-from regionform.model_description import (DEFAULT_EXPERIMENT, PYTHONFMU_LOG_CATEGORIES, format_value, generation_tool,
+from regionform.fmi.table import fmu_variables
+from regionform.fmi.fmu_build import PYTHON_CO_SIMULATION
+from regionform.fmi.fmu_description import read_variable_index
+from regionform.fmi.fmu_files import default_values
+from regionform.fmi.groups import mirror_top_level
+from regionform.fmi.units import base_unit_attributes
+from regionform.fmi.model_description import (DEFAULT_EXPERIMENT, PYTHONFMU_LOG_CATEGORIES, format_value, generation_tool,
                                           guid_of, model_description_xml)
-from regionform.robot_registry import make_model
+from regionform.robots.robot_registry import make_model
 
 
 def element_tree_description(variables, defaults, *, model_identifier, description, co_simulation,
@@ -224,7 +224,7 @@ def test_a_file_that_is_no_fmu_is_an_fmu_error(tmp_path):
 
 def test_pythonfmus_own_binary_runs_the_fmu_laid_out_without_its_builder(fmu_folder):
     import regionform
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     fmu = build_fmu(4, fmu_folder / "stock_binary", native=False)
     with zipfile.ZipFile(fmu) as archive:

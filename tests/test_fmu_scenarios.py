@@ -8,18 +8,18 @@ import re
 import numpy as np
 import pytest
 
-from regionform import fmi_variables as fv
+from regionform.fmi import variables as fv
 from regionform.cli import EXIT_INPUT, main
 from regionform.errors import RegionformError
-from regionform.master import simulate
-from regionform.scenario import list_scenarios, load_scenario, parse_scenario
+from regionform.sim.master import simulate
+from regionform.scenario.core import list_scenarios, load_scenario, parse_scenario
 
 
 
 @pytest.fixture(scope="module")
 def fmu_for(fmu_folder):
     """``fmu_for(scenario)`` -> an FMU of the scenario's size and model, built once per module."""
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     built = {}
 
@@ -102,7 +102,7 @@ def test_more_waypoints_than_the_fmu_holds_are_refused_naming_the_key():
 ])
 def test_run_checks_the_scenario_fits_the_fmu_before_building(tmp_path, monkeypatch, capsys, override, key):
     monkeypatch.chdir(tmp_path)
-    import regionform.fmu_build as fmu_build
+    import regionform.fmi.fmu_build as fmu_build
 
     def no_build(*args, **kwargs):
         raise AssertionError("an FMU was built for a scenario that does not fit one")
@@ -122,7 +122,7 @@ def test_run_checks_the_scenario_fits_the_fmu_before_building(tmp_path, monkeypa
 def test_triangle_runs_on_the_default_backend_from_the_command_line(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["run", "triangle", "--out", "out", "--quiet", "--no-figures", "--set", "simulation.stop_time=0.2"]) == 0
-    from regionform.results import load_result
+    from regionform.sim.results import load_result
 
     result = load_result(tmp_path / "out")
     engine = simulate(load_scenario("triangle", overrides={"simulation.stop_time": 0.2}), "engine")

@@ -1,4 +1,4 @@
-"""The FMU's serialized state is data only (regionform.fmu_state): round trips are exact for
+"""The FMU's serialized state is data only (regionform.fmi.fmu_state): round trips are exact for
 every model the FMU runs, and a blob that is foreign, truncated, flipped or not ours is
 refused with a message naming the check, without ever running anything it holds."""
 
@@ -14,11 +14,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from regionform import fmu_state
-from regionform.robot_registry import make_model
-from regionform.engine import Engine
-from regionform.fmu_state import FMUStateError, StateLayout, state_from_bytes, state_to_bytes
-from regionform.scenario import load_scenario
+from regionform.fmi import fmu_state
+from regionform.robots.robot_registry import make_model
+from regionform.engine.core import Engine
+from regionform.fmi.fmu_state import FMUStateError, StateLayout, state_from_bytes, state_to_bytes
+from regionform.scenario.core import load_scenario
 
 # The scenarios cover every kind of state the FMU holds: point masses, unicycles, 3-D, groups,
 # a region moving by itself, joining and leaving.
@@ -249,7 +249,7 @@ def test_a_huge_announced_count_is_refused_before_allocating(ring_blob):
 
 
 def test_every_model_the_fmu_builds_has_a_layout():
-    from regionform.robot_registry import KINEMATIC_MODELS, MODELS, MODELS_3D
+    from regionform.robots.robot_registry import KINEMATIC_MODELS, MODELS, MODELS_3D
 
     for model in MODELS + MODELS_3D + KINEMATIC_MODELS:
         dyn = make_model(model)
@@ -332,7 +332,7 @@ def test_the_fmu_guid_is_the_builds_and_serialized_states_carry_it(fmu9):
 
     with zipfile.ZipFile(fmu9) as archive:
         root = ElementTree.fromstring(archive.read("modelDescription.xml"))
-    from regionform.model_description import content_guid
+    from regionform.fmi.model_description import content_guid
 
     guid = root.get("guid")
     root.set("guid", "")

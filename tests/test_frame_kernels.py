@@ -1,4 +1,4 @@
-"""The compiled path of turning / scaling regions and 3-D point masses (regionform.frame_kernels)
+"""The compiled path of turning / scaling regions and 3-D point masses (regionform.engine.frame_kernels)
 against the numpy engine: the same scenario run twice, REGIONFORM_KERNEL=numpy and =numba.
 
 Positions must agree to 1e-12 (bit for bit where no sum's order is left to BLAS: the
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import regionform
-from regionform import frame_kernels, kernels, measure_kernels
-from regionform.engine import Engine
-from regionform.frame_stepper import FrameCompiledStepper
-from regionform.scenario import load_scenario
+from regionform.engine import frame_kernels, kernels, measure_kernels
+from regionform.engine.core import Engine
+from regionform.engine.frame_stepper import FrameCompiledStepper
+from regionform.scenario.core import load_scenario
 from kernel_parity import divergence_messages
 from kernel_parity import numpy_and_numba_engines as _engines
 
@@ -79,7 +79,7 @@ GROUP_CASES = {
 @pytest.mark.parametrize("case", sorted(GROUP_CASES))
 def test_compiled_groups_equal_the_numpy_path(case, monkeypatch):
     """Groups: each robot's own region, x_o and gains, per-pair r_ij and k_ij: bit for bit."""
-    from regionform.frame_stepper import GroupsCompiledStepper
+    from regionform.engine.frame_stepper import GroupsCompiledStepper
 
     name, overrides = GROUP_CASES[case]
     scenario = load_scenario(name, overrides=overrides)
@@ -142,8 +142,8 @@ def test_divergence_in_space_is_reported_alike(monkeypatch):
 
 def test_frame_rows_are_the_motion_frames():
     """The kernel's frame values are motion.RegionMotion.frame's, float for float."""
-    from regionform.frame_stepper import frame_rows
-    from regionform.motion import make_motion
+    from regionform.engine.frame_stepper import frame_rows
+    from regionform.motion.region_motion import make_motion
 
     motion = make_motion(rotation={"kind": "sinusoid", "amplitude": 40.0, "period": 3.0},
                          scale={"kind": "exponential", "rate": -0.2})
@@ -172,8 +172,8 @@ _LAWS = {
 def test_frame_rows_of_every_law_are_the_motion_frames_bit_for_bit(law):
     """Closed-form laws go through the compiled frame table, splines row by row: both give
     motion.RegionMotion.frame's floats, the sign of every zero included."""
-    from regionform.frame_stepper import frame_rows
-    from regionform.motion import ExtrapolatedMotion, make_motion
+    from regionform.engine.frame_stepper import frame_rows
+    from regionform.motion.region_motion import ExtrapolatedMotion, make_motion
 
     motion = (ExtrapolatedMotion(0.3, 0.3, 1.5, -0.5, 1.1, -0.2, 0.1) if law == "host"
               else make_motion(**_LAWS[law]))
@@ -202,9 +202,9 @@ def test_compiled_max_violation_is_region_distance(shape, moving):
     """measure_kernels' exact distance (the compiled measure()) against Region.distance on points
     in, on and around the region, static and turned / scaled: equal to round-off (libm's pow and
     hypot where numpy may use its own), 0 exactly where the region contains the point."""
-    from regionform.frame_stepper import compiled_distance, frame_rows
-    from regionform.motion import make_motion
-    from regionform.shape_registry import make_region
+    from regionform.engine.frame_stepper import compiled_distance, frame_rows
+    from regionform.motion.region_motion import make_motion
+    from regionform.geometry.shape_registry import make_region
 
     dim = 3 if shape == "shell" else 2
     region = make_region(**_DISTANCE_REGIONS[shape])
@@ -244,8 +244,8 @@ def test_compiled_max_violation_is_region_distance(shape, moving):
 
 
 def test_shapes_without_a_compiled_distance_say_so():
-    from regionform.frame_stepper import compiled_distance
-    from regionform.shape_registry import make_region
+    from regionform.engine.frame_stepper import compiled_distance
+    from regionform.geometry.shape_registry import make_region
 
     assert compiled_distance(make_region("crescent", r1=1.8, r2=1.1, offset=[-0.8, -0.8]), 2) is None
     assert compiled_distance(make_region("square", side=2.0), 2) is None
@@ -255,10 +255,10 @@ _CACHE_PROBE = """
 import sys
 sys.path.insert(0, {repo!r})
 import regionform
-from regionform import kernels
-kernels.use_stable_copy("regionform")
-module = sys.modules["regionform.frame_kernels"]
-from regionform.engine import Engine
+from regionform.engine import kernels
+kernels.use_stable_copy("regionform.engine")
+module = sys.modules["regionform.engine.frame_kernels"]
+from regionform.engine.core import Engine
 e = Engine(regionform.load_scenario("breathing_ring", overrides={{"robots.count": 9}}))
 e.advance(0.0, 0.01); e.measure()
 stats = module._advance.stats

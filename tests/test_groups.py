@@ -1,4 +1,4 @@
-"""Several groups in one swarm (issue 8, item 2; regionform.groups, docs/groups.md).
+"""Several groups in one swarm (issue 8, item 2; regionform.control.groups, docs/groups.md).
 
 Checked against second computations: the per-pair spacing force against the plain one and
 against finite differences of its potential, a one-group scenario against the ungrouped engine
@@ -16,13 +16,13 @@ from conftest import assert_fmu_equals_engine_and_replays
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from regionform import fmi_variables as fv
-from regionform.controller import spacing_terms
-from regionform.robot_registry import make_model
-from regionform.engine import Engine
+from regionform.fmi import variables as fv
+from regionform.control.controller import spacing_terms
+from regionform.robots.robot_registry import make_model
+from regionform.engine.core import Engine
 from regionform.errors import ParameterError, RegionformError, ScenarioError
-from regionform.groups import pair_spacing_terms, separation
-from regionform.scenario import load_scenario, parse_scenario
+from regionform.control.groups import pair_spacing_terms, separation
+from regionform.scenario.core import load_scenario, parse_scenario
 
 CROSSING = "two_groups_crossing"
 
@@ -178,7 +178,7 @@ def test_groups_far_apart_are_two_independent_swarms(monkeypatch):
 
 
 def test_groups_run_compiled_and_refuse_an_external_reference(monkeypatch):
-    from regionform import kernels
+    from regionform.engine import kernels
 
     monkeypatch.delenv("REGIONFORM_KERNEL", raising=False)
     engine = Engine(load_scenario(CROSSING))
@@ -286,7 +286,7 @@ def test_fmu_parameters_round_trip():
 
 @pytest.fixture(scope="module")
 def fmu9_groups(fmu_folder):
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     return build_fmu(9, fmu_folder / "groups", groups=True)
 

@@ -1,4 +1,4 @@
-"""The compiled fast path (regionform.kernels) against the numpy engine, its fallbacks, and
+"""The compiled fast path (regionform.engine.kernels) against the numpy engine, its fallbacks, and
 the FMU's stable kernel cache.
 
 The numpy path is the reference: it matches the independent naive implementation
@@ -19,11 +19,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import regionform
-from regionform import kernels
-from regionform.engine import Engine
+from regionform.engine import kernels
+from regionform.engine.core import Engine
 from regionform.errors import DivergenceError, ParameterError
-from regionform.neighbours import VerletPairs, nearest_spacing
-from regionform.scenario import load_scenario
+from regionform.control.neighbours import VerletPairs, nearest_spacing
+from regionform.scenario.core import load_scenario
 from kernel_parity import advance_both_from
 from kernel_parity import numpy_and_numba_engines as _engines
 
@@ -199,7 +199,7 @@ def test_falls_back_when_numba_is_missing_or_model_unsupported(monkeypatch):
         Engine(scenario)
     monkeypatch.undo()
     if kernels.AVAILABLE:
-        from regionform.robot_registry import make_model
+        from regionform.robots.robot_registry import make_model
 
         region = load_scenario("ring", overrides={"robots.count": 4}).region
         assert kernels.unsupported_reason(make_model("point_mass"), region) is None
@@ -211,7 +211,7 @@ def test_falls_back_when_numba_is_missing_or_model_unsupported(monkeypatch):
 
 @pytest.fixture(scope="module")
 def small_fmu(tmp_path_factory):
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     return build_fmu(9, tmp_path_factory.mktemp("fmu") / "small.fmu")
 
@@ -251,20 +251,20 @@ def test_fmu_runs_where_numba_is_absent(small_fmu, tmp_path, monkeypatch):
 
 @needs_numba
 def test_stable_copy_is_written_once_and_installed(tmp_path):
-    before = sys.modules.get("regionform.kernels")
+    before = sys.modules.get("regionform.engine.kernels")
     loaded = {m: sys.modules.pop(m) for m in list(sys.modules) if m.startswith("regionform_kernels_")}  # by an FMU
     try:
-        module = kernels.use_stable_copy("regionform", root=tmp_path)
+        module = kernels.use_stable_copy("regionform.engine", root=tmp_path)
         target = kernels.stable_source_path(tmp_path)
         assert Path(module.__file__) == target and target.read_bytes() == Path(kernels.__file__).read_bytes()
         assert module.__name__.startswith("regionform_kernels_")
-        assert sys.modules["regionform.kernels"] is module and regionform.kernels is module
+        assert sys.modules["regionform.engine.kernels"] is module and regionform.engine.kernels is module
         stamp = target.stat().st_mtime_ns
-        assert kernels.use_stable_copy("regionform", root=tmp_path) is module  # reused, not rewritten
+        assert kernels.use_stable_copy("regionform.engine", root=tmp_path) is module  # reused, not rewritten
         assert target.stat().st_mtime_ns == stamp
     finally:
-        sys.modules["regionform.kernels"] = before
-        regionform.kernels = before
+        sys.modules["regionform.engine.kernels"] = before
+        regionform.engine.kernels = before
         for name in [m for m in sys.modules if m.startswith("regionform_kernels_")]:
             del sys.modules[name]
         sys.modules.update(loaded)
@@ -275,7 +275,7 @@ def test_stable_copy_falls_back_when_cache_is_unwritable(tmp_path):
     blocker.write_text("not a folder")
     loaded = {m: sys.modules.pop(m) for m in list(sys.modules) if m.startswith("regionform_kernels_")}  # by an FMU
     try:
-        assert kernels.use_stable_copy("regionform", root=blocker / "sub") is kernels
+        assert kernels.use_stable_copy("regionform.engine", root=blocker / "sub") is kernels
     finally:
         sys.modules.update(loaded)
 
@@ -284,9 +284,9 @@ _CACHE_PROBE = """
 import sys
 sys.path.insert(0, {repo!r})
 import regionform
-from regionform import kernels
-module = kernels.use_stable_copy("regionform")
-from regionform.engine import Engine
+from regionform.engine import kernels
+module = kernels.use_stable_copy("regionform.engine")
+from regionform.engine.core import Engine
 e = Engine(regionform.load_scenario("ring", overrides={{"robots.count": 9}}))
 e.advance(0.0, 0.01); e.measure()
 stats = module._advance.stats

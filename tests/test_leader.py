@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from regionform.errors import ScenarioError
-from regionform.scenario import load_scenario
+from regionform.scenario.core import load_scenario
 
 SQUARE = {"n_waypoints": 4, "waypoint[1].x": 6.0, "waypoint[2].x": 6.0, "waypoint[2].y": 6.0,
           "waypoint[3].y": 6.0, "waypoint[4].x": 0.0, "waypoint[4].y": 0.0, "speed0": 0.5}
@@ -16,7 +16,7 @@ SQUARE = {"n_waypoints": 4, "waypoint[1].x": 6.0, "waypoint[2].x": 6.0, "waypoin
 
 @pytest.fixture(scope="module")
 def leader_fmu(tmp_path_factory):
-    from regionform.leader_fmu import build_leader_fmu
+    from regionform.sim.leader_fmu import build_leader_fmu
 
     return build_leader_fmu(tmp_path_factory.mktemp("leader"))
 
@@ -60,7 +60,7 @@ def test_leader_outputs_are_consistent_derivatives_and_reach_the_waypoints(leade
 
 
 def test_leader_state_replay_is_bit_identical(leader_fmu):
-    from regionform.fmu_driver import FMUInstance
+    from regionform.fmi.fmu_driver import FMUInstance
 
     leader = FMUInstance(leader_fmu, SQUARE, 0.0, "leader")
     try:
@@ -83,7 +83,7 @@ def test_leader_state_replay_is_bit_identical(leader_fmu):
 
 def test_bad_leader_parameter_fails_initialisation_naming_it(leader_fmu):
     from regionform.errors import FMUError
-    from regionform.fmu_driver import FMUInstance
+    from regionform.fmi.fmu_driver import FMUInstance
 
     with pytest.raises(FMUError, match="exitInitializationMode failed: turn_gain: must be > 0, got -1"):
         FMUInstance(leader_fmu, {**SQUARE, "turn_gain": -1.0}, 0.0, "leader")
@@ -103,7 +103,7 @@ def test_leader_section_errors_name_the_key(override, key, text):
 
 
 def test_leader_scenario_starts_at_the_leader_and_round_trips():
-    from regionform.scenario import parse_scenario
+    from regionform.scenario.core import parse_scenario
 
     sc = load_scenario("leader_follow", overrides={"leader.start": [2.0, 1.0]})
     assert np.allclose(sc.path(0.0)[0], [2.0, 1.0]) and np.allclose(sc.initial_positions.mean(axis=0), [2.0, 1.0])
@@ -113,7 +113,7 @@ def test_leader_scenario_starts_at_the_leader_and_round_trips():
 
 def test_engine_and_fmu_follow_the_same_leader():
     """The swarm in-process (engine backend) and in its FMU, both coupled to the leader FMU."""
-    from regionform.master import simulate
+    from regionform.sim.master import simulate
 
     sc = load_scenario("leader_follow", overrides={"robots.count": 9, "simulation.stop_time": 1.0})
     engine, fmu = simulate(sc, "engine"), simulate(sc, "fmu")
@@ -131,8 +131,8 @@ def test_leader_in_a_c_host_two_instances_threads_replay_and_valgrind(leader_fmu
 
     from native_host import hostlib
 
-    from regionform.fmu_driver import FMUInstance
-    from regionform.leader_fmu import value_references
+    from regionform.fmi.fmu_driver import FMUInstance
+    from regionform.sim.leader_fmu import value_references
 
     names = ["x", "y", "vx", "vy", "ax", "ay"]
     settings = ["--set", f"{value_references()['x0']}=2.0", "--set", f"{value_references()['heading0']}=90"]

@@ -14,9 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from regionform.master import simulate
-from regionform.results import write_csv
-from regionform.scenario import load_scenario
+from regionform.sim.master import simulate
+from regionform.sim.results import write_csv
+from regionform.scenario.core import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 ENGINE_VS_FMU = 1e-9

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from conftest import engine_outputs, ring_scenario
 
-from regionform import fmi_units
-from regionform import fmi_variables as fv
-from regionform.engine import Engine
+from regionform.fmi import units as fmi_units
+from regionform.fmi import variables as fv
+from regionform.engine.core import Engine
 
 H = 0.01
 
@@ -24,7 +24,7 @@ H = 0.01
 @pytest.fixture(scope="module")
 def small_fmus(fmu_folder):
     """One small FMU of each kind: planar, with groups, unicycle, 3-D."""
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     folder = fmu_folder / "model_description"
     return {
@@ -61,8 +61,8 @@ def test_every_kind_of_fmu_validates_against_the_fmi2_schema_and_fmpy(small_fmus
 
 def test_generation_tool_and_guid_are_regionforms(small_fmus, fmu_folder):
     from regionform import __version__
-    from regionform.fmu_build import build_fmu
-    from regionform.model_description import content_guid
+    from regionform.fmi.fmu_build import build_fmu
+    from regionform.fmi.model_description import content_guid
 
     root = description_of(small_fmus["point_mass"])
     assert root.get("generationTool") == f"regionform {__version__}"
@@ -134,7 +134,7 @@ def test_the_gain_units_make_the_control_law_and_v_dimensionally_consistent():
         assert _dimension((unit, 2), (fmi_units.ADAPTATION_GAIN_UNITS[name], -1)) == JOULE, name
     assert _dimension((g["alpha"], 1), (g["kp"], 1), (g["kl"], 1), ("m", 4)) == JOULE
     assert _dimension((g["gamma"], 1), (g["kp"], 1), (g["kij"], 1), ("m", 4)) == JOULE
-    from regionform.robot_registry import make_model
+    from regionform.robots.robot_registry import make_model
 
     declared = {v.name: v.unit for v in fv.fmu_variables(2, make_model("point_mass"))}
     assert _dimension((declared["V"], 1)) == JOULE and declared["controller.kp"] == g["kp"]
@@ -345,7 +345,7 @@ def test_initial_dependencies_cover_every_known_that_changes_an_output(small_fmu
 # ----------------------------------------------------- the external reference
 
 def test_differenced_hold_is_exact_for_constant_acceleration():
-    from regionform.motion import differenced_hold
+    from regionform.motion.region_motion import differenced_hold
 
     def x(t):
         return np.array([1.0 + 0.5 * t - 0.3 * t * t, -2.0 + 0.25 * t * t])
@@ -370,7 +370,7 @@ def _follow_paper_path_with_positions_only(handle, derivatives, seconds=4.0):
 
 
 def test_differencing_the_positions_recovers_the_feed_forward(fmu100, open_slave):
-    from regionform.master import simulate
+    from regionform.sim.master import simulate
 
     builtin = simulate(ring_scenario(100, **{"simulation.stop_time": 4.0}), "engine")
     expected = float(builtin.metrics["max_violation"][-1])

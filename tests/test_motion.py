@@ -1,4 +1,4 @@
-"""Rotating and scaling regions (issue 8, item 1; regionform.motion, docs/dynamic_regions.md).
+"""Rotating and scaling regions (issue 8, item 1; regionform.motion.region_motion, docs/dynamic_regions.md).
 
 Every formula is checked against a second computation: motion derivatives and the moving
 objectives against finite differences in x and t, the controller's dxi' and x_r'' against
@@ -15,13 +15,13 @@ from conftest import assert_fmu_equals_engine_and_replays
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from regionform import fmi_variables as fv
-from regionform.controller import scaling_rate
-from regionform.engine import Engine
+from regionform.fmi import variables as fv
+from regionform.control.controller import scaling_rate
+from regionform.engine.core import Engine
 from regionform.errors import ParameterError, RegionformError, ScenarioError
-from regionform.motion import RegionMotion, make_motion
-from regionform.shape_registry import make_region
-from regionform.scenario import load_scenario, parse_scenario
+from regionform.motion.region_motion import RegionMotion, make_motion
+from regionform.geometry.shape_registry import make_region
+from regionform.scenario.core import load_scenario, parse_scenario
 
 SKEW = np.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -213,7 +213,7 @@ def test_scenarios_load_and_static_ones_have_no_motion():
 
 def test_moving_regions_run_on_the_compiled_path_when_numba_is_there(monkeypatch):
     # the numbers of both paths are compared in test_frame_kernels.py
-    from regionform import kernels
+    from regionform.engine import kernels
 
     monkeypatch.delenv("REGIONFORM_KERNEL", raising=False)
     expected = "numba" if kernels.AVAILABLE else "numpy"
@@ -359,7 +359,7 @@ def test_v_rise_under_scaling_never_exceeds_the_integrated_bound():
 # ----------------------------------------------------------------------------- the FMU
 
 def test_fmu_parameters_round_trip_and_waypoints_are_refused():
-    from regionform.robot_registry import make_model
+    from regionform.robots.robot_registry import make_model
 
     for name, overrides in (("rotating_ellipse", {}), ("breathing_ring", {}),
                             ("rotating_ellipse", {"region.rotation": ROTATIONS[1], "region.scale": SCALES[0]})):

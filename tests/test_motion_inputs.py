@@ -3,7 +3,7 @@
 Engine.set_external_motion and the FMU inputs reference.use_external_motion, reference.angle,
 .omega, .omega_dot, .scale, .scale_rate, .scale_accel: over a communication step the frame is
 theta = angle + omega dt + omega_dot dt^2/2, s = scale + scale_rate dt + scale_accel dt^2/2.
-Checked against the built-in laws of regionform.motion (a second, closed-form computation), finite
+Checked against the built-in laws of regionform.motion.region_motion (a second, closed-form computation), finite
 differences, dense sampling, and the in-process engine.
 """
 
@@ -21,11 +21,11 @@ from fmpy.fmi1 import FMICallException
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from regionform import fmi_variables as fv
-from regionform.engine import Engine
+from regionform.fmi import variables as fv
+from regionform.engine.core import Engine
 from regionform.errors import ParameterError, RegionformError
-from regionform.motion import EXTERNAL_MOTION_INPUTS, ExtrapolatedMotion, make_motion
-from regionform.scenario import load_scenario, parse_scenario
+from regionform.motion.region_motion import EXTERNAL_MOTION_INPUTS, ExtrapolatedMotion, make_motion
+from regionform.scenario.core import load_scenario, parse_scenario
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 H = 0.01  # communication step
@@ -336,7 +336,7 @@ def test_info_lists_the_inputs_and_the_documentation_describes_them(fmu9, capsys
 
 
 def test_the_inputs_are_declared_for_planar_fmus_only():
-    from regionform.robot_registry import make_model
+    from regionform.robots.robot_registry import make_model
 
     for model, present in (("point_mass", True), ("unicycle", True), ("point_mass_3d", False)):
         names = {v.name: v for v in fv.fmu_variables(2, make_model(model))}

@@ -22,12 +22,12 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from regionform.errors import ParameterError, RegionformError
-from regionform.fmi_variables import (MAX_OBJECTIVES, MAX_VERTICES, MAX_WAYPOINTS, PATH_CODES, SHAPE_CODES,
+from regionform.fmi.variables import (MAX_OBJECTIVES, MAX_VERTICES, MAX_WAYPOINTS, PATH_CODES, SHAPE_CODES,
                                       region_and_path)
-from regionform.kernels import quadratic_forms
-from regionform.path_registry import make_path
-from regionform.shape_registry import make_region
-from regionform.scenario import load_scenario
+from regionform.engine.kernels import quadratic_forms
+from regionform.motion.path_registry import make_path
+from regionform.geometry.shape_registry import make_region
+from regionform.scenario.core import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 SOURCES = REPO / "fmu_src" / "native_model"

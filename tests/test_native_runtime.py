@@ -1,4 +1,4 @@
-"""The self-contained ("native") FMU: the model in C, no Python inside (regionform.native_build).
+"""The self-contained ("native") FMU: the model in C, no Python inside (regionform.fmi.native_build).
 
 Its numbers are compared with the engine's on every shipped scenario it covers, its FMI
 behaviour (states, GUID, memory callbacks, divergence, inputs) through fmpy, and the same
@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regionform import native_build
+from regionform.fmi import native_build
 from regionform.cli import main
 from regionform.errors import DivergenceError
-from regionform.fmu_build import build_fmu
-from regionform.master import EngineDriver, simulate
-from regionform.scenario import list_scenarios, load_scenario
+from regionform.fmi.fmu_build import build_fmu
+from regionform.sim.master import EngineDriver, simulate
+from regionform.scenario.core import list_scenarios, load_scenario
 
 HERE = Path(__file__).resolve().parent
 _spec = importlib.util.spec_from_file_location("native_hostlib_rt", HERE / "native_host" / "hostlib.py")
@@ -337,7 +337,7 @@ def test_valgrind_finds_no_memory_error(small_native_fmu, tmp_path):
 def test_outputs_hold_their_values_in_initialization_mode(native_fmu):
     scenario = load_scenario("ring")
     instance = Instance(native_fmu)
-    from regionform.engine import Engine
+    from regionform.engine.core import Engine
 
     expected = Engine(scenario).measure()
     x1 = instance.real("robot[1].x", "robot[1].y")
@@ -619,7 +619,7 @@ def _differenced(samples):
 def test_reference_from_differenced_positions(small_native_fmu):
     """reference.derivatives = 1: a host gives positions only; x_o' and x_o'' come from the
     quadratic through the last three - as an engine fed with those derivatives computes."""
-    from regionform.engine import Engine
+    from regionform.engine.core import Engine
 
     instance = Instance(small_native_fmu, {"reference.derivatives": 1})
     instance.fmu.exitInitializationMode()

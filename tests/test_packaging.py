@@ -73,9 +73,9 @@ def test_the_installed_package_finds_them_from_anywhere(wheel, tmp_path):
     outside.mkdir()
     env = {**os.environ, "PYTHONPATH": str(target)}
     probe = """
-import json, regionform, regionform.fmu_build as fb
-from regionform.campaign import load_sweep
-from regionform.scenario import list_scenarios, load_scenario
+import json, regionform, regionform.fmi.fmu_build as fb
+from regionform.campaign.sweep import load_sweep
+from regionform.scenario.core import list_scenarios, load_scenario
 print(json.dumps({"module": regionform.__file__, "scenarios": list_scenarios(),
                   "ring": load_scenario("ring").n_robots, "sweep": len(load_sweep("ring_gains").runs),
                   "fmu_src": str(fb._fmu_src_dir()), "template": (fb._fmu_src_dir() / "slave_template.py").is_file()}))
@@ -86,8 +86,8 @@ print(json.dumps({"module": regionform.__file__, "scenarios": list_scenarios(),
     found = json.loads(proc.stdout)
     assert Path(found["module"]).is_relative_to(target)  # the installed copy, not this tree
     assert found["scenarios"] == sorted(p.stem for p in (REPO / "scenarios").glob("*.toml"))
-    from regionform.campaign import load_sweep
-    from regionform.scenario import load_scenario
+    from regionform.campaign.sweep import load_sweep
+    from regionform.scenario.core import load_scenario
 
     assert found["ring"] == load_scenario(REPO / "scenarios" / "ring.toml").n_robots
     assert found["sweep"] == len(load_sweep(REPO / "sweeps" / "ring_gains.toml").runs)

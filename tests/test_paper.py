@@ -17,9 +17,9 @@ import time as wallclock
 import numpy as np
 import pytest
 
-from regionform.master import simulate
+from regionform.sim.master import simulate
 from regionform.metrics import converged_mask, convergence_times, lyapunov_increase
-from regionform.scenario import load_scenario
+from regionform.scenario.core import load_scenario
 
 _RUNS: dict = {}
 

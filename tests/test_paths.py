@@ -1,4 +1,4 @@
-"""Tests of regionform.paths: closed-form derivatives, sampling, the paper's path, waypoints, errors."""
+"""Tests of regionform.motion.paths: closed-form derivatives, sampling, the paper's path, waypoints, errors."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from regionform.errors import ParameterError
-from regionform.paths import Path
-from regionform.path_registry import PATHS, make_path
+from regionform.motion.paths import Path
+from regionform.motion.path_registry import PATHS, make_path
 
 coordinate = st.floats(-10.0, 10.0, allow_nan=False)
 point = st.tuples(coordinate, coordinate).map(list)

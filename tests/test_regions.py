@@ -1,4 +1,4 @@
-"""Tests of regionform.regions (paper eqs. 3-8).
+"""Tests of regionform.geometry.regions (paper eqs. 3-8).
 
 Every check compares against something computed independently here: finite differences,
 the paper's formulas written out literally, boundaries sampled from the parameters, grids.
@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 from regionform.errors import ParameterError
-from regionform.regions import Objective, Region
-from regionform.shape_registry import SHAPES, make_region
+from regionform.geometry.regions import Objective, Region
+from regionform.geometry.shape_registry import SHAPES, make_region
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 MEDIUM = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])

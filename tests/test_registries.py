@@ -1,7 +1,7 @@
 """Every registry entry - region shapes, path kinds, frame motions, robot models - has its FMI
 code and its documentation, and every code round-trips through the FMU's parameters.
 
-The FMU parameter tables (regionform.fmi_variables) are generated from these registries; the
+The FMU parameter tables (regionform.fmi.variables) are generated from these registries; the
 round trip scenario -> FMU parameter values -> scenario document -> scenario checks that a
 code decodes to the entry that produced it, with the same keys and values.
 """
@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regionform import fmi_variables as fv
+from regionform.fmi import variables as fv
 from regionform.errors import RegionformError
-from regionform.motion import LAW_KEYS, ROTATION_FMI_CODES, SCALE_FMI_CODES
-from regionform.path_registry import PATH_REGISTRY
-from regionform.robot_registry import KINEMATIC_MODELS, MODELS, MODELS_3D, ROBOT_MODELS, make_model
-from regionform.scenario import parse_scenario
-from regionform.shape_registry import SHAPE_REGISTRY
-from regionform.stepper_registry import KINEMATIC_STEPPERS
+from regionform.motion.region_motion import LAW_KEYS, ROTATION_FMI_CODES, SCALE_FMI_CODES
+from regionform.motion.path_registry import PATH_REGISTRY
+from regionform.robots.robot_registry import KINEMATIC_MODELS, MODELS, MODELS_3D, ROBOT_MODELS, make_model
+from regionform.scenario.core import parse_scenario
+from regionform.geometry.shape_registry import SHAPE_REGISTRY
+from regionform.engine.stepper_registry import KINEMATIC_STEPPERS
 
 REPO = Path(__file__).resolve().parent.parent
 DOCS = "\n".join(p.read_text(encoding="utf-8") for p in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))])

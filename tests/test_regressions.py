@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from regionform.cli import main
-from regionform.compare import compare_results
+from regionform.analysis.compare import compare_results
 from regionform.errors import FMUError, RegionformError
-from regionform.scenario import load_scenario, parse_scenario
+from regionform.scenario.core import load_scenario, parse_scenario
 
 TINY = """
 name = "tiny"
@@ -43,7 +43,7 @@ def test_animate_reads_back_a_result_of_a_file_start_from_another_folder(tmp_pat
     other = tmp_path / "other"
     other.mkdir()
     monkeypatch.chdir(other)
-    from regionform.results import load_result
+    from regionform.sim.results import load_result
 
     assert load_result(out).positions.shape == (21, 4, 2)
 
@@ -54,7 +54,7 @@ def test_an_unloadable_fmu_binary_is_a_one_line_fmu_error(tmp_path, fmu9):
         for item in zin.infolist():
             data = b"not a shared library" if item.filename.endswith(".so") else zin.read(item.filename)
             zout.writestr(item, data)
-    from regionform.fmu_driver import FMUDriver
+    from regionform.fmi.fmu_driver import FMUDriver
 
     scenario = load_scenario("ring", overrides={"robots.count": 9, "simulation.stop_time": 0.1})
     with pytest.raises(FMUError, match="load"):
@@ -64,7 +64,7 @@ def test_an_unloadable_fmu_binary_is_a_one_line_fmu_error(tmp_path, fmu9):
 def test_crosscheck_refuses_a_diverged_run_as_reference(tmp_path):
     (tmp_path / "far.toml").write_text(TINY.format(init='{ kind = "grid", spacing = 0.5, center = [20.0, 20.0] }'))
     with pytest.raises(RegionformError, match="not a reference"):
-        from regionform.crosscheck import write_cross_check
+        from regionform.analysis.crosscheck import write_cross_check
 
         write_cross_check(tmp_path / "xc", [str(tmp_path / "far.toml")], backend="engine")
     assert not (tmp_path / "xc").exists() or not list((tmp_path / "xc").rglob("*_ref.csv"))
@@ -90,7 +90,7 @@ def test_nan_in_a_result_is_an_outlier():
 
 
 def test_figures_draw_a_moving_region_where_it_is():
-    from regionform.plots import region_outline
+    from regionform.analysis.plots import region_outline
 
     sc = load_scenario("rotating_ellipse")
     t = 4.0

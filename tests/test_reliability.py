@@ -41,7 +41,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from regionform.errors import RegionformError
-from regionform.results import atomic_write_text, write_csv
+from regionform.sim.results import atomic_write_text, write_csv
 
 REPO = Path(__file__).resolve().parent.parent
 TIMEOUT = 300  # a safety net for hung subprocesses, never a measurement
@@ -325,8 +325,8 @@ def test_far_start_warns_but_runs(runs):
 def test_divergence_stops_with_time_and_robot_and_keeps_every_good_point(runs, backend, distance, monkeypatch):
     from fmpy.util import read_csv
 
-    from regionform.master import simulate
-    from regionform.scenario import load_scenario
+    from regionform.sim.master import simulate
+    from regionform.scenario.core import load_scenario
 
     proc, folder, out = runs[("diverge", backend, distance)]
     assert proc.returncode == 3, proc.stderr
@@ -457,7 +457,7 @@ def test_a_write_that_fails_midway_leaves_the_old_file_untouched(cut, fault, tar
     """The writer dies after writing ``cut`` of the new content: the old file stays, no temp file."""
     import errno
 
-    import regionform.results as results
+    import regionform.sim.results as results
 
     rng = np.random.default_rng(0)
     table = rng.normal(size=(40, 6))

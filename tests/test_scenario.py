@@ -1,4 +1,4 @@
-"""Tests of the scenario loader (regionform/scenario.py) and the shipped scenarios/ files."""
+"""Tests of the scenario loader (regionform/scenario/core.py) and the shipped scenarios/ files."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from regionform.errors import ScenarioError
-from regionform.overrides import lookup
-from regionform.scenario import (Event, Scenario, apply_overrides, list_scenarios, load_scenario,
+from regionform.scenario.overrides import lookup
+from regionform.scenario.core import (Event, Scenario, apply_overrides, list_scenarios, load_scenario,
                                  parse_scenario, read_toml_file, scenario_path)
 
 REPO = Path(__file__).resolve().parent.parent

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from regionform.cli import EXIT_INPUT, main
-from regionform.results import load_result
+from regionform.sim.results import load_result
 
 SHORT = "simulation.stop_time=0.3"
 
@@ -32,8 +32,8 @@ def test_ring_archive_validates_and_holds_the_scenario(workdir):
     from fmpy import read_model_description
     from fmpy.ssp.ssd import read_ssd
 
-    from regionform.fmi_variables import parameters_from_scenario
-    from regionform.scenario import load_scenario
+    from regionform.fmi.variables import parameters_from_scenario
+    from regionform.scenario.core import load_scenario
 
     path = _ssp("ring", "--robots", "9", "--set", SHORT)
     ssd = read_ssd(str(path), validate=True)  # the SSD and its SSV parameter set, against the SSP 1.0 schemas
@@ -75,7 +75,7 @@ def test_leader_follow_archive_has_two_components_and_the_reference_connections(
 def test_master_runs_the_archive_exactly_as_the_scenario(workdir, scenario, runtime):
     from fmpy.ssp.ssd import read_ssd
 
-    from regionform.native_build import is_native
+    from regionform.fmi.native_build import is_native
 
     path = _ssp(scenario, "--robots", "9", "--set", SHORT, "--runtime", runtime)
     read_ssd(str(path), validate=True)
@@ -166,9 +166,9 @@ def test_user_ssp_with_a_foreign_leader_runs_like_a_line_path(workdir, fmu9):
     the scenario alone runs: both agree to round-off."""
     from pythonfmu import FmuBuilder
 
-    from regionform.fmi_variables import parameters_from_scenario
-    from regionform.scenario import load_scenario
-    from regionform.ssp import parameter_set
+    from regionform.fmi.variables import parameters_from_scenario
+    from regionform.scenario.core import load_scenario
+    from regionform.sim.ssp import parameter_set
 
     (workdir / "cv.py").write_text(CONSTANT_VELOCITY)
     cv = FmuBuilder.build_FMU(workdir / "cv.py", dest=workdir)
@@ -238,10 +238,10 @@ def test_an_archive_that_is_not_ssp_is_refused(workdir, capsys):
     (("lead", "x", "swarm", "reference.x"), "no component 'lead'; did you mean 'leader'?"),
 ])
 def test_bad_connections_are_refused_naming_them(tmp_path, fmu9, connection, text):
-    from regionform.cosim import Component, Connection, System
+    from regionform.sim.cosim import Component, Connection, System
     from regionform.errors import RegionformError
-    from regionform.leader_fmu import build_leader_fmu
-    from regionform.ssp import write_ssp
+    from regionform.sim.leader_fmu import build_leader_fmu
+    from regionform.sim.ssp import write_ssp
 
     links = [Connection("leader", "y", "swarm", "reference.y"), Connection(*connection)]
     system = System("bad", [Component("swarm", fmu9, {}), Component("leader", build_leader_fmu(tmp_path), {})], links)

@@ -16,9 +16,9 @@ from fmpy import read_model_description
 from fmi_hosts import ecos_available, host_unavailable, libcosim_available, run_ecos, run_libcosim
 
 from regionform.cli import main
-from regionform.fmu_build import default_fmu_path
-from regionform.native_build import is_native
-from regionform.results import load_result
+from regionform.fmi.fmu_build import default_fmu_path
+from regionform.fmi.native_build import is_native
+from regionform.sim.results import load_result
 
 STEP = 0.01
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "libcosim_ssp.py"

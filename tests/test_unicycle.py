@@ -12,12 +12,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from regionform.engine import Engine
+from regionform.engine.core import Engine
 from regionform.errors import ParameterError, ScenarioError
-from regionform.master import simulate
-from regionform.scenario import load_scenario
-from regionform.unicycle import UnicycleModel, point_from_pose, pose_from_point, saturation_factor, wheel_speeds
-from regionform.unicycle_control import potential_rate
+from regionform.sim.master import simulate
+from regionform.scenario.core import load_scenario
+from regionform.robots.unicycle import UnicycleModel, point_from_pose, pose_from_point, saturation_factor, wheel_speeds
+from regionform.control.unicycle_control import potential_rate
 
 STATIC = {"path": {"kind": "static", "position": [0.0, 0.0]}}
 finite = st.floats(-5.0, 5.0, allow_nan=False)
@@ -108,7 +108,7 @@ def test_headings_per_robot_and_point_positions():
     sc = load_scenario("unicycle_ring", overrides={"robots.heading": list(np.linspace(0.0, 290.0, n))})
     np.testing.assert_allclose(sc.initial_positions[:, 2], np.radians(np.linspace(0.0, 290.0, n)), rtol=1e-15)
     assert sc.raw["robots"]["heading"][-1] == 290.0
-    from regionform import kernels
+    from regionform.engine import kernels
 
     # the compiled unicycle path when numba is there (its numbers: test_unicycle_kernels.py)
     assert Engine(sc).kernel_name == ("numba" if kernels.AVAILABLE else "numpy")
@@ -205,7 +205,7 @@ def test_robots_fall_behind_a_region_as_fast_as_their_speed_limit():
 
 @pytest.fixture(scope="module")
 def unicycle_fmu9(tmp_path_factory):
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     return build_fmu(9, tmp_path_factory.mktemp("unicycle_fmu"), model="unicycle")
 
@@ -216,7 +216,7 @@ def _tight9(**overrides):
 
 
 def test_engine_and_fmu_agree_including_headings(unicycle_fmu9, tmp_path):
-    from regionform.results import load_result
+    from regionform.sim.results import load_result
 
     engine = simulate(_tight9(), "engine")
     fmu = simulate(_tight9(), "fmu", fmu_path=unicycle_fmu9)
@@ -232,7 +232,7 @@ def test_engine_and_fmu_agree_including_headings(unicycle_fmu9, tmp_path):
 
 
 def test_fmu_state_replay_is_bit_identical(unicycle_fmu9, open_slave):
-    from regionform.fmi_variables import parameters_from_scenario
+    from regionform.fmi.variables import parameters_from_scenario
 
     values = parameters_from_scenario(_tight9())
     names = [f"robot[{i}].heading" for i in range(1, 10)]

@@ -1,5 +1,5 @@
-"""The compiled unicycle path (regionform.unicycle_kernels) against the numpy stepper
-(regionform.unicycle): the same scenario run with REGIONFORM_KERNEL=numpy and =numba.
+"""The compiled unicycle path (regionform.engine.unicycle_kernels) against the numpy stepper
+(regionform.robots.unicycle): the same scenario run with REGIONFORM_KERNEL=numpy and =numba.
 
 The stage formulas are written in the numpy path's order, so positions, velocities, wheel
 speeds and metrics agree bit for bit (asserted exactly).
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import regionform
-from regionform import kernels
-from regionform.engine import Engine
+from regionform.engine import kernels
+from regionform.engine.core import Engine
 from regionform.errors import ParameterError
-from regionform.scenario import load_scenario
-from regionform.unicycle_stepper import UnicycleCompiledStepper
+from regionform.scenario.core import load_scenario
+from regionform.engine.unicycle_stepper import UnicycleCompiledStepper
 from kernel_parity import divergence_messages, numpy_and_numba_engines
 
 needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
@@ -77,7 +77,7 @@ def test_unicycle_divergence_is_reported_alike(monkeypatch):
 
 
 def test_without_numba_the_unicycles_run_on_numpy_and_numba_is_refused(monkeypatch):
-    from regionform.unicycle_control import UnicycleStepper
+    from regionform.control.unicycle_control import UnicycleStepper
 
     monkeypatch.setattr(kernels, "AVAILABLE", False)
     scenario = load_scenario("unicycle_ring")

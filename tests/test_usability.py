@@ -13,7 +13,7 @@ from conftest import ring_scenario
 
 from regionform.cli import main
 from regionform.errors import ScenarioError
-from regionform.scenario import load_scenario
+from regionform.scenario.core import load_scenario
 
 
 def _write(tmp_path, name, text):
@@ -56,7 +56,7 @@ def test_a_shipped_scenario_shortened_before_its_events_runs_and_says_so_once(tm
 
 
 def test_shortened_between_events_keeps_the_reached_ones():
-    from regionform.scenario import load_scenario
+    from regionform.scenario.core import load_scenario
 
     sc = load_scenario("join_leave", overrides={"simulation.stop_time": 5.0})
     assert [e.time for e in sc.events] == [4.0]
@@ -100,8 +100,8 @@ def _check_rejoin(result):
 
 
 def test_a_robot_that_left_reads_zero_velocity_and_rejoins_where_it_left_on_every_backend(fmu9, native9, tmp_path):
-    from regionform.compare import compare_results, read_result_csv
-    from regionform.master import simulate
+    from regionform.analysis.compare import compare_results, read_result_csv
+    from regionform.sim.master import simulate
 
     engine = simulate(_rejoin_scenario(), "engine")
     fmus = [simulate(_rejoin_scenario(), "fmu", fmu_path=path) for path in (fmu9, native9)]
@@ -115,7 +115,7 @@ def test_a_robot_that_left_reads_zero_velocity_and_rejoins_where_it_left_on_ever
 
 @pytest.fixture(scope="module")
 def native9(tmp_path_factory):
-    from regionform.fmu_build import build_fmu
+    from regionform.fmi.fmu_build import build_fmu
 
     return build_fmu(9, tmp_path_factory.mktemp("native9") / "n9.fmu", runtime="native")
 
@@ -150,7 +150,7 @@ np.save("out.npy", np.column_stack([r[n] for n in r.dtype.names]))
         assert done.returncode == 0, done.stderr
         assert "missing input" not in done.stdout + done.stderr
         table = np.load(Path(folder) / "out.npy")
-    from regionform.master import simulate
+    from regionform.sim.master import simulate
 
     expected = simulate(ring_scenario(9, **{"simulation.stop_time": 1.0, "events": REJOIN[:2]}), "engine")
     np.testing.assert_allclose(table[:, 1:3], expected.positions[:, 2], rtol=0, atol=1e-9)
@@ -164,7 +164,7 @@ def test_the_one_input_example_runs_without_missing_input_warnings(fmu100, tmp_p
     import sys
     import zipfile
 
-    from regionform.fmu_build import default_fmu_path
+    from regionform.fmi.fmu_build import default_fmu_path
 
     repo = Path(__file__).resolve().parent.parent
     target = default_fmu_path(100, dist=tmp_path / "dist")
@@ -201,7 +201,7 @@ def join_leave_run(tmp_path_factory):
 
 
 def test_the_summary_says_how_many_robots_are_inside(join_leave_run):
-    from regionform.results import load_result
+    from regionform.sim.results import load_result
 
     text, out = join_leave_run
     summary = json.loads((out / "summary.json").read_text())
@@ -213,7 +213,7 @@ def test_the_summary_says_how_many_robots_are_inside(join_leave_run):
 
 
 def test_v_changes_at_events_are_reported_apart_from_rises_between_them(join_leave_run):
-    from regionform.results import load_result
+    from regionform.sim.results import load_result
 
     text, out = join_leave_run
     summary = json.loads((out / "summary.json").read_text())
@@ -232,8 +232,8 @@ def test_v_changes_at_events_are_reported_apart_from_rises_between_them(join_lea
 
 
 def test_the_metrics_figure_marks_every_event(join_leave_run, monkeypatch, tmp_path):
-    from regionform import plots
-    from regionform.results import load_result
+    from regionform.analysis import plots
+    from regionform.sim.results import load_result
 
     _, out = join_leave_run
     figures = []
@@ -250,7 +250,7 @@ def test_the_metrics_figure_marks_every_event(join_leave_run, monkeypatch, tmp_p
 
 
 def test_log_axis_labels_in_plain_text():
-    from regionform.plots import plain_log_label
+    from regionform.analysis.plots import plain_log_label
 
     assert plain_log_label(r"$\mathdefault{10^{-4}}$") == "10\u207b\u2074"
     assert plain_log_label(r"$\mathdefault{2\times10^{2}}$") == "2\u00d710\u00b2"
@@ -264,8 +264,8 @@ def test_the_metrics_figure_labels_its_log_axes_as_matplotlib_does_in_plain_text
     parser costs more to build than the rest of the figure)."""
     from matplotlib.ticker import LogFormatterSciNotation
 
-    from regionform import plots
-    from regionform.results import load_result
+    from regionform.analysis import plots
+    from regionform.sim.results import load_result
 
     _, out = join_leave_run
     figures = []
@@ -308,8 +308,8 @@ def test_the_first_run_that_compiles_the_kernels_says_so_once(tmp_path):
 def test_an_fmu_run_checks_the_kernel_cache_the_fmu_uses(tmp_path, monkeypatch):
     """The FMU loads stable copies of the kernel files: their caches decide, one per kernel file
     (kernels.py for the ring, frame_kernels.py for a rotating region)."""
-    from regionform import frame_kernels, kernels
-    from regionform.engine import kernels_compile_first
+    from regionform.engine import frame_kernels, kernels
+    from regionform.engine.core import kernels_compile_first
 
     monkeypatch.setenv("REGIONFORM_CACHE_DIR", str(tmp_path))
     ring, rotating = ring_scenario(9), load_scenario("rotating_ellipse")
@@ -385,13 +385,13 @@ def test_python_dash_m_regionform_works(tmp_path):
 
 @pytest.fixture(scope="module")
 def ring_run_20s(tmp_path_factory):
-    from regionform.master import simulate
+    from regionform.sim.master import simulate
 
     return simulate(ring_scenario(100), "engine")
 
 
 def _captured_figure(monkeypatch, draw):
-    from regionform import plots
+    from regionform.analysis import plots
 
     figures = []
     monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or Path(path))
@@ -404,7 +404,7 @@ def _captured_figure(monkeypatch, draw):
 def test_default_snapshots_do_not_pile_up(ring_run_20s, stop):
     from dataclasses import replace
 
-    from regionform.plots import _region_width, snapshot_times
+    from regionform.analysis.plots import _region_width, snapshot_times
 
     keep = ring_run_20s.time <= stop + 1e-9
     result = replace(ring_run_20s, time=ring_run_20s.time[keep], positions=ring_run_20s.positions[keep],
@@ -422,8 +422,8 @@ def test_default_snapshots_do_not_pile_up(ring_run_20s, stop):
 
 
 def test_snapshots_at_chosen_times_and_a_legend_beside_the_swarm(tmp_path, monkeypatch, capsys):
-    from regionform import plots
-    from regionform.results import load_result
+    from regionform.analysis import plots
+    from regionform.sim.results import load_result
 
     out = tmp_path / "jl"
     assert main(["run", "join_leave", "--backend", "engine", "--set", "simulation.stop_time=9", "--out", str(out),
@@ -448,7 +448,7 @@ def test_snapshots_at_chosen_times_and_a_legend_beside_the_swarm(tmp_path, monke
 
 
 def test_run_draws_the_snapshots_asked_for(tmp_path, monkeypatch):
-    from regionform import plots
+    from regionform.analysis import plots
 
     seen = []
     original = plots.plot_snapshots
@@ -461,7 +461,7 @@ def test_run_draws_the_snapshots_asked_for(tmp_path, monkeypatch):
 # ----------------------------------------------------------------------------- animation
 
 def test_animation_frames_follow_the_playback_speed():
-    from regionform.animation import frame_indices
+    from regionform.analysis.animation import frame_indices
 
     t = np.arange(601) * 0.01  # 6 s
     assert len(frame_indices(t, 20, 1.0)) == 121  # a frame every 0.05 s
@@ -473,7 +473,7 @@ def test_animation_frames_follow_the_playback_speed():
 def test_animate_states_speed_has_labels_trace_legend_and_a_progress_bar(tmp_path, monkeypatch, capsys):
     from PIL import Image
 
-    from regionform import animation
+    from regionform.analysis import animation
 
     out = tmp_path / "r"
     assert main(["run", "ring", "--robots", "9", "--backend", "engine", "--set", "simulation.stop_time=1",
@@ -503,13 +503,13 @@ def test_animate_states_speed_has_labels_trace_legend_and_a_progress_bar(tmp_pat
 def test_campaign_figures_colour_by_the_other_parameter_with_units_and_no_wall_time(monkeypatch, tmp_path):
     import pandas as pd
 
-    from regionform import campaign_plots
+    from regionform.campaign import plots as campaign_plots
 
     rows = [{"run_id": f"r{i}", "controller.kp": kp, "controller.kij": kij, "status": "complete" if i else "incomplete",
              **{m: float(i) for m in campaign_plots.METRICS}, "error": ""}
             for i, (kp, kij) in enumerate((kp, kij) for kp in (5.0, 10.0, 20.0) for kij in (25.0, 50.0))]
     frame = pd.DataFrame(rows)
-    from regionform import plots
+    from regionform.analysis import plots
 
     figures = []
     monkeypatch.setattr(plots._pyplot(), "close", lambda fig: figures.append(fig))  # keep the figures to look at
@@ -517,8 +517,8 @@ def test_campaign_figures_colour_by_the_other_parameter_with_units_and_no_wall_t
     assert [p.name for p in written] == ["controller.kp.png", "controller.kij.png"]
     kp_figure = figures[0]
     panels = [ax for ax in kp_figure.axes if ax.get_visible() and ax.axison]
-    from regionform.fmi_variables import fmu_variables
-    from regionform.robot_registry import make_model
+    from regionform.fmi.variables import fmu_variables
+    from regionform.robots.robot_registry import make_model
 
     units = {v.name: v.unit for v in fmu_variables(1, make_model("point_mass"))}  # what the FMU declares
     assert units["controller.kp"] and units["controller.kij"]

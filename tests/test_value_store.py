@@ -1,14 +1,14 @@
-"""The Python FMU's value store (regionform.fmi_value_store), without an FMU around it: slots,
+"""The Python FMU's value store (regionform.fmi.value_store), without an FMU around it: slots,
 lookups and FMI 2.0's rules on what may be set when, each checked against the variable table."""
 
 import numpy as np
 import pytest
 
 from regionform.errors import RegionformError
-from regionform.fmi_table import fmu_variables
-from regionform.fmi_value_store import TYPE_CODES, ValueStore, VariableLayout
+from regionform.fmi.table import fmu_variables
+from regionform.fmi.value_store import TYPE_CODES, ValueStore, VariableLayout
 from regionform.metrics import METRIC_NAMES
-from regionform.robot_registry import make_model
+from regionform.robots.robot_registry import make_model
 
 VARIABLES = fmu_variables(4, make_model("point_mass"))
 LAYOUT = VariableLayout(VARIABLES, METRIC_NAMES)

@@ -1,7 +1,7 @@
-"""The compiled vessel path (regionform.vessel_kernels) against the numpy engine: the same
+"""The compiled vessel path (regionform.engine.vessel_kernels) against the numpy engine: the same
 vessel swarm run with REGIONFORM_KERNEL=numpy and =numba.
 
-The stage formulas follow the numpy path's order (regionform.controller, VesselModel), so the
+The stage formulas follow the numpy path's order (regionform.control.controller, VesselModel), so the
 two agree bit for bit on the machine this was written on; the assertions allow 1e-12 relative
 (cos / sin and BLAS round-off may differ elsewhere), far below what any wrong term leaves.
 """
@@ -19,12 +19,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import regionform
-from regionform import kernels, vessel_kernels
-from regionform.engine import Engine
+from regionform.engine import kernels, vessel_kernels
+from regionform.engine.core import Engine
 from regionform.errors import ParameterError
-from regionform.scenario import load_scenario, parse_scenario
-from regionform.steppers import RK4Stepper
-from regionform.vessel_stepper import VesselCompiledStepper
+from regionform.scenario.core import load_scenario, parse_scenario
+from regionform.engine.steppers import RK4Stepper
+from regionform.engine.vessel_stepper import VesselCompiledStepper
 from kernel_parity import advance_both_from, divergence_messages, numpy_and_numba_engines
 
 REPO = Path(__file__).resolve().parent.parent
@@ -203,10 +203,10 @@ import sys
 sys.path.insert(0, {repo!r})
 sys.path.insert(0, {tests!r})
 import regionform
-from regionform import kernels
-kernels.use_stable_copy("regionform")
-module = sys.modules["regionform.vessel_kernels"]
-from regionform.engine import Engine
+from regionform.engine import kernels
+kernels.use_stable_copy("regionform.engine")
+module = sys.modules["regionform.engine.vessel_kernels"]
+from regionform.engine.core import Engine
 from test_vessel_kernels import vessel_scenario
 e = Engine(vessel_scenario(count=9))
 e.advance(0.0, 0.01); e.measure()

@@ -16,7 +16,7 @@
  *
  * at the communication point: what a swarm's region reference x_o, x_o', x_o'' needs.
  *
- * leader_variables.h (written by regionform/leader_fmu.py from the same table as the
+ * leader_variables.h (written by regionform/sim/leader_fmu.py from the same table as the
  * modelDescription.xml) numbers the variables: Reals, Integers and Booleans each from 0.
  */
 #include "fmi2Functions.h"

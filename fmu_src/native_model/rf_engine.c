@@ -6,7 +6,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* work buffers, each (n, 2), numbered as in regionform.kernels */
+/* work buffers, each (n, 2), numbered as in regionform.engine.kernels */
 enum { QS = 0, VS = 1, TS = 2, K0 = 3, QN = 15, VN = 16, TN = 17, PLUS = 18, MINUS = 19,
        PLUS_DOT = 20, MINUS_DOT = 21, N_WORK = 22 };
 
@@ -168,7 +168,7 @@ void rf_engine_reference(const rf_engine *e, double t, double xo[2], double vo[2
 }
 
 /* Derivatives of (q, v, theta_hat) of the members at one stage (eqs. 1, 8-20), the operations
- * of regionform.kernels._rhs in its order. record: also keep f_l and s (for the metrics). */
+ * of regionform.engine.kernels._rhs in its order. record: also keep f_l and s (for the metrics). */
 static void rhs(rf_engine *e, const double *x, const double *vel, const double *th,
                 const double xo[2], const double vo[2], const double ao[2],
                 double *kq, double *kv, double *kt, int record) {
@@ -291,7 +291,7 @@ static void scatter(rf_engine *e) {
     }
 }
 
-/* One RK4 step of the members into QN, VN, TN (regionform.kernels._advance). */
+/* One RK4 step of the members into QN, VN, TN (regionform.engine.kernels._advance). */
 static void rk4_step(rf_engine *e, double tk, double h) {
     int m = e->n_members;
     double half = 0.5 * h, sixth = h / 6.0;

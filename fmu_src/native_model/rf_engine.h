@@ -3,7 +3,7 @@
  * planar point masses (M = m I, C = 0, D = d I, theta = (m, d)), integrated with fixed-step
  * RK4 over each communication step.
  *
- * It mirrors regionform.engine and its compiled point-mass path regionform.kernels, operation
+ * It mirrors regionform.engine.core and its compiled point-mass path regionform.engine.kernels, operation
  * for operation: the same stage order, the same sorted Verlet pair list (pairs i < j summed as
  * the kernel's two bincounts), the same rebuild rule, divergence guard, substep count and
  * stage times t_k = t + k h, so both give the same numbers to round-off.
@@ -20,11 +20,11 @@
 
 #define RF_MESSAGE_LEN 512
 
-/* Relative tolerance when counting RK4 steps in a communication step (regionform.engine). */
+/* Relative tolerance when counting RK4 steps in a communication step (regionform.engine.core). */
 #define RF_SUBSTEP_TOLERANCE 1e-9
 /* Robots with every objective below -RF_VIOLATION_SCREEN (m^2) are inside for sure. */
 #define RF_VIOLATION_SCREEN 1e-6
-/* Finite stand-in for "no pair" in the min_spacing output (regionform.fmi_variables). */
+/* Finite stand-in for "no pair" in the min_spacing output (regionform.fmi.variables). */
 #define RF_NO_PAIR_SPACING 1e300
 
 enum { RF_OK = 0, RF_ERROR = 1, RF_DIVERGED = 2 };
@@ -61,7 +61,7 @@ typedef struct {
     int n_members;
     int *members;
     double *cq, *cv, *cth, *ctheta;
-    double *work;                             /* 22 (n, 2) buffers, as regionform.kernels */
+    double *work;                             /* 22 (n, 2) buffers, as regionform.engine.kernels */
 
     /* Verlet pair list over the members: within rN + skin, sorted i < j */
     double skin;

@@ -2,11 +2,11 @@
  *
  * Every function mirrors one of regionform's Python library, in the same order of
  * operations, so the objectives agree bit for bit and the distances to round-off:
- *   rf_region_build      regionform.regions.make_planar_region (_build_* and the objectives
+ *   rf_region_build      regionform.geometry.regions.make_planar_region (_build_* and the objectives
  *                        _circle, _ellipse, _half_plane, _polygon_region, _convex_polygon)
- *   rf_region_distance   regionform.regions.Region.distance with the geometries of
- *                        regionform.region_geometry (_Discs, _Ellipse, _Polygon)
- *   rf_region_values     the objective values of regionform.kernels / Region.evaluate
+ *   rf_region_distance   regionform.geometry.regions.Region.distance with the geometries of
+ *                        regionform.geometry.region_geometry (_Discs, _Ellipse, _Polygon)
+ *   rf_region_values     the objective values of regionform.engine.kernels / Region.evaluate
  */
 #include "rf_geometry.h"
 #include "rf_format.h"
@@ -344,7 +344,7 @@ static int build_polygon(rf_region *r, const rf_region_params *p, char *err, siz
 {
     double v[RF_MAX_VERTICES][2];
     int n = p->n_vertices, k;
-    /* the FMU's parameter range first (regionform.fmi_variables.region_and_path) */
+    /* the FMU's parameter range first (regionform.fmi.variables.region_and_path) */
     if (n < 3 || n > RF_MAX_VERTICES)
         return rf_fail(err, err_len, "region.n_vertices: %d is not in 3..%d", n, RF_MAX_VERTICES);
     if (p->shape == RF_SHAPE_TRIANGLE && n != 3)
@@ -375,7 +375,7 @@ int rf_region_build(rf_region *out, const rf_region_params *p, char *err, size_t
     case RF_SHAPE_TRIANGLE:
     case RF_SHAPE_POLYGON: status = build_polygon(&r, p, err, err_len); break;
     default:
-        /* regionform.fmi_variables.decode's wording for an unknown code */
+        /* regionform.fmi.variables.decode's wording for an unknown code */
         return rf_fail(err, err_len, "region.shape: %d is not one of 1 = ring, 2 = crescent, 3 = circle, 4 = ellipse, "
                     "5 = rectangle, 6 = square, 7 = triangle, 8 = polygon", p->shape);
     }
@@ -388,7 +388,7 @@ int rf_region_build(rf_region *out, const rf_region_params *p, char *err, size_t
 
 /* eq. 3 for objective l at d_l = x - x_o - offset_l: g = 2 A d + b (the Hessian is 2 A),
  * f = d^T A d + b.d + c = (g + b).d / 2 + c. "fused": 2 A d as Region.evaluate's BLAS matmul
- * rounds it (what Region.contains decides on); else as the compiled kernel (regionform.kernels). */
+ * rounds it (what Region.contains decides on); else as the compiled kernel (regionform.engine.kernels). */
 static double objective_value(const rf_region *r, int l, double d0, double d1, int fused)
 {
     double b0 = r->linear[l][0], b1 = r->linear[l][1];

@@ -2,7 +2,7 @@
  * the objectives f_l(x - x_ol) <= 0 of eq. (3) for the shapes of sec. II / IV, and the exact
  * Euclidean distance to their intersection.
  *
- * Mirrors regionform.regions (make_region, Objective) and regionform.region_geometry
+ * Mirrors regionform.geometry.regions (make_region, Objective) and regionform.geometry.region_geometry
  * (_Discs, _Ellipse, _Polygon): the same objectives in the same order with the same numbers,
  * so the engine's kernel and this code see identical quadratic forms. Pure functions, no
  * globals, no allocation: several instances may share a process. */
@@ -12,9 +12,9 @@
 #include <stddef.h>
 
 #define RF_MAX_OBJECTIVES 8
-#define RF_MAX_VERTICES 8      /* matches regionform.fmi_variables.MAX_VERTICES */
+#define RF_MAX_VERTICES 8      /* matches regionform.fmi.variables.MAX_VERTICES */
 
-/* shape codes: exactly regionform.fmi_variables.SHAPE_CODES */
+/* shape codes: exactly regionform.fmi.variables.SHAPE_CODES */
 #define RF_SHAPE_RING 1
 #define RF_SHAPE_CRESCENT 2
 #define RF_SHAPE_CIRCLE 3
@@ -24,7 +24,7 @@
 #define RF_SHAPE_TRIANGLE 7
 #define RF_SHAPE_POLYGON 8
 
-/* The keys of the scenario's [region] table (regionform.fmi_variables.SHAPE_KEYS); a shape
+/* The keys of the scenario's [region] table (regionform.fmi.variables.SHAPE_KEYS); a shape
  * reads only its own keys. Lengths in m, angle_deg in degrees. */
 typedef struct {
     int shape;
@@ -36,7 +36,7 @@ typedef struct {
 } rf_region_params;
 
 /* Objective l: f_l(d) = d^T A_l d + b_l . d + c_l with d = x - x_o - offset_l, i.e. exactly
- * what regionform.kernels.quadratic_forms(region) returns for the same region (same order of
+ * what regionform.engine.kernels.quadratic_forms(region) returns for the same region (same order of
  * objectives, same values). The fields after "constant" are private to rf_geometry.c. */
 typedef struct {
     int n;                                   /* number of objectives */
@@ -61,7 +61,7 @@ typedef struct {
 
 /* 0 on success; else -1 and a one-line message naming the offending key in err
  * (e.g. "region.r2: must be greater than r1 = 0.8 (got 0.5)"), the wording of the Python
- * scenario validator (regionform.regions, keyed under "region."). err may be NULL. */
+ * scenario validator (regionform.geometry.regions, keyed under "region."). err may be NULL. */
 int rf_region_build(rf_region *out, const rf_region_params *p, char *err, size_t err_len);
 
 /* Euclidean distance from point d (= x - x_o) to the region's set, 0 inside: equals
@@ -75,7 +75,7 @@ double rf_region_distance(const rf_region *r, const double d[2]);
 double rf_region_distance_at(const rf_region *r, const double x[2], const double x_o[2]);
 
 /* f_l(d - offset_l) for every objective into f[0..n-1], d = x - x_o, in the order of
- * operations of the compiled kernel regionform.kernels (g = 2 A d + b, f = (g + b).d / 2 + c,
+ * operations of the compiled kernel regionform.engine.kernels (g = 2 A d + b, f = (g + b).d / 2 + c,
  * no fused multiply-add). */
 void rf_region_values(const rf_region *r, const double d[2], double f[RF_MAX_OBJECTIVES]);
 

@@ -1,7 +1,7 @@
 /* The FMU's variable table as the C code sees it.
  *
- * rf_model_data.c is generated at build time (regionform.native_build) from the same table
- * the Python FMU declares (regionform.fmi_variables.fmu_variables): one row per value
+ * rf_model_data.c is generated at build time (regionform.fmi.native_build) from the same table
+ * the Python FMU declares (regionform.fmi.variables.fmu_variables): one row per value
  * reference with its type, causality, variability and the engine field it maps to, the
  * names (for messages) and the start values. Nothing here is copied by hand. */
 #ifndef RF_MODEL_H

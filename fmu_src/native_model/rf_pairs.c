@@ -1,6 +1,6 @@
 /* Neighbour sets N_i (eq. 12) in O(N): a Verlet list built with a cell list.
  *
- * As regionform.neighbours.VerletPairs: every pair of members within rN + skin, kept until
+ * As regionform.control.neighbours.VerletPairs: every pair of members within rN + skin, kept until
  * some robot has moved more than half the skin since the build (counting the coming step),
  * stored sorted (i < j, lexicographic) so that the spacing forces are summed in one order
  * whatever the rebuild schedule. The cells are at least rN + skin wide, so the 3 x 3 cells

@@ -1,6 +1,6 @@
 /* Reference paths x_o(t) of the desired region (Cheah, Hou, Slotine, sec. III, eqs. 3-7;
- * x_o' and x_o'' feed eqs. 14-15), mirroring regionform.paths in the same order of operations:
- *   rf_path_build    regionform.path_registry.make_path (_build_paper, _build_static, _build_line,
+ * x_o' and x_o'' feed eqs. 14-15), mirroring regionform.motion.paths in the same order of operations:
+ *   rf_path_build    regionform.motion.path_registry.make_path (_build_paper, _build_static, _build_line,
  *                    _build_circle, _build_waypoints with the times already known) and
  *                    scipy's CubicSpline(times, points, bc_type="clamped")
  *   rf_path_sample   Path.__call__ of _PaperPath, _LinePath, _CirclePath, _WaypointPath
@@ -186,7 +186,7 @@ int rf_path_build(rf_path *out, const rf_path_params *p, char *err, size_t err_l
         if (build_waypoints(&path, p, err, err_len)) return -1;
         break;
     default:
-        /* regionform.fmi_variables.decode's wording for an unknown code */
+        /* regionform.fmi.variables.decode's wording for an unknown code */
         return rf_fail(err, err_len, "path.kind: %d is not one of 1 = paper, 2 = static, 3 = line, 4 = circle, "
                        "6 = waypoints", p->kind);
     }

@@ -160,7 +160,7 @@ int rf_start_from_values(rf_instance *c, char *err, size_t err_len) {
 }
 
 /* Velocity and acceleration at the newest of the samples from the polynomial through them
- * (regionform.motion.differenced_hold): the quadratic through three, x' = d_2 + dd (t_2 - t_1),
+ * (regionform.motion.region_motion.differenced_hold): the quadratic through three, x' = d_2 + dd (t_2 - t_1),
  * x'' = 2 dd with d_k = (x_k - x_{k-1}) / (t_k - t_{k-1}), dd = (d_2 - d_1) / (t_2 - t_0);
  * the line through two; nothing from one. */
 static void differenced_hold(const rf_instance *c, double v[2], double a[2]) {

@@ -12,9 +12,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent.parent))
 
-from regionform.master import simulate
-from regionform.results import METRIC_NAMES, write_csv
-from regionform.scenario import load_scenario
+from regionform.sim.master import simulate
+from regionform.sim.results import METRIC_NAMES, write_csv
+from regionform.scenario.core import load_scenario
 
 SCENARIO = "ring"
 BACKEND = "engine"

@@ -1,0 +1,2 @@
+"""Looking at results: figures, animations, CSV comparison and the independent cross-check.
+"""

@@ -1,0 +1,224 @@
+"""The compiled stepper of point masses in a turning or scaling region, and in space.
+
+It plugs regionform.engine.frame_kernels into the engine's stepper interface (regionform.engine.steppers):
+the same pair-list schedule, divergence guard and metrics as
+:class:`~regionform.engine.steppers.CompiledStepper`, with the region's frame (rotation R(theta),
+scale s and their rates, docs/dynamic_regions.md) handed to the kernel at every RK4 stage.
+It also runs while a host turns or scales the region (the FMU's reference.angle ... inputs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..control.neighbours import nearest_spacing
+from ..control.swarm import VIOLATION_SCREEN, swarm_metrics
+from .steppers import CompiledStepper
+
+# the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
+POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
+
+
+def frame_rows(motion, times) -> np.ndarray:
+    """The kernel's frame values (frame_kernels.FRAME_WIDTH) at each time, shape times.shape + (width,).
+
+    The same floats as motion.RegionMotion.frame: R(theta) from math.cos / math.sin,
+    Omega = omega J, Omega' = omega' J, s'/s and (s'/s)' = s''/s - (s'/s)^2. Closed-form laws
+    (motion.RegionMotion.law_codes) are evaluated in one compiled call, the same formulas in
+    the same order (libm's cos, sin and exp as Python's math); a waypoint spline law row by row.
+    """
+    codes = motion.law_codes
+    if codes is not None:
+        from . import measure_kernels  # numba, when installed
+
+        flat = np.ascontiguousarray(times, dtype=float).reshape(-1)
+        out = np.empty((flat.shape[0], 15))
+        (rotation_code, rotation), (scale_code, scale) = codes
+        measure_kernels.frame_table(flat, rotation_code, np.array(rotation, dtype=float), scale_code,
+                                    np.array(scale, dtype=float), out)
+        return out.reshape(np.shape(times) + (15,))
+    rows = []
+    for t in np.asarray(times, dtype=float).ravel().tolist():
+        theta, omega, omega_dot = motion.angle(t)
+        s, s_dot, s_ddot = motion.scale(t)
+        c, sn = math.cos(theta), math.sin(theta)
+        growth = s_dot / s
+        rows.append((c, -sn, sn, c, s, omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0,
+                     omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
+                     growth, s_ddot / s - growth * growth))
+    return np.array(rows, dtype=float).reshape(np.shape(times) + (15,))
+
+
+def compiled_distance(region, dim: int):
+    """(measure_kernels' distance kind, its coefficients) of ``region``'s exact distance, or None
+    when it has no compiled form (crescent, polygons, primitives, boxes, ...)."""
+    from . import measure_kernels
+
+    form = region.distance_form() if hasattr(region, "distance_form") else None
+    if form is None or (form[0] == "ellipse" and dim != 2):
+        return None
+    kind = {"balls": measure_kernels.DISTANCE_BALLS, "ellipse": measure_kernels.DISTANCE_ELLIPSE}[form[0]]
+    return kind, np.array(form[1], dtype=float)
+
+
+def compiled_distances(regions, dim: int):
+    """(kinds (G,), coefficients (G, width), zero-padded) of one region per group, what
+    measure_kernels.max_violation takes; None when some region has no compiled form."""
+    forms = [compiled_distance(region, dim) for region in regions]
+    if None in forms:
+        return None
+    width = max(len(coefficients) for _, coefficients in forms)
+    geometries = np.zeros((len(forms), width))
+    for g, (_, coefficients) in enumerate(forms):
+        geometries[g, : len(coefficients)] = coefficients
+    return np.array([kind for kind, _ in forms], dtype=np.intp), geometries
+
+
+def _point_mass_reason(model) -> str | None:
+    from . import kernels  # its AVAILABLE is the one switch of the compiled paths
+
+    if not kernels.AVAILABLE:
+        return "numba is not installed (pip install 'regionform[fast]')"
+    if POINT_MASS_MODELS.get(getattr(model, "name", None)) != model.dim or model.dof != model.dim:
+        return f"the compiled path covers the point-mass models only, not {getattr(model, 'name', model)!r}"
+    return None
+
+
+class FrameCompiledStepper(CompiledStepper):
+    """Whole RK4 steps of point masses (2-D with any region motion, or 3-D) in one numba call."""
+
+    name = "numba"
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        from . import kernels
+
+        reason = _point_mass_reason(engine.model)
+        if reason is not None:
+            return reason
+        if not engine.swarm.uniform:
+            return "the compiled path has one region and one r for all robots, not [[groups]]"
+        if kernels.quadratic_forms(engine.region, engine.dim) is None:
+            return "the region does not expose quadratic objectives"
+        return None
+
+    def __init__(self, engine):
+        from . import frame_kernels, kernels
+
+        self._kernel = frame_kernels.FramePointMassKernel(
+            [kernels.quadratic_forms(engine.region, engine.dim)], [engine.gains], engine.max_speed, engine.dim)
+        self._distance = compiled_distances([engine.region], engine.dim)
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        """V, counts, the violation screen and the exact distance of the robots near the boundary
+        in two kernel calls (regions with a compiled distance form; the others as CompiledStepper)."""
+        from . import frame_kernels, measure_kernels
+
+        if self._distance is None:
+            return super().measure(engine, q, v, th, theta)
+        (xo, vo, ao, frame), _ = self._instant_inputs(engine, placement=False)
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        pairs = engine.pairs
+        value, n_inside, nearest2, near = self._kernel.metrics(q, v, th, theta, xo, vo, ao, frame, pairs.i, pairs.j,
+                                                               VIOLATION_SCREEN)
+        nearest = math.sqrt(nearest2)
+        moving = len(frame) != 0
+        positions = np.ascontiguousarray(q[:, : engine.dim])  # q itself for point masses; a vessel's heading dropped
+        still = frame_kernels.IDENTITY_FRAME
+        if len(getattr(self, "_one_group", ())) != len(q):
+            self._one_group = np.zeros(len(q), dtype=np.intp)  # every robot follows the one region
+        kinds, geometries = self._distance
+        violation = measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float).reshape(1, -1),
+                                                  self._one_group, frame if moving else still, moving,
+                                                  self._kernel.objectives, near, kinds, geometries)
+        return {
+            "V": value,
+            "max_violation": float(violation),
+            "min_spacing": nearest if nearest < pairs.cutoff else nearest_spacing(q[:, : engine.dim]),
+            "n_inside": n_inside,
+            "n_active": len(q),
+        }
+
+    def runs_now(self, swarm) -> bool:
+        return True  # built-in and host-driven frames alike
+
+    def _stage_inputs(self, engine, times) -> tuple:
+        xo, vo, ao = engine.swarm.frames.reference_samples(times)
+        motion = engine.swarm.motion
+        frames = frame_rows(motion, times) if motion is not None else np.empty(np.shape(times) + (0,))
+        return xo, vo, ao, frames
+
+    def _instant_inputs(self, engine, placement: bool = True) -> tuple:
+        xo, vo, ao = engine.swarm.reference(engine.time)
+        motion = engine.swarm.motion
+        if motion is None:
+            return (xo, vo, ao, np.empty(0)), ()
+        row = frame_rows(motion, engine.time)
+        if not placement:
+            return (xo, vo, ao, row), ()
+        frame = motion.frame(engine.time)
+        return (xo, vo, ao, row), (frame.rotation, frame.scale)
+
+
+class GroupsCompiledStepper(FrameCompiledStepper):
+    """Several groups (regionform.control.groups) in the same kernel: each robot follows its group's
+    x_o, region and gains, pairs use r_ij, k_ij of their group or the inter-group ones. Measuring
+    reads f and s from the kernel (V with per-pair weights and inter_group_rate as numpy's)."""
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        from . import kernels
+
+        reason = _point_mass_reason(engine.model)
+        if reason is not None:
+            return reason
+        groups = getattr(engine.swarm, "groups", None)
+        if engine.swarm.uniform or groups is None or engine.swarm.moving:
+            return "the compiled groups path runs [[groups]] only"
+        if any(kernels.quadratic_forms(region, engine.dim) is None for region in groups.regions):
+            return "some group's region does not expose quadratic objectives"
+        return None
+
+    def __init__(self, engine):
+        from . import frame_kernels, kernels
+
+        swarm = engine.swarm
+        self._distances = compiled_distances([group.region for group in swarm.members], engine.dim)
+        self._everyone = np.ones(0, dtype=np.bool_)  # the near mask of the groups' distance: every robot
+        self._kernel = frame_kernels.FramePointMassKernel(
+            [kernels.quadratic_forms(group.region, engine.dim) for group in swarm.members],
+            [group.gains for group in swarm.members], engine.max_speed, engine.dim,
+            inter=(swarm.groups.inter_r, swarm.groups.inter_kij))
+
+    def _stage_inputs(self, engine, times) -> tuple:
+        self._use_members(engine)
+        samples = [group.frames.reference_samples(times) for group in engine.swarm.members]
+        xo, vo, ao = (np.empty(np.shape(times) + (len(samples), engine.dim)) for _ in range(3))
+        for g, sample in enumerate(samples):  # over groups: (K, 3, G, dim), as np.stack(..., axis=-2)
+            xo[..., g, :], vo[..., g, :], ao[..., g, :] = sample
+        return xo, vo, ao, np.empty(np.shape(times) + (0,))
+
+    def _use_members(self, engine) -> None:
+        self._kernel.group_of = np.ascontiguousarray(engine.swarm.groups.group_of[engine.members], dtype=np.intp)
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        """swarm.swarm_metrics (V with per-pair weights, inter_group_rate) on f and s from the kernel."""
+        self._use_members(engine)
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        xo, vo, ao = engine.swarm.references(engine.time)
+        pairs, view = engine.pairs, engine.swarm_view()
+        f, s = self._kernel.terms(q, v, th, theta, xo, vo, ao, pairs.i, pairs.j)
+        r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
+        details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
+                   "k_pair": k_pair}
+        if self._distances is not None:  # each robot's distance to its own group's region, as _GroupsView's
+            from . import frame_kernels, measure_kernels
+
+            if len(self._everyone) != len(q):
+                self._everyone = np.ones(len(q), dtype=np.bool_)
+            details["max_violation"] = float(measure_kernels.max_violation(
+                np.ascontiguousarray(q[:, : engine.dim]), xo, self._kernel.group_of, frame_kernels.IDENTITY_FRAME,
+                False, f, self._everyone, *self._distances))
+        return swarm_metrics(engine.model, view, pairs, q, theta, th, details)

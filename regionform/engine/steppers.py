@@ -1,0 +1,210 @@
+"""Steppers: what advances a swarm over a communication step and measures it.
+
+A stepper implements
+
+``unsupported_reason(engine)`` (static)
+    None when it can run this engine's swarm, else why not (one sentence);
+``runs_now(swarm)``
+    whether it can run the swarm as it is now (a host may start turning the region);
+``start(engine)``
+    called once when the engine is built;
+``advance(engine, t, h, n)``
+    n RK4 steps of length h from t, through the engine's public state access
+    (``active_state``, ``store_active``, ``check_state``, ``pairs``), leaving the last good
+    step stored when the divergence guard raises;
+``measure(engine, q, v, theta_hat, theta)``
+    the metrics (metrics.METRIC_NAMES) of the active robots, the pair list up to date.
+
+Here: :class:`RK4Stepper` (numpy, every swarm) and :class:`CompiledStepper` (the numba
+point-mass kernel of regionform.engine.kernels, a standalone file the FMU loads by path), and the
+loop every compiled stepper drives its kernel with. The compiled path of moving regions,
+3-D point masses and groups is regionform.engine.frame_stepper, the unicycle's are regionform.control.unicycle_control
+and regionform.engine.unicycle_stepper, the vessel's regionform.engine.vessel_stepper; regionform.engine.stepper_registry chooses.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from ..control.neighbours import nearest_spacing
+from ..control.swarm import VIOLATION_SCREEN, swarm_metrics
+from ..errors import DivergenceError
+
+
+def speed_bound(v, dim: int) -> float:
+    """1.5 max |x_i'|: how far a robot may move per unit time over a coming step (pair-list margin)."""
+    speed2 = np.einsum("ij,ij->i", v[:, :dim], v[:, :dim])
+    return 1.5 * math.sqrt(float(speed2.max())) if len(speed2) else 0.0
+
+
+def stage_times(t: float, h: float, n: int) -> np.ndarray:
+    """(n, 3): t_k, t_k + h/2, t_k + h with t_k = t + k h, the numpy loop's stage times (filled
+    column by column: np.stack's call costs more than the arithmetic at a few steps)."""
+    tk = t + np.arange(n) * h
+    times = np.empty((n, 3))
+    times[:, 0] = tk
+    times[:, 1] = tk + 0.5 * h
+    times[:, 2] = tk + h
+    return times
+
+
+def rk4_step(rhs, t, h, q, v, th, theta):
+    """One classical RK4 step of (q, v, theta_hat) under ``rhs(t, q, v, th, theta)``."""
+    k1 = rhs(t, q, v, th, theta)
+    half = 0.5 * h
+    k2 = rhs(t + half, q + half * k1[0], v + half * k1[1], th + half * k1[2], theta)
+    k3 = rhs(t + half, q + half * k2[0], v + half * k2[1], th + half * k2[2], theta)
+    k4 = rhs(t + h, q + h * k3[0], v + h * k3[1], th + h * k3[2], theta)
+    sixth = h / 6.0
+    q = q + sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+    v = v + sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+    th = th + sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+    return q, v, th
+
+
+def run_compiled_steps(engine, q, t: float, h: float, n: int, margin, call) -> None:
+    """Drive a compiled kernel over n RK4 steps from t: ``call(done, check)`` advances the
+    state in place from step ``done`` and returns (status, steps, local robot, speed) with
+    regionform.engine.kernels' status codes.
+
+    The kernel applies VerletPairs.update's rule itself (before its first step only when
+    ``check``); when it finds the list stale (or there is none) update() rebuilds it with
+    ``margin()``, and the kernel resumes on the fresh list. A failed guard raises the numpy
+    path's DivergenceError (time and robot).
+    """
+    from .kernels import STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
+
+    pairs, dim = engine.pairs, engine.dim
+    members = np.arange(len(q))
+    done = 0
+    check = pairs.reference_positions is not None
+    while done < n:
+        if not check:
+            pairs.update(q[:, :dim], members, margin=margin())
+        status, steps, robot, speed = call(done, check)
+        done += steps
+        check = status != STATUS_REBUILD
+        if status == STATUS_NOT_FINITE:
+            raise DivergenceError(t + (done + 1) * h, engine.global_robot(robot) + 1, "state is not finite")
+        if status == STATUS_TOO_FAST:
+            raise DivergenceError(t + (done + 1) * h, engine.global_robot(robot) + 1,
+                                  f"speed {speed:.3g} m/s exceeds max_speed {engine.max_speed:g} m/s")
+
+
+class RK4Stepper:
+    """Fixed-step RK4 in numpy: runs every swarm of eq. 1 robots."""
+
+    name = "numpy"
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        return None
+
+    def runs_now(self, swarm) -> bool:
+        return True
+
+    def start(self, engine) -> None:
+        pass
+
+    def advance(self, engine, t: float, h: float, n: int) -> None:
+        q, v, th, theta = engine.active_state()
+        dim = engine.dim
+        for k in range(n):
+            tk = t + k * h
+            if len(q):
+                engine.pairs.update(q[:, :dim], np.arange(len(q)), margin=speed_bound(v, dim) * h)
+                q_new, v_new, th_new = rk4_step(engine.rhs, tk, h, q, v, th, theta)
+                engine.check_state(t + (k + 1) * h, q_new, v_new, th_new)
+                q, v, th = q_new, v_new, th_new
+                engine.store_active(q, v, th)
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        details = engine.details(engine.time, q, v, th, theta)
+        return swarm_metrics(engine.model, engine.swarm_view(), engine.pairs, q, theta, th, details)
+
+
+class CompiledStepper(RK4Stepper):
+    """Whole RK4 steps of the point-mass swarm in one numba call (regionform.engine.kernels), the
+    same formulas in the same order as :class:`RK4Stepper`: the same numbers."""
+
+    name = "numba"
+
+    @staticmethod
+    def unsupported_reason(engine) -> str | None:
+        from . import kernels  # imports numba when installed
+
+        reason = kernels.unsupported_reason(engine.model, engine.region)
+        if reason is None and engine.swarm.moving:
+            reason = "the compiled path has no rotating or scaling regions (region.rotation / region.scale)"
+        if reason is None and engine.dim != 2:
+            reason = "the compiled path is planar; 3-D swarms (docs/three_d.md) run on numpy"
+        if reason is None and not engine.swarm.uniform:
+            reason = "the compiled path has one region and one r for all robots, not [[groups]]"
+        return reason
+
+    def __init__(self, engine):
+        from . import kernels
+
+        self._kernel = kernels.PointMassKernel(engine.region, engine.gains, engine.max_speed)
+
+    def runs_now(self, swarm) -> bool:
+        return not swarm.moving  # the kernel knows no rotating or scaling region
+
+    def advance(self, engine, t: float, h: float, n: int) -> None:
+        """The same n RK4 steps as RK4Stepper.advance, in kernel calls between list rebuilds."""
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in engine.active_state())
+        if not len(q):
+            return
+        pairs, dim = engine.pairs, engine.dim
+        stages = self._stage_inputs(engine, stage_times(t, h, n))
+
+        def call(done, check):
+            return self._kernel.advance(q, v, th, theta, *(stage[done:] for stage in stages), pairs.i, pairs.j,
+                                        pairs.reference_positions, 0.5 * pairs.skin, h, check)
+
+        try:
+            run_compiled_steps(engine, q, t, h, n, lambda: speed_bound(v, dim) * h, call)
+        finally:
+            engine.store_active(q, v, th)  # the last good step (the kernel never writes a failed one)
+
+    def _stage_inputs(self, engine, times) -> tuple:
+        """What the kernel takes per stage time (``times`` (n, 3)): x_o, x_o', x_o''."""
+        return engine.swarm.frames.reference_samples(times)
+
+    def _instant_inputs(self, engine) -> tuple:
+        """(the kernel's inputs at the engine's time, the frame Region.distance takes)."""
+        return engine.swarm.reference(engine.time), ()
+
+    def measure(self, engine, q, v, th, theta) -> dict:
+        """V, counts and the violation screen in one kernel call (the same numbers)."""
+        inputs, placement = self._instant_inputs(engine)
+        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        pairs = engine.pairs
+        value, n_inside, nearest2, near = self._kernel.metrics(
+            q, v, th, theta, *inputs, pairs.i, pairs.j, VIOLATION_SCREEN)
+        pos = q[:, : engine.dim]
+        nearest = math.sqrt(nearest2)
+        xo = inputs[0]
+        distance = engine.region.distance(pos[near], xo, *placement) if near.any() else np.zeros(1)
+        return {
+            "V": value,
+            "max_violation": float(distance.max()),
+            "min_spacing": nearest if nearest < pairs.cutoff else nearest_spacing(pos),
+            "n_inside": n_inside,
+            "n_active": len(q),
+        }
+
+
+def compiles_first(stepper, *, stable_copy: bool) -> bool:
+    """True when ``stepper`` is a compiled one whose kernels numba has not yet compiled (and
+    cached): its first step then waits for the compiler. A compiled stepper holds its kernel,
+    whose module (kernels.py, frame_kernels.py, unicycle_kernels.py or vessel_kernels.py) has the numba functions."""
+    kernel = getattr(stepper, "_kernel", None)
+    if kernel is None:
+        return False
+    from . import kernels
+
+    return kernels.compile_pending(stable_copy=stable_copy, module=sys.modules[type(kernel).__module__])
