@@ -8,7 +8,6 @@ from a scenario document that the ordinary scenario validation checks.
 """
 
 import importlib
-import json
 import os
 import sys
 
@@ -39,9 +38,22 @@ from __PACKAGE__.fmi.value_store import ValueStore, VariableLayout  # noqa: E402
 from __PACKAGE__.fmi.table import paused_gc  # noqa: E402
 
 _MODEL = make_model(MODEL_NAME)
-_VARIABLES = fv.fmu_variables(N_ROBOTS, _MODEL, groups=GROUPS)
-with paused_gc():  # 130,000 variables at 10,000 robots (regionform.fmi.table.paused_gc)
-    _LAYOUT = VariableLayout(_VARIABLES, METRIC_NAMES)
+
+
+def _load_layout():
+    """This build's value layout, written beside this script at build time with the build's start
+    values: rebuilding the variable table here would cost a second at 10,000 robots."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "layout.npz")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise RegionformError(f"this FMU lacks its value layout ({exc}): rebuild it") from None
+    with paused_gc():  # 130,000 names at 10,000 robots (regionform.fmi.table.paused_gc)
+        return VariableLayout.from_bytes(data, GUID, source=path)
+
+
+_LAYOUT = _load_layout()
 _REAL_OUTPUT_SLOTS = _LAYOUT.slot[_LAYOUT.real_outputs()]  # real_output_bytes' order
 _DIM = _MODEL.dim  # 2, or 3 for FMUs built with --dim 3 (robot[i].z, robot[i].vz, ...)
 _AXES = ("x", "y", "z")[:_DIM]
@@ -112,8 +124,7 @@ class __CLASS_NAME__(Fmi2Slave):
         self.log(*_KERNEL_NOTICE)
         # No pythonfmu variable objects: every value lives in the store (one array per type),
         # and the get_*/set_* overrides below serve them vectorised.
-        with paused_gc():
-            self._store = ValueStore(_LAYOUT, _read_defaults(kwargs.get("resources")))
+        self._store = ValueStore(_LAYOUT, {})  # the layout's starts are this build's start values
         self._engine = None
         self._phase = "instantiated"
         self._start_time = 0.0
@@ -372,12 +383,3 @@ class __CLASS_NAME__(Fmi2Slave):
         # Data only: a versioned binary layout checked field by field (regionform.fmi.fmu_state).
         return fmu_state.state_from_bytes(data, _STATE_LAYOUT)
 
-
-def _read_defaults(resources):
-    if not resources:
-        return {}
-    path = os.path.join(resources, "defaults.json")
-    if not os.path.exists(path):
-        return {}
-    with open(path, encoding="utf-8") as fh:
-        return json.load(fh)

@@ -9,7 +9,6 @@ into it has changed.
 
 from __future__ import annotations
 
-import json
 import os
 import py_compile
 import re
@@ -21,13 +20,16 @@ from importlib import metadata
 from pathlib import Path
 
 from ..errors import RegionformError
+from ..metrics import METRIC_NAMES
 from .groups import mirror_top_level
 from .variables import fmu_variables, parameters_from_scenario
 from .fmu_files import (PACKAGE_DIR, _NOT_IN_FMU, _fmu_src_dir, _native_default, default_values, documentation_html,
                         install_fmu_file, model_identifier)
 from ..robots.robot_registry import make_model
+from .fmu_description import INDEX_RESOURCE, variable_index_bytes
 from .model_description import guid_of, model_description_xml
 from .native_build import build_native_fmu
+from .value_store import VariableLayout
 
 # The CoSimulation capabilities of the Python runtime's binary (pythonfmu's slave behind our
 # native wrapper, or pythonfmu's own), as pythonfmu declares them for the build flags below.
@@ -126,7 +128,10 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
     resources = {
         f"{ident}.py": script,
         "slavemodule.txt": ident,  # which module pythonfmu's loader (and our wrapper) imports
-        "defaults.json": json.dumps(defaults),
+        # the slave's value layout with these start values, checked against the GUID on load
+        "layout.npz": VariableLayout(variables, METRIC_NAMES).with_starts(defaults).to_bytes(guid),
+        # the master's index of the variables, read instead of the description's XML when the GUIDs agree
+        INDEX_RESOURCE.removeprefix("resources/"): variable_index_bytes(variables, guid),
         "requirements.txt": _requirements(),
     }
     documentation = documentation_html(ident, n_robots, variables, defaults,

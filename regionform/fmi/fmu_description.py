@@ -7,13 +7,16 @@ GUID and generation tool, the co-simulation model identifier, and each variable'
 reference, type and causality. :func:`read_variable_index` reads the root and ``CoSimulation``
 with expat; the variables of a description regionform wrote (its generation tool, its exact
 layout, no comment or processing instruction among them) with one regular expression, any
-other with expat up to ``ModelStructure``. A document expat cannot parse, or a variable
-without a name, value reference or type, is an :class:`~regionform.errors.FMUError` naming
-the file.
+other with expat up to ``ModelStructure``. A Python-runtime FMU regionform built also carries
+these columns in ``resources/variable_index.npz`` (:func:`variable_index_bytes`): when its GUID is
+the description's, they are read instead of the variables' XML (a tenth of the time at 10,000
+robots). A document expat cannot parse, or a variable without a name, value reference or type,
+is an :class:`~regionform.errors.FMUError` naming the file.
 """
 
 from __future__ import annotations
 
+import io
 import re
 import zipfile
 from dataclasses import dataclass
@@ -22,10 +25,14 @@ from types import SimpleNamespace
 from typing import NamedTuple
 from xml.parsers import expat
 
+import numpy as np
+
 from ..errors import FMUError
 from .table import paused_gc
 
 _VALUE_TYPES = frozenset(("Real", "Integer", "Boolean", "String", "Enumeration"))
+INDEX_RESOURCE = "resources/variable_index.npz"
+_INDEX_COLUMNS = ("type", "causality", "variability")  # each as codes into its own list of words
 
 
 class ModelVariable(NamedTuple):
@@ -70,6 +77,9 @@ def read_variable_index(fmu_path) -> VariableIndex:
 
 
 def _read_variable_index(path: Path) -> VariableIndex:
+    shipped = _shipped_index(path)
+    if shipped is not None:
+        return shipped
     data = _description_bytes(path)
     root: dict = {}
     co_simulation: dict = {}
@@ -123,11 +133,96 @@ def _read_variable_index(path: Path) -> VariableIndex:
         raise FMUError(f"{path}: not a readable FMU (a valueReference that is not an integer)") from None
     if len(value_references) != len(names):
         raise FMUError(f"{path}: not a readable FMU (a variable name declared twice)")
+    return _index(root, co_simulation, names, value_references, types, causalities, variabilities)
+
+
+def _index(root, co_simulation, names, value_references, types, causalities, variabilities) -> VariableIndex:
     return VariableIndex(
         guid=root["guid"], generationTool=root.get("generationTool"),
         coSimulation=SimpleNamespace(**co_simulation) if "modelIdentifier" in co_simulation else None,
         names=names, value_references=value_references, types=dict(zip(names, types)),
         causalities=dict(zip(names, causalities)), variabilities=dict(zip(names, variabilities)))
+
+
+def variable_index_bytes(variables, guid: str) -> bytes:
+    """``resources/variable_index.npz`` of the build ``guid`` whose table is ``variables``
+    (regionform.fmi.table.Variable, in value-reference order): names, types, causalities and
+    variabilities as the description declares them, uncompressed."""
+    columns = {"guid": np.frombuffer(guid.encode(), dtype=np.uint8),
+               "names": np.frombuffer("\n".join(v.name for v in variables).encode(), dtype=np.uint8),
+               "value_references": np.arange(len(variables), dtype=np.int64)}
+    for column in _INDEX_COLUMNS:
+        words = sorted({getattr(v, column) for v in variables})
+        code = {w: k for k, w in enumerate(words)}
+        columns[f"{column}_words"] = np.frombuffer("\n".join(words).encode(), dtype=np.uint8)
+        columns[f"{column}_codes"] = np.array([code[getattr(v, column)] for v in variables], dtype=np.uint8)
+    buffer = io.BytesIO()
+    np.savez(buffer, **columns)
+    return buffer.getvalue()
+
+
+def _shipped_index(path: Path) -> VariableIndex | None:
+    """The index from ``resources/variable_index.npz`` when the FMU has one of its own GUID, else None."""
+    try:
+        if path.is_dir():
+            head = _description_head((path / "modelDescription.xml").open("rb"))
+            shipped = (path / INDEX_RESOURCE).read_bytes() if (path / INDEX_RESOURCE).exists() else None
+        else:
+            with zipfile.ZipFile(path) as archive:
+                if INDEX_RESOURCE not in archive.namelist():
+                    return None
+                head = _description_head(archive.open("modelDescription.xml"))
+                shipped = archive.read(INDEX_RESOURCE)
+    except (OSError, zipfile.BadZipFile, KeyError):
+        return None  # the full read names what is wrong
+    if head is None or shipped is None:
+        return None
+    root: dict = {}
+    co_simulation: dict = {}
+
+    def start(tag, attributes):
+        if tag == "fmiModelDescription":
+            root.update(attributes)
+        elif tag == "CoSimulation":
+            co_simulation.update(attributes)
+
+    parser = expat.ParserCreate()
+    parser.StartElementHandler = start
+    try:
+        parser.Parse(head, False)
+        with np.load(io.BytesIO(shipped), allow_pickle=False) as z:
+            columns = {key: z[key] for key in z.files}
+        if not (root.get("generationTool") or "").startswith("regionform ") or \
+                columns["guid"].tobytes().decode("utf-8", "replace") != root.get("guid"):
+            return None  # not this description's: the description itself is read
+        names = columns["names"].tobytes().decode("utf-8").split("\n")
+        decoded = []
+        for column in _INDEX_COLUMNS:
+            words = columns[f"{column}_words"].tobytes().decode("utf-8").split("\n")
+            decoded.append([words[k] for k in columns[f"{column}_codes"].tolist()])
+        references = columns["value_references"].tolist()
+    except (expat.ExpatError, OSError, ValueError, KeyError, IndexError, UnicodeDecodeError):
+        return None
+    if not all(len(c) == len(names) for c in (references, *decoded)):
+        return None
+    return _index(root, co_simulation, names, dict(zip(names, references)), *decoded)
+
+
+def _description_head(stream, chunk: int = 1 << 16):
+    """The bytes of a modelDescription up to its ModelVariables element (None if it has none)."""
+    head = b""
+    with stream:
+        while True:
+            data = stream.read(chunk)
+            head += data
+            at = head.find(b"<ModelVariables")
+            if at >= 0:
+                return head[:at]
+            if not data:
+                return None
+
+
+
 
 
 # How regionform.fmi.model_description writes a variable (attributes in this order, double quotes,

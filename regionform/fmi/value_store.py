@@ -8,6 +8,8 @@ position in the FMU's variable table (:func:`regionform.fmi.variables.fmu_variab
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 
 from ..errors import RegionformError
@@ -15,29 +17,82 @@ from ..errors import RegionformError
 TYPE_CODES = {"Real": 0, "Integer": 1, "Boolean": 2}
 TYPE_NAMES = tuple(TYPE_CODES)
 _DTYPES = (float, np.int32, bool)
+_LAYOUT_KEYS = ("guid", "names", "kind", "parameter", "tunable", "output", "metric",
+                *(f"starts_{name}" for name in TYPE_NAMES))
 
 
 class VariableLayout:
     """Where each variable of one FMU build lives and what it may do: computed once per build."""
 
     def __init__(self, variables, metric_names):
-        self.variables = variables
-        self.kind = np.array([TYPE_CODES[v.type] for v in variables], dtype=np.int8)
-        self.slot = np.zeros(len(variables), dtype=np.intp)
-        for k in range(len(TYPE_NAMES)):
-            self.slot[self.kind == k] = np.arange(int(np.count_nonzero(self.kind == k)))
-        self.parameter = np.array([v.causality == "parameter" for v in variables])
-        self.tunable = np.array([v.variability == "tunable" for v in variables])
-        self.output = np.array([v.causality == "output" for v in variables])
-        self.reference = {v.name: vr for vr, v in enumerate(variables)}
-        self.metric = np.zeros(len(variables), dtype=bool)
-        self.metric[[self.reference[n] for n in metric_names]] = True
+        reference = {v.name: vr for vr, v in enumerate(variables)}
+        kind = np.array([TYPE_CODES[v.type] for v in variables], dtype=np.int8)
+        metric = np.zeros(len(variables), dtype=bool)
+        metric[[reference[n] for n in metric_names]] = True
         # the table's own start values per type (outputs start at 0)
-        self.starts = [np.array([0 if v.start is None else v.start for v in variables if TYPE_CODES[v.type] == k],
-                                dtype=dtype) for k, dtype in enumerate(_DTYPES)]
-        self.parameter_slots = [self.slot[(self.kind == k) & self.parameter] for k in range(len(TYPE_NAMES))]
-        self.tunable_slots = [self.slot[(self.kind == k) & self.tunable] for k in range(len(TYPE_NAMES))]
-        self.value_counts = tuple(int(np.count_nonzero(self.kind == k)) for k in range(len(TYPE_NAMES)))
+        starts = [np.array([0 if v.start is None else v.start for v in variables if TYPE_CODES[v.type] == k],
+                           dtype=dtype) for k, dtype in enumerate(_DTYPES)]
+        self._set_columns([v.name for v in variables], kind,
+                          np.array([v.causality == "parameter" for v in variables], dtype=bool),
+                          np.array([v.variability == "tunable" for v in variables], dtype=bool),
+                          np.array([v.causality == "output" for v in variables], dtype=bool), metric, starts,
+                          reference)
+
+    def _set_columns(self, names, kind, parameter, tunable, output, metric, starts, reference=None) -> None:
+        self.names = names
+        self.kind = kind
+        self.slot = np.zeros(len(names), dtype=np.intp)
+        for k in range(len(TYPE_NAMES)):
+            self.slot[kind == k] = np.arange(int(np.count_nonzero(kind == k)))
+        self.parameter, self.tunable, self.output, self.metric = parameter, tunable, output, metric
+        self.reference = reference if reference is not None else dict(zip(names, range(len(names))))
+        self.starts = starts
+        self.parameter_slots = [self.slot[(kind == k) & parameter] for k in range(len(TYPE_NAMES))]
+        self.tunable_slots = [self.slot[(kind == k) & tunable] for k in range(len(TYPE_NAMES))]
+        self.value_counts = tuple(int(np.count_nonzero(kind == k)) for k in range(len(TYPE_NAMES)))
+
+    def with_starts(self, start_values: dict) -> "VariableLayout":
+        """This layout with ``start_values`` (name -> value, e.g. a build's defaults) as its starts."""
+        starts = ValueStore(self, start_values).values
+        layout = VariableLayout.__new__(VariableLayout)
+        layout._set_columns(self.names, self.kind, self.parameter, self.tunable, self.output, self.metric, starts,
+                            self.reference)
+        return layout
+
+    def to_bytes(self, guid: str) -> bytes:
+        """The layout as an uncompressed .npz for the build ``guid``: read back by :meth:`from_bytes`
+        in a fraction of the time rebuilding the variable table takes (a second at 10,000 robots)."""
+        buffer = io.BytesIO()
+        np.savez(buffer, guid=np.frombuffer(guid.encode(), dtype=np.uint8),
+                 names=np.frombuffer("\n".join(self.names).encode(), dtype=np.uint8),
+                 kind=self.kind, parameter=self.parameter, tunable=self.tunable, output=self.output,
+                 metric=self.metric, **{f"starts_{TYPE_NAMES[k]}": a for k, a in enumerate(self.starts)})
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes, guid: str, source: str = "value layout") -> "VariableLayout":
+        """The layout :meth:`to_bytes` wrote, checked to be the one of build ``guid``; anything
+        else is one line naming ``source``."""
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                columns = {key: z[key] for key in _LAYOUT_KEYS}
+        except (OSError, ValueError, KeyError, EOFError) as exc:
+            raise RegionformError(f"{source}: not a regionform value layout ({exc})") from None
+        found = columns["guid"].tobytes().decode("utf-8", "replace")
+        if found != guid:
+            raise RegionformError(f"{source}: the value layout of build {found}, not of this build {guid} "
+                                  "(rebuild the FMU)")
+        names = columns["names"].tobytes().decode("utf-8").split("\n")
+        starts = [columns[f"starts_{name}"] for name in TYPE_NAMES]
+        masks = [columns[key] for key in ("parameter", "tunable", "output", "metric")]
+        kind = columns["kind"]
+        if (len(names) != len(kind) or any(len(m) != len(kind) or m.dtype != bool for m in masks)
+                or kind.dtype != np.int8 or [len(a) for a in starts] != [int(np.count_nonzero(kind == k)) for k in
+                                                                         range(len(TYPE_NAMES))]):
+            raise RegionformError(f"{source}: a value layout whose columns disagree in length or type")
+        layout = cls.__new__(cls)
+        layout._set_columns(names, kind, *masks, [a.astype(d) for a, d in zip(starts, _DTYPES)])
+        return layout
 
     def slot_of(self, name: str) -> int:
         return int(self.slot[self.reference[name]])
@@ -51,12 +106,13 @@ class VariableLayout:
 
     def check(self, vrs: np.ndarray, kind: int) -> None:
         """Every value reference known and of type ``kind``, else one line naming the first culprit."""
-        if len(vrs) and (vrs.min() < 0 or vrs.max() >= len(self.variables)):
-            raise RegionformError(f"unknown value reference {int(vrs.max() if vrs.max() >= len(self.variables) else vrs.min())}")
+        size = len(self.names)
+        if len(vrs) and (vrs.min() < 0 or vrs.max() >= size):
+            raise RegionformError(f"unknown value reference {int(vrs.max() if vrs.max() >= size else vrs.min())}")
         wrong = self.kind[vrs] != kind
         if wrong.any():
             vr = int(vrs[wrong][0])
-            raise RegionformError(f"{self.variables[vr].name} (vr {vr}) is a {self.variables[vr].type}, "
+            raise RegionformError(f"{self.names[vr]} (vr {vr}) is a {TYPE_NAMES[self.kind[vr]]}, "
                                   f"not a {TYPE_NAMES[kind]}")
 
 
@@ -66,7 +122,7 @@ class ValueStore:
     def __init__(self, layout: VariableLayout, start_values: dict):
         self.layout = layout
         self.values = [starts.copy() for starts in layout.starts]
-        for name, start in start_values.items():  # the build's defaults.json
+        for name, start in start_values.items():  # e.g. a build's start values
             vr = layout.reference.get(name)
             if vr is not None:
                 self.values[layout.kind[vr]][layout.slot[vr]] = start
@@ -94,14 +150,14 @@ class ValueStore:
         vrs = np.asarray(vrs, dtype=np.intp)
         layout.check(vrs, kind)
         if layout.output[vrs].any():
-            raise RegionformError(f"{layout.variables[vrs[layout.output[vrs]][0]].name} is an output and cannot be set")
+            raise RegionformError(f"{layout.names[vrs[layout.output[vrs]][0]]} is an output and cannot be set")
         if phase == "terminated":
-            raise RegionformError(f"{layout.variables[vrs[0]].name}: no variable can be set after fmi2Terminate")
+            raise RegionformError(f"{layout.names[vrs[0]]}: no variable can be set after fmi2Terminate")
         retune = False
         if phase == "stepping" and layout.parameter[vrs].any():
             fixed = vrs[layout.parameter[vrs] & ~layout.tunable[vrs]]
             if len(fixed):
-                name = layout.variables[fixed[0]].name
+                name = layout.names[fixed[0]]
                 raise RegionformError(f"{name} is a fixed parameter and cannot be set after initialisation")
             retune = True
         self.values[kind][layout.slot[vrs]] = values
@@ -111,8 +167,11 @@ class ValueStore:
         """Every parameter by name, from this store's values or from ``values`` (a saved state's)."""
         values = self.values if values is None else values
         layout = self.layout
-        return {v.name: values[layout.kind[vr]][layout.slot[vr]].item()
-                for vr, v in enumerate(layout.variables) if layout.parameter[vr]}
+        chosen = np.flatnonzero(layout.parameter)
+        kinds, slots = layout.kind[chosen].tolist(), layout.slot[chosen].tolist()
+        as_lists = [a.tolist() for a in values]  # Python numbers, as .item() gives them
+        names = layout.names
+        return {names[vr]: as_lists[k][s] for vr, k, s in zip(chosen.tolist(), kinds, slots)}
 
     def tunable_values(self) -> list[np.ndarray]:
         return [self.values[k][slots].copy() for k, slots in enumerate(self.layout.tunable_slots)]
