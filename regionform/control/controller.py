@@ -129,14 +129,15 @@ def lyapunov(model, q, s, theta, theta_hat, f, pair_g, gains: Gains, pair_weight
     """
     dtheta = theta - theta_hat
     inv_l = 1.0 / gains.adaptation_gain if gains.adapt else np.ones_like(gains.adaptation_gain)
-    kinetic = float(np.sum(model.kinetic(q, s, theta)))
-    estimate = 0.5 * float(np.sum(dtheta * dtheta * inv_l))
+    # ndarray.sum: np.sum's reduction without its dispatch (V is measured at every output point)
+    kinetic = float(model.kinetic(q, s, theta).sum())
+    estimate = 0.5 * float((dtheta * dtheta * inv_l).sum())
     if pair_weight is None:
-        region = 0.5 * gains.alpha * gains.kp * float(np.sum(gains.kl * np.maximum(f, 0.0) ** 2))
-        spacing = 0.5 * gains.gamma * gains.kp * gains.kij * float(np.sum(np.maximum(pair_g, 0.0) ** 2))
+        region = 0.5 * gains.alpha * gains.kp * float((gains.kl * np.maximum(f, 0.0) ** 2).sum())
+        spacing = 0.5 * gains.gamma * gains.kp * gains.kij * float((np.maximum(pair_g, 0.0) ** 2).sum())
     else:
-        region = 0.5 * float(np.sum(gains.alpha * gains.kp * gains.kl * np.maximum(f, 0.0) ** 2))
-        spacing = 0.5 * float(np.sum(pair_weight * np.maximum(pair_g, 0.0) ** 2))
+        region = 0.5 * float((gains.alpha * gains.kp * gains.kl * np.maximum(f, 0.0) ** 2).sum())
+        spacing = 0.5 * float((pair_weight * np.maximum(pair_g, 0.0) ** 2).sum())
     return kinetic + estimate + region + spacing
 
 

@@ -229,10 +229,13 @@ class _LinePath(Path):
         return _rows(self._x0 + self._vx * t, self._y0 + self._vy * t, self._vx, self._vy, 0.0, 0.0)
 
     def _sample(self, t):
-        start = np.array((self._x0, self._y0))
-        velocity = np.array((self._vx, self._vy))
-        position = start + t[:, None] * velocity
-        return position, np.broadcast_to(velocity, position.shape).copy(), np.zeros_like(position)
+        # filled column by column: the same x0 + t vx as the scalar call, without broadcasting
+        # machinery (called for every group at every communication step)
+        position, velocity = np.empty((t.shape[0], 2)), np.empty((t.shape[0], 2))
+        position[:, 0] = self._x0 + t * self._vx
+        position[:, 1] = self._y0 + t * self._vy
+        velocity[:, 0], velocity[:, 1] = self._vx, self._vy
+        return position, velocity, np.zeros_like(position)
 
 
 class _CirclePath(Path):
