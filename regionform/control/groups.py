@@ -238,7 +238,7 @@ class _GroupsView:
         across = (gid[pi] != gid[pj]) & (g > 0.0)
         weight = self.pair_weight(pi, details["k_pair"])
         relative = vo[gid[pi]] - vo[gid[pj]]
-        return float(-2.0 * np.sum((weight * g)[across] * np.einsum("pk,pk->p", dx[across], relative[across])))
+        return float(-2.0 * ((weight * g)[across] * np.einsum("pk,pk->p", dx[across], relative[across])).sum())
 
 
 def separation(positions: np.ndarray, group_of: np.ndarray) -> tuple[float, float]:

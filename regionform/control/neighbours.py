@@ -10,6 +10,8 @@ and FMU state replays bit-identical.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -49,7 +51,8 @@ class VerletPairs:
         """
         if self._reference is not None:
             moved = positions[members] - self._reference
-            worst = float(np.sqrt(np.max(np.einsum("ij,ij->i", moved, moved)))) if len(members) else 0.0
+            # ndarray methods and math.sqrt: np.max's and np.sqrt's results without their dispatch
+            worst = math.sqrt(float(np.einsum("ij,ij->i", moved, moved).max())) if len(members) else 0.0
             if worst + margin <= 0.5 * self.skin:
                 return
         self._build(positions, members)
@@ -104,7 +107,7 @@ def nearest_spacing(positions: np.ndarray, pairs: VerletPairs | None = None, pai
         if pair_distance2 is None:
             dx = positions[pairs.i] - positions[pairs.j]
             pair_distance2 = np.einsum("pk,pk->p", dx, dx)
-        nearest = float(np.sqrt(np.min(pair_distance2)))
+        nearest = math.sqrt(float(pair_distance2.min()))
         if nearest < pairs.cutoff:
             return nearest
     dist, _ = cKDTree(positions).query(positions, k=2)

@@ -186,7 +186,7 @@ def swarm_metrics(model, view, pairs, q, theta, theta_hat, details) -> dict:
         # a compiled stepper may hand in the distance it computed (the same numbers)
         "max_violation": details["max_violation"] if "max_violation" in details else view.max_violation(pos, details),
         "min_spacing": nearest_spacing(pos, pairs, dx2),
-        "n_inside": int(np.count_nonzero(np.all(details["f"] <= 0.0, axis=1))),
+        "n_inside": int(np.count_nonzero((details["f"] <= 0.0).all(axis=1))),
         "n_active": n_active,
         **view.extra_metrics(pos, pairs, details),
     }
