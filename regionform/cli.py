@@ -195,6 +195,8 @@ def cmd_ssp(args) -> int:
     scenario = _load(args)
     if args.runtime == "native":
         check_supported(scenario)  # before building anything
+    else:
+        scenario_fits_fmu(scenario)
     print(write_ssp(scenario_system(scenario, runtime=args.runtime), args.out))
     return 0
 

@@ -148,3 +148,16 @@ def test_the_compile_notice_is_printed_once_when_the_kernels_compile_first(tmp_p
         assert COMPILE_NOTICE not in capsys.readouterr().err and asked == []
         campaign.run(sweep, client=client, out=tmp_path / "c", figures=False, progress=False)  # --quiet
         assert COMPILE_NOTICE not in capsys.readouterr().err
+
+
+def test_a_scenario_the_python_fmu_cannot_carry_is_refused_before_anything_runs(tmp_path, capsys):
+    """Vessels (the FMU has no vessel variables): one line, exit 2, as `regionform run --backend fmu`
+    refuses them, and nothing written."""
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(f'base = "{REPO / "tests" / "data" / "vessel_swarm.toml"}"\n[grid]\n"controller.kp" = [5.0, 10.0]\n')
+    out = tmp_path / "out"
+    status = main(["campaign", str(sweep), "--backend", "fmu", "--out", str(out), "--fmu-dir", str(tmp_path / "fmu"),
+                   "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and len(err.splitlines()) == 1 and "robots.model: 'vessel' is not available in the FMU" in err
+    assert not out.exists() and not (tmp_path / "fmu").exists()

@@ -76,6 +76,14 @@ def test_crosscheck_refuses_a_scenario_with_events(tmp_path, capsys):
     assert "events" in capsys.readouterr().err
 
 
+def test_crosscheck_refuses_a_swarm_the_fmu_cannot_carry_before_making_any_folder(tmp_path, capsys):
+    vessels = Path(__file__).resolve().parent / "data" / "vessel_swarm.toml"
+    assert main(["crosscheck", "--out", str(tmp_path / "xc"), str(vessels)]) == 2
+    err = capsys.readouterr().err
+    assert str(vessels) in err and "robots.model: 'vessel'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "xc").exists()
+
+
 def test_shipped_cross_check_files_match_the_paper_scenarios():
     from regionform import __version__
 

@@ -157,7 +157,10 @@ def test_the_variable_index_reads_what_fmpy_reads(fmu9, fmu_folder):
 def test_the_fast_and_the_expat_reading_of_a_regionform_description_agree(fmu9, tmp_path):
     with zipfile.ZipFile(fmu9) as archive:
         xml = archive.read("modelDescription.xml").decode()
-    fast = read_variable_index(fmu9)
+    plain = tmp_path / "plain"  # the description alone, without the shipped index: the regular expression's reading
+    plain.mkdir()
+    (plain / "modelDescription.xml").write_text(xml)
+    fast = read_variable_index(plain)
     # another writer's name, or a comment among the variables: read by expat instead
     for k, text in enumerate((xml.replace('generationTool="regionform ', 'generationTool="another tool '),
                               xml.replace("<ModelVariables>", "<ModelVariables><!-- by hand -->"))):
@@ -211,6 +214,18 @@ def test_a_broken_description_is_an_fmu_error_naming_the_file(tmp_path, text, sa
     with pytest.raises(FMUError, match=says) as caught:
         read_variable_index(fmu)
     assert str(fmu) in str(caught.value)
+
+
+def test_a_regionform_description_with_a_byte_that_is_no_utf8_is_an_fmu_error(fmu9, tmp_path):
+    """Not as regionform writes it: the regular expression gives way to expat, whose error names the file."""
+    with zipfile.ZipFile(fmu9) as archive:
+        xml = archive.read("modelDescription.xml")
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    (folder / "modelDescription.xml").write_bytes(xml.replace(b'description="', b'description="\xff', 1))
+    with pytest.raises(FMUError) as caught:
+        read_variable_index(folder)
+    assert str(folder) in str(caught.value)
 
 
 def test_a_file_that_is_no_fmu_is_an_fmu_error(tmp_path):

@@ -220,6 +220,14 @@ def test_bad_ssp_input_is_one_line_and_exit_2(workdir, capsys, argv, text):
     assert not list(workdir.glob("*.ssp"))
 
 
+def test_a_swarm_the_fmu_cannot_carry_is_refused_before_any_build(workdir, capsys):
+    vessels = Path(__file__).parent / "data" / "vessel_swarm.toml"  # no vessel variables in the FMU
+    assert main(["ssp", str(vessels), "--out", "v.ssp"]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert "robots.model: 'vessel' is not available in the FMU yet" in err and len(err.strip().splitlines()) == 1
+    assert not list(workdir.glob("*.ssp"))
+
+
 def test_an_archive_that_is_not_ssp_is_refused(workdir, capsys):
     Path("bad.ssp").write_bytes(b"not a zip")
     with zipfile.ZipFile("empty.ssp", "w") as z:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from ..errors import RegionformError
 from ..fmi.fmu_build import build_fmu
+from ..fmi.fmu_driver import scenario_fits_fmu
 from ..metrics import METRIC_NAMES
 from ..scenario.core import load_scenario
 from ..sim.master import simulate
@@ -92,6 +93,7 @@ def write_cross_check(out, scenarios=("ring", "crescent"), backend: str = "fmu")
         if sc.events:
             raise RegionformError(f"{sc.name}: events: a cross-check model runs without inputs, and this scenario "
                                   "switches robots on and off; pick a scenario without [[events]]")
+        scenario_fits_fmu(sc)  # before any folder is made: one line naming the file and the key
         model = f"regionform_{sc.name}"
         folder = model_folder(out, model)
         folder.mkdir(parents=True, exist_ok=True)

@@ -55,6 +55,7 @@ from .. import package_data
 from ..engine.core import COMPILE_NOTICE, kernels_compile_first
 from ..errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_SCHEDULER_LOST, ParameterError, ScenarioError, did_you_mean
 from ..fmi.fmu_build import RUNTIMES
+from ..fmi.fmu_driver import scenario_fits_fmu
 from ..fmi.native_build import check_supported
 from ..scenario.checks import check_top_level
 from ..scenario.core import apply_overrides, parse_scenario, read_toml_file, scenario_path
@@ -327,9 +328,10 @@ def run(sweep, client=None, out=None, backend: str = "engine", *, scheduler: str
 
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
-    if runtime == "native":  # before anything runs or is built: the same refusal as `regionform run`
+    if backend == "fmu":  # before anything runs or is built: the same refusal as `regionform run`
+        check = check_supported if runtime == "native" else scenario_fits_fmu
         for spec in sweep.runs:
-            check_supported(_scenario(spec, sweep))
+            check(_scenario(spec, sweep))
     out = Path(out) if out is not None else Path("results") / sweep.name
     fmu_dir = Path(fmu_dir) if fmu_dir is not None else out / "fmu"
     (out / "runs").mkdir(parents=True, exist_ok=True)

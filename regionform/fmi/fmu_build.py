@@ -22,7 +22,7 @@ from pathlib import Path
 from ..errors import RegionformError
 from ..metrics import METRIC_NAMES
 from .groups import mirror_top_level
-from .variables import fmu_variables, parameters_from_scenario
+from .variables import fmu_variables, parameters_from_scenario, require_fmu_model
 from .fmu_files import (PACKAGE_DIR, _NOT_IN_FMU, _fmu_src_dir, _native_default, default_values, documentation_html,
                         install_fmu_file, model_identifier)
 from ..robots.robot_registry import make_model
@@ -94,6 +94,7 @@ def build_fmu(n_robots: int = 100, output=None, *, model: str = "point_mass", na
     if native is None:
         native = _native_default()
     dyn = make_model(model)
+    require_fmu_model(dyn, "--model")
     if start_scenario is not None:
         if (start_scenario.n_robots, start_scenario.model.name) != (n_robots, model):
             raise RegionformError(f"the start scenario has {start_scenario.n_robots} {start_scenario.model.name} "

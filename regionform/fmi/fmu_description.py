@@ -243,7 +243,10 @@ def _regionform_variables(section: bytes, root: dict):
     regionform wrote, else None."""
     if not (root.get("generationTool") or "").startswith("regionform ") or b"<!" in section or b"<?" in section:
         return None
-    text = section.decode("utf-8")
+    try:
+        text = section.decode("utf-8")
+    except UnicodeDecodeError:  # not as regionform writes it: expat's reading names what is wrong
+        return None
     found = _REGIONFORM_VARIABLE.findall(text)
     if len(found) != text.count("<ScalarVariable"):
         return None

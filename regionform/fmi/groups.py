@@ -33,7 +33,7 @@ def supports(model) -> bool:
 
 
 def group_parameters(par, n_robots: int, model) -> None:
-    """Declare the group parameters through fmi_variables' ``par(name, unit, desc, type, start)``
+    """Declare the group parameters through fmi.table's ``par(name, unit, desc, type, start)``
     (only in FMUs built with groups: ``build_fmu(groups=True)``, ``regionform build --groups``)."""
     if not supports(model):
         raise RegionformError(f"--groups: FMUs carry groups for planar point masses only, not {model.name!r}")

@@ -76,6 +76,13 @@ def _motion_values(region: dict) -> dict:
     return values
 
 
+def require_fmu_model(model, key: str = "robots.model") -> None:
+    """A RegionformError naming ``key`` unless the FMU has variables for ``model``: point masses
+    (2-D, 3-D) and kinematic models; not yet models with more degrees of freedom (the vessel)."""
+    if model.dof != model.dim and not model.kinematic:
+        raise RegionformError(f"{key}: '{model.name}' is not available in the FMU yet; use --backend engine")
+
+
 def parameters_from_scenario(scenario) -> dict:
     """Start values (name -> value) that make the FMU run ``scenario``.
 
@@ -143,8 +150,7 @@ def parameters_from_scenario(scenario) -> dict:
         else:
             values[f"path.{key}"] = float(x)
 
-    if model.dof != model.dim and not model.kinematic:
-        raise RegionformError(f"robots.model: '{model.name}' is not available in the FMU yet; use --backend engine")
+    require_fmu_model(model)
     pos = scenario.initial_positions
     for i in range(scenario.n_robots):
         n = i + 1

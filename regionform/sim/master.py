@@ -71,7 +71,7 @@ class EngineDriver:
     def __init__(self, scenario):
         self.engine = Engine(scenario)
         axes = "xyz"[: self.engine.dim]
-        # the swarm FMU's reference.* inputs (fmi_variables), applied at each step as its slave does
+        # the swarm FMU's reference.* inputs (fmi.table), applied at each step as its slave does
         self._reference = {"reference.use_external": False,
                            **{f"reference.{p}{a}": 0.0 for p in ("", "v", "a") for a in axes}}
 
