@@ -36,6 +36,19 @@ def advance_both_from(engines, q, v, theta_hat, theta, span: float = 0.02) -> li
     return failures
 
 
+def host_turns_the_region(engines, steps: int) -> None:
+    """Advance every engine 0.02 s, then let a host turn and shrink its region (the FMU's
+    reference.angle ... inputs, Engine.set_external_motion) for ``steps`` steps of 0.01 s; each
+    engine stays on its own path (the first numpy, the second numba)."""
+    for engine, path in zip(engines, ("numpy", "numba")):
+        engine.advance(0.0, 0.02)
+        engine.set_external_motion(True, angle=0.3, omega=1.5, omega_dot=-0.5, scale=1.1, scale_rate=-0.2,
+                                   scale_accel=0.1)
+        assert engine.kernel_name == path
+        for k in range(steps):
+            engine.advance(0.02 + 0.01 * k, 0.01)
+
+
 def divergence_messages(engines, steps: int, h: float = 0.01) -> list[str]:
     """Each engine's divergence message, stepping from t = 0 by ``h`` until it diverges (within
     ``steps`` steps, else AssertionError)."""

@@ -15,7 +15,7 @@ from regionform.engine import frame_kernels, kernels, measure_kernels
 from regionform.engine.core import Engine
 from regionform.engine.frame_stepper import FrameCompiledStepper
 from regionform.scenario.core import load_scenario
-from kernel_parity import divergence_messages
+from kernel_parity import divergence_messages, host_turns_the_region
 from kernel_parity import numpy_and_numba_engines as _engines
 
 TOLERANCE = 1e-12
@@ -113,13 +113,7 @@ def test_compiled_frame_path_equals_numpy_path(case, monkeypatch):
 def test_host_turned_region_agrees(monkeypatch):
     """A host turns and shrinks the region from t = 0.02 s on (the FMU's reference.angle ... inputs)."""
     slow, fast = _engines(load_scenario("rotating_ellipse"), monkeypatch)
-    for engine in (slow, fast):
-        engine.advance(0.0, 0.02)
-        engine.set_external_motion(True, angle=0.3, omega=1.5, omega_dot=-0.5, scale=1.1, scale_rate=-0.2,
-                                   scale_accel=0.1)
-        assert engine.kernel_name == ("numba" if engine is fast else "numpy")
-        for k in range(5):
-            engine.advance(0.02 + 0.01 * k, 0.01)
+    host_turns_the_region((slow, fast), 5)
     np.testing.assert_allclose(fast.q, slow.q, rtol=0, atol=TOLERANCE)
     np.testing.assert_allclose(fast.v, slow.v, rtol=0, atol=10 * TOLERANCE)
     ms, mf = slow.measure(), fast.measure()

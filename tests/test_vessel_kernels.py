@@ -25,7 +25,7 @@ from regionform.errors import ParameterError
 from regionform.scenario.core import load_scenario, parse_scenario
 from regionform.engine.steppers import RK4Stepper
 from regionform.engine.vessel_stepper import VesselCompiledStepper
-from kernel_parity import advance_both_from, divergence_messages, numpy_and_numba_engines
+from kernel_parity import advance_both_from, divergence_messages, host_turns_the_region, numpy_and_numba_engines
 
 REPO = Path(__file__).resolve().parent.parent
 RTOL = 1e-12
@@ -167,13 +167,7 @@ def test_a_host_turned_region_agrees(monkeypatch):
     """A host turns and shrinks the region from t = 0.02 s on (Engine.set_external_motion): the
     compiled vessels keep running, with the numpy path's numbers."""
     slow, fast = _engines(vessel_scenario(), monkeypatch)
-    for engine in (slow, fast):
-        engine.advance(0.0, 0.02)
-        engine.set_external_motion(True, angle=0.3, omega=1.5, omega_dot=-0.5, scale=1.1, scale_rate=-0.2,
-                                   scale_accel=0.1)
-        assert engine.kernel_name == ("numba" if engine is fast else "numpy")
-        for k in range(10):
-            engine.advance(0.02 + 0.01 * k, 0.01)
+    host_turns_the_region((slow, fast), 10)
     for name in ("q", "v", "theta_hat"):
         _close(getattr(fast, name), getattr(slow, name), name)
     assert fast.measure() == pytest.approx(slow.measure(), rel=RTOL, abs=RTOL)

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..errors import FMUError
 from .table import paused_gc
+from .value_store import pack_lines, unpack_lines
 
 _VALUE_TYPES = frozenset(("Real", "Integer", "Boolean", "String", "Enumeration"))
 INDEX_RESOURCE = "resources/variable_index.npz"
@@ -148,13 +149,12 @@ def variable_index_bytes(variables, guid: str) -> bytes:
     """``resources/variable_index.npz`` of the build ``guid`` whose table is ``variables``
     (regionform.fmi.table.Variable, in value-reference order): names, types, causalities and
     variabilities as the description declares them, uncompressed."""
-    columns = {"guid": np.frombuffer(guid.encode(), dtype=np.uint8),
-               "names": np.frombuffer("\n".join(v.name for v in variables).encode(), dtype=np.uint8),
+    columns = {"guid": pack_lines([guid]), "names": pack_lines(v.name for v in variables),
                "value_references": np.arange(len(variables), dtype=np.int64)}
     for column in _INDEX_COLUMNS:
         words = sorted({getattr(v, column) for v in variables})
         code = {w: k for k, w in enumerate(words)}
-        columns[f"{column}_words"] = np.frombuffer("\n".join(words).encode(), dtype=np.uint8)
+        columns[f"{column}_words"] = pack_lines(words)
         columns[f"{column}_codes"] = np.array([code[getattr(v, column)] for v in variables], dtype=np.uint8)
     buffer = io.BytesIO()
     np.savez(buffer, **columns)
@@ -195,10 +195,10 @@ def _shipped_index(path: Path) -> VariableIndex | None:
         if not (root.get("generationTool") or "").startswith("regionform ") or \
                 columns["guid"].tobytes().decode("utf-8", "replace") != root.get("guid"):
             return None  # not this description's: the description itself is read
-        names = columns["names"].tobytes().decode("utf-8").split("\n")
+        names = unpack_lines(columns["names"])
         decoded = []
         for column in _INDEX_COLUMNS:
-            words = columns[f"{column}_words"].tobytes().decode("utf-8").split("\n")
+            words = unpack_lines(columns[f"{column}_words"])
             decoded.append([words[k] for k in columns[f"{column}_codes"].tolist()])
         references = columns["value_references"].tolist()
     except (expat.ExpatError, OSError, ValueError, KeyError, IndexError, UnicodeDecodeError):

@@ -21,6 +21,17 @@ _LAYOUT_KEYS = ("guid", "names", "kind", "parameter", "tunable", "output", "metr
                 *(f"starts_{name}" for name in TYPE_NAMES))
 
 
+def pack_lines(words) -> np.ndarray:
+    """Strings (without newlines) as one uint8 array, as the FMU's shipped tables store them (an
+    .npz holds no Python objects without pickle)."""
+    return np.frombuffer("\n".join(words).encode(), dtype=np.uint8)
+
+
+def unpack_lines(array: np.ndarray) -> list[str]:
+    """The strings :func:`pack_lines` packed."""
+    return array.tobytes().decode("utf-8").split("\n")
+
+
 class VariableLayout:
     """Where each variable of one FMU build lives and what it may do: computed once per build."""
 
@@ -63,8 +74,7 @@ class VariableLayout:
         """The layout as an uncompressed .npz for the build ``guid``: read back by :meth:`from_bytes`
         in a fraction of the time rebuilding the variable table takes (a second at 10,000 robots)."""
         buffer = io.BytesIO()
-        np.savez(buffer, guid=np.frombuffer(guid.encode(), dtype=np.uint8),
-                 names=np.frombuffer("\n".join(self.names).encode(), dtype=np.uint8),
+        np.savez(buffer, guid=pack_lines([guid]), names=pack_lines(self.names),
                  kind=self.kind, parameter=self.parameter, tunable=self.tunable, output=self.output,
                  metric=self.metric, **{f"starts_{TYPE_NAMES[k]}": a for k, a in enumerate(self.starts)})
         return buffer.getvalue()
@@ -82,7 +92,7 @@ class VariableLayout:
         if found != guid:
             raise RegionformError(f"{source}: the value layout of build {found}, not of this build {guid} "
                                   "(rebuild the FMU)")
-        names = columns["names"].tobytes().decode("utf-8").split("\n")
+        names = unpack_lines(columns["names"])
         starts = [columns[f"starts_{name}"] for name in TYPE_NAMES]
         masks = [columns[key] for key in ("parameter", "tunable", "output", "metric")]
         kind = columns["kind"]

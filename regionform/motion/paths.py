@@ -69,6 +69,14 @@ MAX_COORDINATE = 1e9  # m; beyond any arena: a spline through points this far ou
 
 # ----------------------------------------------------------------------------- validation
 
+def _clockwise(params) -> bool:
+    """The ``clockwise`` flag of a circling path (default false): true or false, nothing else."""
+    clockwise = params.get("clockwise", False)
+    if not isinstance(clockwise, (bool, np.bool_)):
+        raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")
+    return bool(clockwise)
+
+
 def _real_array(key: str, value, shape_text: str) -> np.ndarray:
     if isinstance(value, (str, bytes, dict)) or value is None:
         raise ParameterError(key, f"must be {shape_text}, got {value!r}")
@@ -355,10 +363,7 @@ def _build_circle(params):
     radius = finite_number("radius", params["radius"], positive=True)
     period = finite_number("period", params["period"], positive=True)
     phase = finite_number("phase", params.get("phase", 0.0))
-    clockwise = params.get("clockwise", False)
-    if not isinstance(clockwise, (bool, np.bool_)):
-        raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")
-    return _CirclePath(center, radius, period, phase, bool(clockwise))
+    return _CirclePath(center, radius, period, phase, _clockwise(params))
 
 
 def _build_waypoints(params):

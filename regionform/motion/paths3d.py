@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ..errors import ParameterError, finite_number
-from .paths import Path, _check_keys, _real_array
+from .paths import Path, _check_keys, _clockwise, _real_array
 
 PATH_KEYS_3D = {  # kind -> (allowed keys, required keys)
     "static": (("position",), ()),
@@ -114,10 +114,7 @@ def _build_helix(params):
     period = finite_number("period", params["period"], positive=True)
     climb = finite_number("climb", params.get("climb", 0.0))
     phase = finite_number("phase", params.get("phase", 0.0))
-    clockwise = params.get("clockwise", False)
-    if not isinstance(clockwise, (bool, np.bool_)):
-        raise ParameterError("clockwise", f"must be true or false, got {clockwise!r}")
-    return _HelixPath(center, radius, period, climb, phase, bool(clockwise))
+    return _HelixPath(center, radius, period, climb, phase, _clockwise(params))
 
 
 def _build_static_3d(params):
