@@ -18,7 +18,7 @@ import tempfile
 import tomllib
 from pathlib import Path
 
-from .analysis import plots
+from .analysis import figure_worker
 from .analysis.animation import animate
 from .analysis.compare import compare_files, format_report
 from .analysis.crosscheck import write_cross_check
@@ -113,8 +113,13 @@ def cmd_run(args) -> int:
     if not args.quiet:
         if kernels_compile_first(scenario, args.backend, args.runtime):
             print(COMPILE_NOTICE, file=sys.stderr, flush=True)
-    result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet, runtime=args.runtime)
-    return _write_result(result, out, args)
+    worker = figure_worker.FigureProcess() if not args.no_figures and figure_worker.wanted() else None
+    try:
+        result = simulate(scenario, args.backend, fmu_path=args.fmu, progress=not args.quiet, runtime=args.runtime)
+        return _write_result(result, out, args, worker)
+    finally:
+        if worker is not None:
+            worker.close()
 
 
 def _run_ssp(args) -> int:
@@ -135,17 +140,22 @@ def _run_ssp(args) -> int:
     return _write_result(result, out, args)
 
 
-def _write_result(result, out: Path, args) -> int:
+def _write_result(result, out: Path, args, worker=None) -> int:
+    """The result's files; the figures in ``worker`` (figure_worker.FigureProcess) while the CSV
+    is written, or in this process when there is none or it fails."""
     summary = result.summary()
 
     # The set (CSV, summary, figures) replaces the old one in one step; Ctrl-C meanwhile takes
     # effect once it is in place. Other files in the folder are kept (regionform.sim.result_folder).
     with _signals_deferred(), ResultSet(out) as files:
+        figures = [] if args.no_figures else [
+            ("plot_snapshots", files.path("snapshots.png"), {"times": getattr(args, "snapshots", None)}),
+            ("plot_metrics", files.path("metrics.png"), {"summary": summary})]
+        in_worker = bool(figures) and worker is not None and worker.submit(result, figures)
         result.write_csv(files.path("result.csv"))
         result.write_summary(files.path("summary.json"), summary)
-        if not args.no_figures:
-            plots.plot_snapshots(result, files.path("snapshots.png"), times=getattr(args, "snapshots", None))
-            plots.plot_metrics(result, files.path("metrics.png"), summary)
+        if figures and not (in_worker and worker.wait()):
+            figure_worker.draw(result, figures)
         files.commit()
     if not args.quiet:
         _print_summary(summary, out, figures=not args.no_figures)

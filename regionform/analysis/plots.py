@@ -213,7 +213,9 @@ def plot_metrics(result, path, summary: dict | None = None) -> Path:
     plt = _pyplot()
     sc = result.scenario
     summary = summary or result.summary()
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
+    # fixed margins: constrained layout measures every log-axis tick label first (half the drawing time)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True,
+                             gridspec_kw={"left": 0.11, "right": 0.975, "top": 0.955, "bottom": 0.065, "hspace": 0.1})
     t = result.time
     V = result.metrics["V"]
     _semilogy(axes[0], t, np.maximum(V, 1e-300), color="C0")

@@ -1,0 +1,104 @@
+"""The figures of `regionform run` drawn in a second process (regionform.analysis.figure_worker):
+the same files as in-process, errors reported as in-process, and a failed worker never loses a
+figure."""
+
+import pytest
+
+import regionform
+from regionform.analysis import figure_worker
+from regionform.cli import main
+from regionform.errors import RegionformError
+
+
+@pytest.fixture(scope="module")
+def short_ring():
+    scenario = regionform.load_scenario("ring", overrides={"simulation.stop_time": 0.3})
+    return regionform.simulate(scenario, "engine")
+
+
+def _jobs(folder, times=None):
+    return [("plot_snapshots", folder / "snapshots.png", {"times": times}),
+            ("plot_metrics", folder / "metrics.png", {})]
+
+
+def test_the_worker_draws_the_files_drawn_in_process(short_ring, tmp_path):
+    (tmp_path / "here").mkdir()
+    (tmp_path / "worker").mkdir()
+    figure_worker.draw(short_ring, _jobs(tmp_path / "here"))
+    worker = figure_worker.FigureProcess()
+    try:
+        assert worker.submit(short_ring, _jobs(tmp_path / "worker"))
+        assert worker.wait()
+    finally:
+        worker.close()
+    for name in ("snapshots.png", "metrics.png"):
+        assert (tmp_path / "worker" / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
+
+
+def test_an_error_of_the_figures_is_raised_with_its_message(short_ring, tmp_path):
+    worker = figure_worker.FigureProcess()
+    try:
+        assert worker.submit(short_ring, _jobs(tmp_path, times=[99.0]))
+        with pytest.raises(RegionformError, match="--snapshots: 99 s is outside the run"):
+            worker.wait()
+    finally:
+        worker.close()
+    assert not list(tmp_path.iterdir())  # nothing half-written
+
+
+def test_a_dead_worker_leaves_the_figures_to_the_command(short_ring, tmp_path):
+    worker = figure_worker.FigureProcess()
+    worker._process.kill()
+    worker._process.wait()
+    assert not worker.submit(short_ring, _jobs(tmp_path))
+    worker.close()
+
+
+def test_a_worker_that_dies_after_taking_the_result_answers_false(short_ring, tmp_path):
+    worker = figure_worker.FigureProcess()
+    try:
+        assert worker.submit(short_ring, [("no_such_figure", tmp_path / "x.png", {})])
+        assert worker.wait() is False  # the worker's ValueError: the command draws again in-process
+    finally:
+        worker.close()
+
+
+def test_a_result_that_does_not_pickle_stays_with_the_command(short_ring, tmp_path):
+    worker = figure_worker.FigureProcess()
+    try:
+        assert not worker.submit(short_ring, [("plot_metrics", tmp_path / "m.png", {"summary": lambda: 0})])
+    finally:
+        worker.close()
+
+
+def test_run_writes_the_same_files_with_and_without_a_worker(tmp_path, monkeypatch):
+    started = []
+    real = figure_worker.FigureProcess
+
+    def counting():
+        started.append(1)
+        return real()
+
+    monkeypatch.setattr(figure_worker, "FigureProcess", counting)
+    for with_worker in (True, False):
+        monkeypatch.setattr(figure_worker, "wanted", lambda: with_worker)  # whatever the machine's load
+        assert main(["run", "ring", "--backend", "engine", "--quiet", "--set", "simulation.stop_time=0.3",
+                     "--out", str(tmp_path / str(with_worker))]) == 0
+    assert len(started) == 1
+    for name in ("result.csv", "snapshots.png", "metrics.png"):
+        assert (tmp_path / "True" / name).read_bytes() == (tmp_path / "False" / name).read_bytes()
+
+
+def test_wanted_needs_a_spare_core(monkeypatch):
+    monkeypatch.delenv(figure_worker.ENV_SWITCH, raising=False)
+    monkeypatch.setattr(figure_worker, "usable_cores", lambda: 2)
+    monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (0.2, 0.0, 0.0))
+    assert figure_worker.wanted()
+    monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (1.8, 0.0, 0.0))
+    assert not figure_worker.wanted()
+    monkeypatch.setattr(figure_worker, "usable_cores", lambda: 1)
+    monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert not figure_worker.wanted()
+    monkeypatch.setattr(figure_worker, "usable_cores", lambda: 8)
+    monkeypatch.setenv(figure_worker.ENV_SWITCH, "0")
+    assert not figure_worker.wanted()
