@@ -3,6 +3,7 @@
     python benchmarks/run.py                 # quick (short stop times), a few minutes
     python benchmarks/run.py --full          # the exact settings
     python benchmarks/run.py --json out.json # also write every figure as JSON
+    python benchmarks/run.py --runtime native --skip 2 3   # target 1 on the self-contained C FMU
 
 1. main job vs naive: ``regionform run`` (FMU backend, start-up, CSV and both figures
    included: a subprocess, whole command timed; also with ``--no-figures``) against
@@ -114,13 +115,16 @@ def run_command(args: list[str], workdir: Path) -> float:
     return elapsed
 
 
-def main_job(n: int, stop: float, backend: str, workdir: Path, figures: bool = False) -> list[str]:
+def main_job(n: int, stop: float, backend: str, workdir: Path, figures: bool = False,
+             runtime: str = "python") -> list[str]:
     args = ["run", "ring", "--backend", backend, "--quiet", "--out", str(workdir / f"out_{backend}_{n}"),
             "--set", f"simulation.stop_time={stop}"] + ([] if figures else ["--no-figures"])
+    if backend == "fmu":
+        args += ["--runtime", runtime]
     return args + (_wide_overrides(n) if n != 100 else [])
 
 
-def in_process(n: int, stop: float, backend: str, workdir: Path) -> float:
+def in_process(n: int, stop: float, backend: str, workdir: Path, runtime: str = "python") -> float:
     import regionform
     from regionform.fmi.fmu_build import ensure_fmu
 
@@ -129,7 +133,7 @@ def in_process(n: int, stop: float, backend: str, workdir: Path) -> float:
         overrides.update({"region.r1": 0.1, "region.r2": _wide_r2(n),
                           "robots.initial": {"kind": "grid", "spacing": WIDE_GRID}})
     scenario = regionform.load_scenario("ring", overrides=overrides)
-    fmu = ensure_fmu(n, dist=workdir / "dist") if backend == "fmu" else None
+    fmu = ensure_fmu(n, dist=workdir / "dist", runtime=runtime) if backend == "fmu" else None
     began = time.perf_counter()
     result = regionform.simulate(scenario, backend, fmu_path=fmu)
     elapsed = time.perf_counter() - began
@@ -175,11 +179,14 @@ def main(argv=None) -> int:
     parser.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     parser.add_argument("--repeat", type=int, default=2, help="take the best of this many runs (default 2)")
     parser.add_argument("--skip", nargs="*", default=[], choices=("1", "2", "3"), help="targets to skip")
+    parser.add_argument("--runtime", choices=("python", "native"), default="python",
+                        help="the FMU runtime of target 1 (default: python, what `regionform run` uses)")
     args = parser.parse_args(argv)
     if args.repeat < 1:
         parser.error("--repeat must be >= 1")
     cfg = FULL if args.full else QUICK
-    report = {"mode": "full" if args.full else "quick", "machine": machine_info(), "settings": cfg}
+    report = {"mode": "full" if args.full else "quick", "machine": machine_info(), "settings": cfg,
+              "target1_runtime": args.runtime}
     workdir = Path(tempfile.mkdtemp(prefix="regionform_bench_"))
     print(f"machine: {report['machine']['cpu']}, {report['machine']['usable_cores']} usable cores, "
           f"load {report['machine']['load_average']}, numpy {report['machine']['numpy']}, "
@@ -187,7 +194,7 @@ def main(argv=None) -> int:
 
     # Build the FMUs and warm numba's caches so no timed run pays for them.
     for n in (100, 1000):
-        run_command(main_job(n, 0.02, "fmu", workdir), workdir)
+        run_command(main_job(n, 0.02, "fmu", workdir, runtime=args.runtime), workdir)
     run_command(main_job(100, 0.02, "engine", workdir), workdir)
     run_command(main_job(100, 0.02, "fmu", workdir, figures=True), workdir)  # matplotlib's font cache
 
@@ -196,10 +203,11 @@ def main(argv=None) -> int:
         for n in (100, 1000):
             naive_stop, main_stop = cfg[f"naive_stop_{n}"], cfg[f"main_stop_{n}"]
             naive_s = best(lambda: time_naive(n, naive_stop), 1 if n == 1000 else args.repeat)
-            command_s = best(lambda: run_command(main_job(n, main_stop, "fmu", workdir, figures=True), workdir),
-                             args.repeat) / main_stop
-            bare_s = best(lambda: run_command(main_job(n, main_stop, "fmu", workdir), workdir), args.repeat) / main_stop
-            inproc_s = best(lambda: in_process(n, main_stop, "fmu", workdir), args.repeat)
+            command_s = best(lambda: run_command(main_job(n, main_stop, "fmu", workdir, figures=True,
+                                                          runtime=args.runtime), workdir), args.repeat) / main_stop
+            bare_s = best(lambda: run_command(main_job(n, main_stop, "fmu", workdir, runtime=args.runtime), workdir),
+                          args.repeat) / main_stop
+            inproc_s = best(lambda: in_process(n, main_stop, "fmu", workdir, args.runtime), args.repeat)
             rows.append({"n": n, "naive_s_per_simulated_s": naive_s, "naive_simulated_s": naive_stop,
                          "main_job_s_per_simulated_s": command_s, "main_job_simulated_s": main_stop,
                          "main_job_no_figures_s_per_simulated_s": bare_s,
@@ -207,8 +215,8 @@ def main(argv=None) -> int:
                          "speedup_main_job": naive_s / command_s, "speedup_main_job_no_figures": naive_s / bare_s,
                          "speedup_in_process": naive_s / inproc_s})
         report["target1"] = rows
-        print("\ntarget 1: main job (regionform run, FMU backend, start-up, CSV and figures included) vs naive "
-              "all-pairs numpy; also --no-figures and in-process (simulate(..., 'fmu'))")
+        print(f"\ntarget 1: main job (regionform run, FMU backend, {args.runtime} runtime, start-up, CSV and figures "
+              "included) vs naive all-pairs numpy; also --no-figures and in-process (simulate(..., 'fmu'))")
         print(f"{'N':>6} {'naive s/s':>10} {'main s/s':>10} {'speedup':>8} {'no-fig s/s':>11} {'speedup':>8} "
               f"{'in-proc s/s':>12} {'speedup':>8}")
         for r in rows:
