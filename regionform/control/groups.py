@@ -121,6 +121,7 @@ class SeveralGroups:
             OneGroup(region, RegionFrames(group_path, None, dim), groups.group_gains(g, adapt))
             for g, (region, group_path) in enumerate(zip(groups.regions, groups.paths)))
         self._view = None
+        self._lines = _line_constants(groups.paths, dim)
 
     def view(self, members, all_active) -> _GroupsView:
         """The structure for these active robots, kept while they stay the same (numpy here is
@@ -133,9 +134,26 @@ class SeveralGroups:
         return self.path(t)
 
     def references(self, t: float):
-        """x_o, x_o', x_o'' of every group at time t, each (G, dim)."""
+        """x_o, x_o', x_o'' of every group at time t, each (G, dim): each group's path(t)."""
+        if self._lines is not None:  # x_o = start + t v, the lines' own formula, for all groups at once
+            start, velocity = self._lines
+            return start + t * velocity, velocity.copy(), np.zeros_like(velocity)
         rows = [group.reference(t) for group in self.members]
         return tuple(np.array([row[k] for row in rows]) for k in range(3))
+
+    def reference_samples(self, times):
+        """x_o, x_o', x_o'' of every group at an array of times, each times.shape + (G, dim):
+        each group's RegionFrames.reference_samples, stacked on the next-to-last axis."""
+        times = np.asarray(times, dtype=float)
+        if self._lines is not None:
+            start, velocity = self._lines
+            xo = start + times[..., None, None] * velocity
+            return xo, np.ascontiguousarray(np.broadcast_to(velocity, xo.shape)), np.zeros_like(xo)
+        samples = [group.frames.reference_samples(times) for group in self.members]
+        xo, vo, ao = (np.empty(times.shape + (len(samples), self.dim)) for _ in range(3))
+        for g, sample in enumerate(samples):  # over groups, not times
+            xo[..., g, :], vo[..., g, :], ao[..., g, :] = sample
+        return xo, vo, ao
 
     def rise_bound(self, t, pos, pairs, measure) -> float:
         """max(0, E): groups moving apart or together (docs/groups.md)."""
@@ -157,6 +175,17 @@ class SeveralGroups:
 
     def set_frame_state(self, external, external_motion) -> None:
         pass
+
+
+def _line_constants(paths, dim: int):
+    """(starts (G, dim), velocities (G, dim)) when every group's path is a ``line`` or ``static``
+    one (x_o = start + t v, x_o'' = 0), else None."""
+    if not all(path.kind in ("line", "static") for path in paths):
+        return None
+    params = [path.params for path in paths]
+    starts = [p["start"] if path.kind == "line" else p["position"] for path, p in zip(paths, params)]
+    velocities = [p["velocity"] if path.kind == "line" else [0.0] * dim for path, p in zip(paths, params)]
+    return np.array(starts, dtype=float).reshape(-1, dim), np.array(velocities, dtype=float).reshape(-1, dim)
 
 
 class _GroupsView:

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from ..control.neighbours import nearest_spacing
-from ..control.swarm import VIOLATION_SCREEN, swarm_metrics
+from ..control.swarm import VIOLATION_SCREEN
 from .steppers import CompiledStepper
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
@@ -165,7 +165,8 @@ class FrameCompiledStepper(CompiledStepper):
 class GroupsCompiledStepper(FrameCompiledStepper):
     """Several groups (regionform.control.groups) in the same kernel: each robot follows its group's
     x_o, region and gains, pairs use r_ij, k_ij of their group or the inter-group ones. Measuring
-    reads f and s from the kernel (V with per-pair weights and inter_group_rate as numpy's)."""
+    reads f and s from the kernel and sums V (eq. 22) and inter_group_rate in compiled code, in
+    numpy's order of additions (measure_kernels.groups_metrics): swarm.swarm_metrics' floats."""
 
     @staticmethod
     def unsupported_reason(engine) -> str | None:
@@ -191,34 +192,59 @@ class GroupsCompiledStepper(FrameCompiledStepper):
             [kernels.quadratic_forms(group.region, engine.dim) for group in swarm.members],
             [group.gains for group in swarm.members], engine.max_speed, engine.dim,
             inter=(swarm.groups.inter_r, swarm.groups.inter_kij))
+        self._members_of = None  # the engine's members array group_of was taken for
+        self._weights_of = (None, ())  # (view, its per-robot weights of V)
 
     def _stage_inputs(self, engine, times) -> tuple:
         self._use_members(engine)
-        samples = [group.frames.reference_samples(times) for group in engine.swarm.members]
-        xo, vo, ao = (np.empty(np.shape(times) + (len(samples), engine.dim)) for _ in range(3))
-        for g, sample in enumerate(samples):  # over groups: (K, 3, G, dim), as np.stack(..., axis=-2)
-            xo[..., g, :], vo[..., g, :], ao[..., g, :] = sample
+        xo, vo, ao = engine.swarm.reference_samples(times)  # (K, 3, G, dim)
         return xo, vo, ao, np.empty(np.shape(times) + (0,))
 
     def _use_members(self, engine) -> None:
-        self._kernel.group_of = np.ascontiguousarray(engine.swarm.groups.group_of[engine.members], dtype=np.intp)
+        members = engine.members
+        if members is not self._members_of or len(self._kernel.group_of) != len(members):
+            self._members_of = members
+            self._kernel.group_of = np.ascontiguousarray(engine.swarm.groups.group_of[members], dtype=np.intp)
+
+    def _robot_weights(self, view) -> tuple:
+        """(alpha k_p k_l (N, M), gamma k_p (N,), L^-1 (N, p)) of the view's robots, as
+        controller.lyapunov and _GroupsView.pair_weight form them; kept while the view is the same."""
+        if view is not self._weights_of[0]:
+            gains = view.gains
+            inverse = 1.0 / gains.adaptation_gain if gains.adapt else np.ones_like(gains.adaptation_gain)
+            weights = (gains.alpha * gains.kp * gains.kl, (gains.gamma * gains.kp)[:, 0], inverse)
+            self._weights_of = (view, tuple(np.ascontiguousarray(w, dtype=float) for w in weights))
+        return self._weights_of[1]
 
     def measure(self, engine, q, v, th, theta) -> dict:
-        """swarm.swarm_metrics (V with per-pair weights, inter_group_rate) on f and s from the kernel."""
+        """The metrics of swarm.swarm_metrics (V with per-pair weights, inter_group_rate), the same
+        floats, in two kernel calls on f and s from the stepping kernel (three with the distance)."""
+        from . import frame_kernels, measure_kernels
+
         self._use_members(engine)
         q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
         xo, vo, ao = engine.swarm.references(engine.time)
         pairs, view = engine.pairs, engine.swarm_view()
         f, s = self._kernel.terms(q, v, th, theta, xo, vo, ao, pairs.i, pairs.j)
         r_pair, k_pair = view.pair_constants(pairs.i, pairs.j)
-        details = {"f": f, "s": s, "xo": xo, "vo": vo, "placement": (), "gains": view.gains, "r_pair": r_pair,
-                   "k_pair": k_pair}
+        value, n_inside, nearest2, rate = measure_kernels.groups_metrics(
+            s, theta, th, f, q, self._kernel.group_of, *self._robot_weights(view), pairs.i, pairs.j, r_pair, k_pair,
+            vo)
+        positions = np.ascontiguousarray(q[:, : engine.dim])
         if self._distances is not None:  # each robot's distance to its own group's region, as _GroupsView's
-            from . import frame_kernels, measure_kernels
-
             if len(self._everyone) != len(q):
                 self._everyone = np.ones(len(q), dtype=np.bool_)
-            details["max_violation"] = float(measure_kernels.max_violation(
-                np.ascontiguousarray(q[:, : engine.dim]), xo, self._kernel.group_of, frame_kernels.IDENTITY_FRAME,
-                False, f, self._everyone, *self._distances))
-        return swarm_metrics(engine.model, view, pairs, q, theta, th, details)
+            violation = float(measure_kernels.max_violation(
+                positions, xo, self._kernel.group_of, frame_kernels.IDENTITY_FRAME, False, f, self._everyone,
+                *self._distances))
+        else:
+            violation = view.max_violation(positions, {"xo": xo})
+        nearest = math.sqrt(nearest2)
+        return {
+            "V": float(value),
+            "max_violation": violation,
+            "min_spacing": nearest if nearest < pairs.cutoff else nearest_spacing(positions),
+            "n_inside": int(n_inside),
+            "n_active": len(q),
+            "inter_group_rate": float(rate),
+        }

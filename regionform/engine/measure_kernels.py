@@ -1,5 +1,5 @@
-"""Compiled per-output-point work of the compiled paths: the region's frame at many times, and
-the exact region distance of measure().
+"""Compiled per-output-point work of the compiled paths: the region's frame at many times, the
+exact region distance of measure(), and the metrics of several groups.
 
 - :func:`frame_table`: the frame values (frame_kernels.FRAME_WIDTH: R, s, Omega, Omega', s'/s,
   (s'/s)') of a turning / scaling region at every stage time of a communication step in one
@@ -8,7 +8,10 @@ the exact region distance of measure().
 - :func:`max_violation`: Region.distance (regionform.geometry.region_geometry, regionform.geometry.regions3d) of
   the robots near the boundary, for discs, annuli, balls and shells (the radial gap) and
   ellipses (Newton on the nearest-point equation, every point iterated until all have
-  converged, as the numpy code), in the region's frame when it turns and scales.
+  converged, as the numpy code), in the region's frame when it turns and scales;
+- :func:`groups_metrics`: V of eq. 22 with per-pair weights, the robots inside, the nearest
+  pair and inter_group_rate of several groups (regionform.control.groups), every sum in numpy's
+  order of additions (:func:`numpy_order_sum`), so the same floats as the numpy path.
 
 Like kernels.py this file has no package-relative imports: the FMU loads it from a stable
 copy by path so that numba's on-disk cache keeps hitting.
@@ -168,3 +171,137 @@ def _group_violation(q, rows, xo, frame, moving, f, kind, geometry):
             d = frame[_S] * distance[k] if moving else distance[k]
             worst = max(worst, max(d, tiny))
     return worst
+
+
+# numpy's float64 add reduction (np.sum, ndarray.sum of a contiguous array): runs of at most
+# _PAIRWISE_BLOCK terms summed in 8 interleaved partial sums, longer runs split in halves
+_PAIRWISE_BLOCK = 128
+_STACK = 192  # pending halves of numpy_order_sum: more than 2 per halving of any array length
+
+
+@_jit
+def numpy_order_sum(terms, start, count):
+    """terms[start:start + count].sum() with numpy's order of additions: 0.0 plus numpy's pairwise
+    sum, whose halves are summed apart down to runs of at most _PAIRWISE_BLOCK terms (:func:`_run_sum`)
+    and added back up the same tree. The same float as ndarray.sum on a contiguous array.
+
+    The tree is walked with explicit stacks, not recursion (numba's on-disk cache cannot hold a
+    function that calls itself)."""
+    todo_start, todo_count = np.empty(_STACK, dtype=np.intp), np.empty(_STACK, dtype=np.intp)
+    todo_join = np.empty(_STACK, dtype=np.bool_)  # True: both halves are summed, add them
+    partial = np.empty(_STACK)
+    top, n_partial = 1, 0
+    todo_start[0], todo_count[0], todo_join[0] = start, count, False
+    while top:
+        top -= 1
+        at, n = todo_start[top], todo_count[top]
+        if todo_join[top]:
+            n_partial -= 1
+            partial[n_partial - 1] = partial[n_partial - 1] + partial[n_partial]
+        elif n <= _PAIRWISE_BLOCK:
+            partial[n_partial] = _run_sum(terms, at, n)
+            n_partial += 1
+        else:
+            half = n // 2
+            half -= half % 8
+            # popped in the reverse order: the first half, the second half, then their sum
+            todo_start[top], todo_count[top], todo_join[top] = at, n, True
+            todo_start[top + 1], todo_count[top + 1], todo_join[top + 1] = at + half, n - half, False
+            todo_start[top + 2], todo_count[top + 2], todo_join[top + 2] = at, half, False
+            top += 3
+    return 0.0 + partial[0]
+
+
+@_jit
+def _run_sum(terms, start, count):
+    """numpy's pairwise sum of at most _PAIRWISE_BLOCK terms: in order below 8, else 8 interleaved
+    partial sums added as a tree, then the last count % 8 terms in order."""
+    if count < 8:
+        total = -0.0
+        for k in range(start, start + count):
+            total += terms[k]
+        return total
+    r0, r1, r2, r3 = terms[start], terms[start + 1], terms[start + 2], terms[start + 3]
+    r4, r5, r6, r7 = terms[start + 4], terms[start + 5], terms[start + 6], terms[start + 7]
+    k = 8
+    while k < count - count % 8:
+        at = start + k
+        r0 += terms[at]
+        r1 += terms[at + 1]
+        r2 += terms[at + 2]
+        r3 += terms[at + 3]
+        r4 += terms[at + 4]
+        r5 += terms[at + 5]
+        r6 += terms[at + 6]
+        r7 += terms[at + 7]
+        k += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while k < count:
+        total += terms[start + k]
+        k += 1
+    return total
+
+
+@_jit
+def groups_metrics(s, theta, theta_hat, f, q, group_of, region_weight, pair_scale, inverse_gain, pair_i, pair_j,
+                   r_pair, k_pair, vo):
+    """(V, robots inside, nearest pair distance^2 or inf, E) of several groups at one instant,
+    each sum term by term and in the order of regionform.control.controller.lyapunov and
+    regionform.control.groups._GroupsView.inter_group_rate, so the same floats as numpy's:
+
+    V = sum_i 1/2 m_i |s_i|^2 + 1/2 sum_i dtheta_i^T L_i^-1 dtheta_i
+      + 1/2 sum_i alpha_i k_p,i sum_l k_l max(0, f_l)^2 + 1/2 sum_pairs gamma k_p k_ij max(0, g_ij)^2 (eq. 22),
+    E = -2 sum_{pairs of different groups, g_ij > 0} gamma k_p k_ij g_ij (x_i - x_j).(x_o,a' - x_o,b').
+
+    Per robot: ``region_weight`` (N, M) alpha k_p k_l, ``pair_scale`` (N,) gamma k_p,
+    ``inverse_gain`` (N, 2) L^-1 (ones without adaptation); per pair r_ij, k_ij; x_o' (G, dim).
+    """
+    n_robots, dim = s.shape
+    n_pairs = pair_i.shape[0]
+    kinetic = np.empty(n_robots)
+    for n in range(n_robots):
+        s2 = 0.0
+        for c in range(dim):
+            s2 += s[n, c] * s[n, c]
+        kinetic[n] = 0.5 * theta[n, 0] * s2
+    width = theta.shape[1]
+    estimate = np.empty(n_robots * width)
+    for n in range(n_robots):
+        for c in range(width):
+            dtheta = theta[n, c] - theta_hat[n, c]
+            estimate[n * width + c] = dtheta * dtheta * inverse_gain[n, c]
+    n_objectives = f.shape[1]
+    region = np.empty(n_robots * n_objectives)
+    n_inside = 0
+    for n in range(n_robots):
+        inside = True
+        for m in range(n_objectives):
+            value = f[n, m]
+            inside = inside and value <= 0.0
+            active = value if (value >= 0.0 or math.isnan(value)) else 0.0  # np.maximum(f, 0)
+            region[n * n_objectives + m] = region_weight[n, m] * (active * active)
+        n_inside += inside
+    spacing = np.empty(n_pairs)
+    across = np.empty(n_pairs)
+    n_across = 0
+    nearest2 = np.inf
+    for p in range(n_pairs):
+        i, j = pair_i[p], pair_j[p]
+        d2 = 0.0
+        for c in range(dim):
+            d2 += (q[i, c] - q[j, c]) * (q[i, c] - q[j, c])
+        nearest2 = min(nearest2, d2)
+        g = r_pair[p] * r_pair[p] - d2
+        weight = pair_scale[i] * k_pair[p]
+        active = g if (g >= 0.0 or math.isnan(g)) else 0.0
+        spacing[p] = weight * (active * active)
+        a, b = group_of[i], group_of[j]
+        if a != b and g > 0.0:
+            dot = 0.0
+            for c in range(dim):
+                dot += (q[i, c] - q[j, c]) * (vo[a, c] - vo[b, c])
+            across[n_across] = weight * g * dot
+            n_across += 1
+    value = (numpy_order_sum(kinetic, 0, n_robots) + 0.5 * numpy_order_sum(estimate, 0, estimate.shape[0])
+             + 0.5 * numpy_order_sum(region, 0, region.shape[0]) + 0.5 * numpy_order_sum(spacing, 0, n_pairs))
+    return value, n_inside, nearest2, -2.0 * numpy_order_sum(across, 0, n_across)
