@@ -29,15 +29,13 @@ def frame_rows(motion, times) -> np.ndarray:
     (motion.RegionMotion.law_codes) are evaluated in one compiled call, the same formulas in
     the same order (libm's cos, sin and exp as Python's math); a waypoint spline law row by row.
     """
-    codes = motion.law_codes
-    if codes is not None:
+    coded = _coded_laws(motion)
+    if coded is not None:
         from . import measure_kernels  # numba, when installed
 
         flat = np.ascontiguousarray(times, dtype=float).reshape(-1)
         out = np.empty((flat.shape[0], 15))
-        (rotation_code, rotation), (scale_code, scale) = codes
-        measure_kernels.frame_table(flat, rotation_code, np.array(rotation, dtype=float), scale_code,
-                                    np.array(scale, dtype=float), out)
+        measure_kernels.frame_table(flat, *coded, out)
         return out.reshape(np.shape(times) + (15,))
     rows = []
     for t in np.asarray(times, dtype=float).ravel().tolist():
@@ -49,6 +47,22 @@ def frame_rows(motion, times) -> np.ndarray:
                      omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
                      growth, s_ddot / s - growth * growth))
     return np.array(rows, dtype=float).reshape(np.shape(times) + (15,))
+
+
+_CODED_LAWS = [(None, None)]  # (the motion frame_rows saw last, its laws as measure_kernels.frame_table takes them)
+
+
+def _coded_laws(motion):
+    """(rotation code, its coefficients, scale code, its coefficients) of ``motion``'s closed-form
+    laws, or None; kept for the last motion asked about (motions are immutable, and a host's
+    ExtrapolatedMotion is a new object at every change)."""
+    seen, laws = _CODED_LAWS[0]  # one read: another thread may replace the pair
+    if seen is not motion:
+        codes = motion.law_codes
+        laws = None if codes is None else tuple(
+            part for code, coefficients in codes for part in (code, np.array(coefficients, dtype=float)))
+        _CODED_LAWS[0] = (motion, laws)
+    return laws
 
 
 def compiled_distance(region, dim: int):
