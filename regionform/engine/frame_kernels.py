@@ -71,6 +71,14 @@ def _jit(function):
     return numba.njit(cache=True, nogil=True, error_model="numpy")(function) if AVAILABLE else function
 
 
+def _jit_inlined(function):
+    """_jit, and numba inlines the function into its callers: a call that hands over some thirty
+    arrays costs about as much as the right-hand side of 30 robots (measured: one RK4 step 20%
+    faster). numba inlines only calls of at most 30 arguments (CPython passes more as *args)."""
+    return (numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(function) if AVAILABLE
+            else function)
+
+
 @_jit
 def _stage_hessians(hessians, frame, moving, out):
     """hess f_l in the frame: (R hess f0_l) R^T / s^2, as Region._evaluate_moving (one group: a
@@ -128,12 +136,13 @@ def _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus
                 minus_dot[j, c] += force_dot
 
 
-@_jit
+@_jit_inlined
 def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
-         offsets_all, hessians, linear_all, constants_all, kl_all, ks_all, gain_all, scalars, kq, kv, kt, plus, minus,
-         plus_dot, minus_dot, stage_hess, f_out, s_out, record, axes):
+         forms, kq, kv, kt, plus, minus, plus_dot, minus_dot, stage_hess, f_out, s_out, record, axes):
     """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20). Robot n follows
-    group g = group_of[n]: x_o etc. (G, dim), objectives and gains per group (one row: one group)."""
+    group g = group_of[n]: x_o etc. (G, dim), objectives and gains per group (one row: one group);
+    ``forms`` = (offsets, Hessians, linear terms, constants, k_l, K_s, adaptation gains, scalars)."""
+    offsets_all, hessians, linear_all, constants_all, kl_all, ks_all, gain_all, scalars = forms
     n_robots, dim = x.shape[0], len(axes)
     _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot, axes)
     _stage_hessians(hessians, frame, moving, stage_hess)
@@ -255,6 +264,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
     qn, vn = work[_QN], work[_VN]
     ts, tn = theta_work[_TS], theta_work[_TN]
     plus, minus, plus_dot, minus_dot = work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT]
+    forms = (offsets, hessians, linear, constants, kl, ks, gain, scalars)
     for k in range(xo.shape[0]):
         if k > 0 or check_first:
             worst2 = 0.0
@@ -285,8 +295,8 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
                 sq, sv, st = qs, vs, ts
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
             _rhs(sq, sv, st, theta, xo[k, when], vo[k, when], ao[k, when], frames[k, when], moving, pair_i, pair_j,
-                 group_of, n_objectives, inter, offsets, hessians, linear, constants, kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot,
-                 minus_dot, stage_hess, f_out, s_out, False, axes)
+                 group_of, n_objectives, inter, forms, kq, kv, kt, plus, minus, plus_dot, minus_dot, stage_hess, f_out,
+                 s_out, False, axes)
         for n in range(n_robots):
             for c in range(dim):
                 qn[n, c] = q[n, c] + sixth * (work[3, n, c] + 2.0 * (work[6, n, c] + work[9, n, c]) + work[12, n, c])
@@ -322,9 +332,9 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_o
              s_out, screen, near, axes):
     """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.engine.kernels._metrics)
     of one group (x_o etc. (1, dim)); also fills f_out, s_out and near (robots with some f_l > -screen)."""
-    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
-         linear, constants, kl_all, ks, gain_all, scalars_all, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT],
-         work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
+    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
+         (offsets, hessians, linear, constants, kl_all, ks, gain_all, scalars_all), work[3], work[4], theta_work[5],
+         work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
     scalars, kl, gain = scalars_all[0], kl_all[0], gain_all[0]
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     dim = len(axes)
@@ -365,9 +375,9 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_o
 def _terms(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
            hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess, f_out, s_out, axes):
     """f (N, M) and s (N, dim) at one instant, x_o etc. (G, dim): what the metrics of several groups read."""
-    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets, hessians,
-         linear, constants, kl, ks, gain, scalars, work[3], work[4], theta_work[5], work[_PLUS], work[_MINUS],
-         work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
+    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
+         (offsets, hessians, linear, constants, kl, ks, gain, scalars), work[3], work[4], theta_work[5], work[_PLUS],
+         work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
 
 
 class FramePointMassKernel:
