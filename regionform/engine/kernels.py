@@ -15,9 +15,11 @@ The region reference x_o, x_o', x_o'' at every stage time is computed by the cal
 Before each step after the first the kernel applies the rebuild rule of
 :class:`~regionform.control.neighbours.VerletPairs` (some robot moved more than half the skin,
 counting 1.5 max|v| h for the coming step) and returns early when the list is stale, so
-the pair lists, and therefore the numbers, follow the numpy path's rebuild schedule. After
-each step it applies the engine's divergence guard; on failure the state is left at the
-last good step. No allocation happens inside the step loop: every buffer is in ``work``.
+the pair lists, and therefore the numbers, follow the numpy path's rebuild schedule. Within
+a call it sums over the list's near pairs only (see _advance: the others cannot be within r).
+After each step it applies the engine's divergence guard; on failure the state is left at the
+last good step. The state is held as (2, N) columns so that the per-robot loops run on several
+robots at once. No allocation happens inside the step loop: every buffer is in ``work``.
 
 numba is optional. Without it (or with ``REGIONFORM_KERNEL=numpy``) the engine uses numpy.
 
@@ -63,12 +65,13 @@ STATUS_REBUILD = 1  # the pair list went stale: rebuild, then call again for the
 STATUS_NOT_FINITE = 2
 STATUS_TOO_FAST = 3
 
-# work buffers, each (N, 2)
-_QS, _VS, _TS = 0, 1, 2                       # stage state
-_K = 3                                        # k1..k4 of q, v, theta_hat: 3 + 3 * stage + {0, 1, 2}
-_QN, _VN, _TN = 15, 16, 17                    # candidate new state
-_PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 18, 19, 20, 21
-_N_WORK = 22
+# work buffers, each (2, N): the x components of all robots, then the y components
+_QS, _VS, _TS, _K = 0, 1, 2, 3          # stage state; k1..k4 of q, v, theta_hat at 3 + 3 * stage + {0, 1, 2}
+_Q, _V, _TH, _QN, _VN, _TN = 15, 16, 17, 18, 19, 20  # state and candidate next state (swapped each step)
+_THETA, _PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 21, 22, 23, 24, 25
+_XI, _RATE_A, _RATE_B = 26, 27, 28      # sums over the objectives (eqs. 8, 31-32)
+_NEAR_REFERENCE, _N_WORK = 29, 30       # positions where the near pairs were taken
+_NEAR_MARGIN = 0.25                     # near pairs: within (1 + this) r
 
 
 def requested_kernel() -> str:
@@ -115,151 +118,188 @@ def _jit(function):
 
 
 @_jit
-def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, offsets, hessians, linear,
-         constants, kl, ks, gain, scalars, kq, kv, kt, plus, minus, plus_dot, minus_dot, f_out, s_out, record):
-    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20)."""
+def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, n_pairs, offsets, hessians, linear,
+         constants, kl, ks, gain, scalars, kq, kv, kt, work, f_out, s_out, record):
+    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20); arrays (2, N).
+
+    Each robot's numbers come from the numpy path's operations in its order; robots are the
+    inner loops (per objective, then for eqs. 14-20) so that they are computed several at once.
+    """
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
-    n_robots, n_objectives = x.shape[0], offsets.shape[0]
-    plus[:, :] = 0.0
-    minus[:, :] = 0.0
-    plus_dot[:, :] = 0.0
-    minus_dot[:, :] = 0.0
+    n_robots, n_objectives = x.shape[1], offsets.shape[0]
+    plus, minus, plus_dot, minus_dot = work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT]
+    xi, rate_a, rate_b = work[_XI], work[_RATE_A], work[_RATE_B]
+    work[_PLUS:_RATE_B + 1] = 0.0
     # eqs. 9, 13, 33-34: pair (i, j) adds its term to i and subtracts it from j (eq. 11)
     cut = r * r
-    for p in range(pair_i.shape[0]):
+    for p in range(n_pairs):
         i, j = pair_i[p], pair_j[p]
-        dx0, dx1 = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+        dx0, dx1 = x[0, i] - x[0, j], x[1, i] - x[1, j]
         g = cut - (dx0 * dx0 + dx1 * dx1)
         if g > 0.0:
-            dv0, dv1 = vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1]
+            dv0, dv1 = vel[0, i] - vel[0, j], vel[1, i] - vel[1, j]
             gdot = -2.0 * (dx0 * dv0 + dx1 * dv1)
             c = -2.0 * kij * g
             f0, f1 = c * dx0, c * dx1
             fd0 = (-2.0 * kij) * (gdot * dx0 + g * dv0)
             fd1 = (-2.0 * kij) * (gdot * dx1 + g * dv1)
-            plus[i, 0] += f0
-            plus[i, 1] += f1
-            minus[j, 0] += f0
-            minus[j, 1] += f1
-            plus_dot[i, 0] += fd0
-            plus_dot[i, 1] += fd1
-            minus_dot[j, 0] += fd0
-            minus_dot[j, 1] += fd1
-    for n in range(n_robots):
-        x0, x1 = x[n, 0], x[n, 1]
-        v0, v1 = vel[n, 0], vel[n, 1]
-        dv0, dv1 = v0 - vo0, v1 - vo1
-        xi0 = xi1 = 0.0
-        rate_a0 = rate_a1 = rate_b0 = rate_b1 = 0.0
-        for m in range(n_objectives):
+            plus[0, i], plus[1, i] = plus[0, i] + f0, plus[1, i] + f1
+            minus[0, j], minus[1, j] = minus[0, j] + f0, minus[1, j] + f1
+            plus_dot[0, i], plus_dot[1, i] = plus_dot[0, i] + fd0, plus_dot[1, i] + fd1
+            minus_dot[0, j], minus_dot[1, j] = minus_dot[0, j] + fd0, minus_dot[1, j] + fd1
+    for m in range(n_objectives):
+        centre0, centre1 = xo0 + offsets[m, 0], xo1 + offsets[m, 1]
+        h00, h01, h10, h11 = hessians[m, 0, 0], hessians[m, 0, 1], hessians[m, 1, 0], hessians[m, 1, 1]
+        b0, b1, constant, k = linear[m, 0], linear[m, 1], constants[m], kl[m]
+        for n in range(n_robots):
             # eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A
-            d0 = x0 - (xo0 + offsets[m, 0])
-            d1 = x1 - (xo1 + offsets[m, 1])
-            h00, h01, h10, h11 = hessians[m, 0, 0], hessians[m, 0, 1], hessians[m, 1, 0], hessians[m, 1, 1]
-            b0, b1 = linear[m, 0], linear[m, 1]
+            d0 = x[0, n] - centre0
+            d1 = x[1, n] - centre1
+            dv0, dv1 = vel[0, n] - vo0, vel[1, n] - vo1
             g0 = (d0 * h00 + d1 * h10) + b0
             g1 = (d0 * h01 + d1 * h11) + b1
-            f = 0.5 * ((g0 + b0) * d0 + (g1 + b1) * d1) + constants[m]
+            f = 0.5 * ((g0 + b0) * d0 + (g1 + b1) * d1) + constant
             if record:
                 f_out[n, m] = f
-            w = kl[m] * max(f, 0.0)
+            w = k * max(f, 0.0)
             # eq. 8 and eqs. 31-32 (fdot switches off with the constraint)
-            xi0 += w * g0
-            xi1 += w * g1
+            xi[0, n], xi[1, n] = xi[0, n] + w * g0, xi[1, n] + w * g1
             fdot = g0 * dv0 + g1 * dv1 if f > 0.0 else 0.0
-            rate_a0 += (kl[m] * fdot) * g0
-            rate_a1 += (kl[m] * fdot) * g1
-            rate_b0 += w * (h00 * dv0 + h01 * dv1)
-            rate_b1 += w * (h10 * dv0 + h11 * dv1)
-        rho0, rho1 = plus[n, 0] - minus[n, 0], plus[n, 1] - minus[n, 1]
-        rho_dot0, rho_dot1 = plus_dot[n, 0] - minus_dot[n, 0], plus_dot[n, 1] - minus_dot[n, 1]
+            rate_a[0, n], rate_a[1, n] = rate_a[0, n] + (k * fdot) * g0, rate_a[1, n] + (k * fdot) * g1
+            rate_b[0, n] += w * (h00 * dv0 + h01 * dv1)
+            rate_b[1, n] += w * (h10 * dv0 + h11 * dv1)
+    ks0, ks1, gain0, gain1 = ks[0], ks[1], gain[0], gain[1]
+    for n in range(n_robots):
+        v0, v1 = vel[0, n], vel[1, n]
+        xi0, xi1 = xi[0, n], xi[1, n]
+        rho0, rho1 = plus[0, n] - minus[0, n], plus[1, n] - minus[1, n]
+        rho_dot0, rho_dot1 = plus_dot[0, n] - minus_dot[0, n], plus_dot[1, n] - minus_dot[1, n]
         # eqs. 14-16
         xr_dot0 = vo0 - alpha * xi0 - gamma * rho0
         xr_dot1 = vo1 - alpha * xi1 - gamma * rho1
-        xr_ddot0 = ao0 - alpha * (rate_a0 + rate_b0) - gamma * rho_dot0
-        xr_ddot1 = ao1 - alpha * (rate_a1 + rate_b1) - gamma * rho_dot1
+        xr_ddot0 = ao0 - alpha * (rate_a[0, n] + rate_b[0, n]) - gamma * rho_dot0
+        xr_ddot1 = ao1 - alpha * (rate_a[1, n] + rate_b[1, n]) - gamma * rho_dot1
         s0, s1 = v0 - xr_dot0, v1 - xr_dot1
         if record:
             s_out[n, 0], s_out[n, 1] = s0, s1
         # eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18), then eq. 1: m q'' + d q' = u
-        u0 = -ks[0] * s0 + (th[n, 0] * xr_ddot0 + th[n, 1] * xr_dot0)
-        u1 = -ks[1] * s1 + (th[n, 0] * xr_ddot1 + th[n, 1] * xr_dot1)
+        u0 = -ks0 * s0 + (th[0, n] * xr_ddot0 + th[1, n] * xr_dot0)
+        u1 = -ks1 * s1 + (th[0, n] * xr_ddot1 + th[1, n] * xr_dot1)
         u0 -= kp * (alpha * xi0 + gamma * rho0)
         u1 -= kp * (alpha * xi1 + gamma * rho1)
-        kq[n, 0], kq[n, 1] = v0, v1
-        kv[n, 0] = (u0 - theta[n, 1] * v0) / theta[n, 0]
-        kv[n, 1] = (u1 - theta[n, 1] * v1) / theta[n, 0]
+        kq[0, n], kq[1, n] = v0, v1
+        kv[0, n] = (u0 - theta[1, n] * v0) / theta[0, n]
+        kv[1, n] = (u1 - theta[1, n] * v1) / theta[0, n]
         # eq. 20: theta_hat' = -L Y^T s
-        if adapt != 0.0:
-            kt[n, 0] = -gain[0] * (xr_ddot0 * s0 + xr_ddot1 * s1)
-            kt[n, 1] = -gain[1] * (xr_dot0 * s0 + xr_dot1 * s1)
-        else:
-            kt[n, 0] = 0.0
-            kt[n, 1] = 0.0
+        kt[0, n] = -gain0 * (xr_ddot0 * s0 + xr_ddot1 * s1) if adapt != 0.0 else 0.0
+        kt[1, n] = -gain1 * (xr_dot0 * s0 + xr_dot1 * s1) if adapt != 0.0 else 0.0
+
+
+@_jit
+def _near_pairs(x, pair_i, pair_j, reach2, slack2, near, near_reference, count):
+    """The pairs of the list (in its order) closer than sqrt(reach2) at positions x (2, N), taken
+    anew when ``count`` < 0 or some robot moved more than sqrt(slack2) since: the only pairs
+    :func:`_rhs` can find within r. Returns how many there are (the first ``count`` of near)."""
+    away = count < 0
+    for n in range(x.shape[1]):
+        m0, m1 = x[0, n] - near_reference[0, n], x[1, n] - near_reference[1, n]
+        away |= m0 * m0 + m1 * m1 > slack2
+    if not away:
+        return count
+    count = 0
+    for p in range(pair_i.shape[0]):
+        i, j = pair_i[p], pair_j[p]
+        dx0, dx1 = x[0, i] - x[0, j], x[1, i] - x[1, j]
+        near[0, count], near[1, count] = i, j
+        count += not (dx0 * dx0 + dx1 * dx1 >= reach2)
+    near_reference[:, :] = x
+    return count
+
+
+@_jit
+def _guard(qn, vn, tn, max_speed):
+    """The engine's divergence guard: (STATUS_DONE, -1, 0.0), or the first non-finite robot, or the
+    fastest one (the first of equals) when it exceeds max_speed. Flags first, in vectorised code."""
+    bad = too_fast = 0
+    for n in range(qn.shape[1]):
+        bad |= not (np.isfinite(qn[0, n]) and np.isfinite(qn[1, n]) and np.isfinite(vn[0, n])
+                    and np.isfinite(vn[1, n]) and np.isfinite(tn[0, n]) and np.isfinite(tn[1, n]))
+        too_fast |= math.sqrt(vn[0, n] * vn[0, n] + vn[1, n] * vn[1, n]) > max_speed
+    fastest, top = -1, -1.0
+    for n in range(qn.shape[1] if bad or too_fast else 0):
+        if not (np.isfinite(qn[0, n]) and np.isfinite(qn[1, n]) and np.isfinite(vn[0, n])
+                and np.isfinite(vn[1, n]) and np.isfinite(tn[0, n]) and np.isfinite(tn[1, n])):
+            return STATUS_NOT_FINITE, n, 0.0
+        speed = math.sqrt(vn[0, n] * vn[0, n] + vn[1, n] * vn[1, n])
+        if speed > top:
+            fastest, top = n, speed
+    return (STATUS_TOO_FAST, fastest, top) if too_fast else (STATUS_DONE, -1, 0.0)
 
 
 @_jit
 def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, h, check_first, max_speed, offsets,
-             hessians, linear, constants, kl, ks, gain, scalars, work, f_out, s_out):
+             hessians, linear, constants, kl, ks, gain, scalars, work, near, f_out, s_out):
     """Up to len(xo) RK4 steps in place; xo[k] (3, 2) holds x_o at t_k, t_k + h/2, t_k + h.
 
     The pair list is checked before every step (before the first only if ``check_first``:
     a list just built is fresh). Returns (status, steps done, local robot or -1, speed).
+    The state is worked on as (2, N) columns in ``work`` and written back on return.
     """
     n_robots = q.shape[0]
     half = 0.5 * h
     sixth = h / 6.0
     qs, vs, ts = work[_QS], work[_VS], work[_TS]
-    qn, vn, tn = work[_QN], work[_VN], work[_TN]
-    plus, minus, plus_dot, minus_dot = work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT]
+    cq, cv, ct = work[_Q], work[_V], work[_TH]
+    nq, nv, nt = work[_QN], work[_VN], work[_TN]
+    true_theta, near_reference = work[_THETA], work[_NEAR_REFERENCE]
+    cq[:, :], cv[:, :], ct[:, :], true_theta[:, :] = q.T, v.T, th.T, theta.T
+    # near pairs: within r + margin; while no robot moved 0.45 margin since they were taken, no
+    # other pair of the list can come within r (triangle inequality), so skipping them is exact
+    margin = _NEAR_MARGIN * abs(scalars[4])
+    reach2 = (abs(scalars[4]) + margin) ** 2
+    slack2 = (0.45 * margin) ** 2
+    n_near = -1
+    status, done, robot, speed = STATUS_DONE, xo.shape[0], -1, 0.0
     for k in range(xo.shape[0]):
         if k > 0 or check_first:
-            worst2 = 0.0
-            speed2 = 0.0
+            worst2 = speed2 = 0.0
             for n in range(n_robots):
-                m0, m1 = q[n, 0] - reference[n, 0], q[n, 1] - reference[n, 1]
+                m0, m1 = cq[0, n] - reference[n, 0], cq[1, n] - reference[n, 1]
                 worst2 = max(worst2, m0 * m0 + m1 * m1)
-                speed2 = max(speed2, v[n, 0] * v[n, 0] + v[n, 1] * v[n, 1])
+                speed2 = max(speed2, cv[0, n] * cv[0, n] + cv[1, n] * cv[1, n])
             if not (math.sqrt(worst2) + 1.5 * math.sqrt(speed2) * h <= half_skin):
-                return STATUS_REBUILD, k, -1, 0.0
+                status, done = STATUS_REBUILD, k
+                break
         for stage in range(4):
             kq, kv, kt = work[_K + 3 * stage], work[_K + 3 * stage + 1], work[_K + 3 * stage + 2]
             if stage == 0:
-                sq, sv, st = q, v, th
+                sq, sv, st = cq, cv, ct
             else:
                 factor = h if stage == 3 else half
                 pq, pv, pt = work[_K + 3 * stage - 3], work[_K + 3 * stage - 2], work[_K + 3 * stage - 1]
-                for n in range(n_robots):
-                    for c in range(2):
-                        qs[n, c] = q[n, c] + factor * pq[n, c]
-                        vs[n, c] = v[n, c] + factor * pv[n, c]
-                        ts[n, c] = th[n, c] + factor * pt[n, c]
+                for c in range(2):
+                    for n in range(n_robots):
+                        qs[c, n] = cq[c, n] + factor * pq[c, n]
+                        vs[c, n] = cv[c, n] + factor * pv[c, n]
+                        ts[c, n] = ct[c, n] + factor * pt[c, n]
                 sq, sv, st = qs, vs, ts
+            n_near = _near_pairs(sq, pair_i, pair_j, reach2, slack2, near, near_reference, n_near)
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
-            _rhs(sq, sv, st, theta, xo[k, when, 0], xo[k, when, 1], vo[k, when, 0], vo[k, when, 1],
-                 ao[k, when, 0], ao[k, when, 1], pair_i, pair_j, offsets, hessians, linear, constants, kl, ks,
-                 gain, scalars, kq, kv, kt, plus, minus, plus_dot, minus_dot, f_out, s_out, False)
-        for n in range(n_robots):
-            for c in range(2):
-                qn[n, c] = q[n, c] + sixth * (work[3, n, c] + 2.0 * (work[6, n, c] + work[9, n, c]) + work[12, n, c])
-                vn[n, c] = v[n, c] + sixth * (work[4, n, c] + 2.0 * (work[7, n, c] + work[10, n, c]) + work[13, n, c])
-                tn[n, c] = th[n, c] + sixth * (work[5, n, c] + 2.0 * (work[8, n, c] + work[11, n, c]) + work[14, n, c])
-        # the engine's divergence guard: first non-finite robot, then the fastest one
-        for n in range(n_robots):
-            if not (np.isfinite(qn[n, 0]) and np.isfinite(qn[n, 1]) and np.isfinite(vn[n, 0])
-                    and np.isfinite(vn[n, 1]) and np.isfinite(tn[n, 0]) and np.isfinite(tn[n, 1])):
-                return STATUS_NOT_FINITE, k, n, 0.0
-        fastest, top = -1, -1.0
-        for n in range(n_robots):
-            speed = math.sqrt(vn[n, 0] * vn[n, 0] + vn[n, 1] * vn[n, 1])
-            if speed > top:
-                fastest, top = n, speed
-        if n_robots and top > max_speed:
-            return STATUS_TOO_FAST, k, fastest, top
-        q[:, :] = qn
-        v[:, :] = vn
-        th[:, :] = tn
-    return STATUS_DONE, xo.shape[0], -1, 0.0
+            _rhs(sq, sv, st, true_theta, xo[k, when, 0], xo[k, when, 1], vo[k, when, 0], vo[k, when, 1],
+                 ao[k, when, 0], ao[k, when, 1], near[0], near[1], n_near, offsets, hessians, linear, constants,
+                 kl, ks, gain, scalars, kq, kv, kt, work, f_out, s_out, False)
+        for c in range(2):
+            for n in range(n_robots):
+                nq[c, n] = cq[c, n] + sixth * (work[3, c, n] + 2.0 * (work[6, c, n] + work[9, c, n]) + work[12, c, n])
+                nv[c, n] = cv[c, n] + sixth * (work[4, c, n] + 2.0 * (work[7, c, n] + work[10, c, n]) + work[13, c, n])
+                nt[c, n] = ct[c, n] + sixth * (work[5, c, n] + 2.0 * (work[8, c, n] + work[11, c, n]) + work[14, c, n])
+        status, robot, speed = _guard(nq, nv, nt, max_speed)
+        if status != STATUS_DONE:
+            done = k
+            break
+        cq, nq, cv, nv, ct, nt = nq, cq, nv, cv, nt, ct
+    q[:, :], v[:, :], th[:, :] = cq.T, cv.T, ct.T
+    return status, done, robot, speed
 
 
 @_jit
@@ -271,9 +311,10 @@ def _metrics(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, line
     V = sum 1/2 m s.s + 1/2 sum dtheta^2 L^-1 + 1/2 alpha kp sum k_l max(0, f_l)^2
       + 1/2 gamma kp k_ij sum_pairs max(0, g_ij)^2 (each unordered pair once), as controller.lyapunov.
     """
-    _rhs(q, v, th, theta, reference[0, 0], reference[0, 1], reference[1, 0], reference[1, 1], reference[2, 0],
-         reference[2, 1], pair_i, pair_j, offsets, hessians, linear, constants, kl, ks, gain, scalars,
-         work[3], work[4], work[5], work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT], f_out, s_out, True)
+    work[_Q][:, :], work[_V][:, :], work[_TH][:, :], work[_THETA][:, :] = q.T, v.T, th.T, theta.T
+    _rhs(work[_Q], work[_V], work[_TH], work[_THETA], reference[0, 0], reference[0, 1], reference[1, 0],
+         reference[1, 1], reference[2, 0], reference[2, 1], pair_i, pair_j, pair_i.shape[0], offsets, hessians,
+         linear, constants, kl, ks, gain, scalars, work[3], work[4], work[5], work, f_out, s_out, True)
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     kinetic = estimate = region = spacing = 0.0
     n_inside = 0
@@ -321,28 +362,30 @@ class PointMassKernel:
         self.gain = np.ascontiguousarray(np.broadcast_to(np.asarray(gains.adaptation_gain, dtype=float), (2,)))
         self.scalars = np.array([gains.kp, gains.kij, gains.alpha, gains.gamma, gains.r, 1.0 if gains.adapt else 0.0])
         self.max_speed = float(max_speed)
-        self._work = np.empty((_N_WORK, 0, 2))
+        self._work = np.empty((_N_WORK, 2, 0))
+        self._near = np.empty((2, 0), dtype=np.intp)
         self._f = np.empty((0, n_objectives))
         self._s = np.empty((0, 2))
-        self._near = np.empty(0, dtype=np.bool_)
+        self._near_robots = np.empty(0, dtype=np.bool_)
 
     def _buffers(self, n_robots: int):
-        if self._work.shape[1] != n_robots:
-            self._work = np.zeros((_N_WORK, n_robots, 2))
+        if self._work.shape[2] != n_robots:
+            self._work = np.zeros((_N_WORK, 2, n_robots))
             self._f = np.zeros((n_robots, len(self.constants)))
             self._s = np.zeros((n_robots, 2))
-            self._near = np.zeros(n_robots, dtype=np.bool_)
+            self._near_robots = np.zeros(n_robots, dtype=np.bool_)
         return self._work
 
     def advance(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin: float, h: float,
                 check_first: bool):
         """Advance (q, v, th) in place by up to len(xo) steps; see :func:`_advance` for the result."""
         work = self._buffers(len(q))
+        if self._near.shape[1] < len(pair_i):
+            self._near = np.zeros((2, len(pair_i)), dtype=np.intp)
         status, steps, robot, speed = _advance(
             q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, float(half_skin), float(h), bool(check_first),
-            self.max_speed,
-            self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
-            work, self._f, self._s)
+            self.max_speed, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
+            self.scalars, work, self._near, self._f, self._s)
         return int(status), int(steps), int(robot), float(speed)
 
     def metrics(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j, screen: float):
@@ -351,8 +394,8 @@ class PointMassKernel:
         reference = np.array([xo, vo, ao], dtype=float).reshape(3, 2)
         value, n_inside, nearest2 = _metrics(
             q, v, th, theta, reference, pair_i, pair_j, self.offsets, self.hessians, self.linear, self.constants,
-            self.kl, self.ks, self.gain, self.scalars, work, self._f, self._s, float(screen), self._near)
-        return float(value), int(n_inside), float(nearest2), self._near.copy()
+            self.kl, self.ks, self.gain, self.scalars, work, self._f, self._s, float(screen), self._near_robots)
+        return float(value), int(n_inside), float(nearest2), self._near_robots.copy()
 
 
 # ----------------------------------------------------------------------------- FMU cache
