@@ -6,9 +6,10 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* work buffers, each (n, 2), numbered as in regionform.engine.kernels */
+/* work buffers, each (n, 2): stage state, k1..k4, candidate state, the spacing sums (plus for
+ * the i side, minus for the j side, as the kernel's two bincounts), the objective sums */
 enum { QS = 0, VS = 1, TS = 2, K0 = 3, QN = 15, VN = 16, TN = 17, PLUS = 18, MINUS = 19,
-       PLUS_DOT = 20, MINUS_DOT = 21, N_WORK = 22 };
+       PLUS_DOT = 20, MINUS_DOT = 21, XI = 22, RATE_A = 23, RATE_B = 24, N_WORK = 25 };
 
 #define BUFFER(e, k) ((e)->work + (size_t)(k) * 2u * (size_t)(e)->n)
 
@@ -35,6 +36,10 @@ rf_engine *rf_engine_new(int n_robots) {
     e->pair_capacity = 16 * n_robots;
     e->pair_i = calloc((size_t)e->pair_capacity, sizeof(int));
     e->pair_j = calloc((size_t)e->pair_capacity, sizeof(int));
+    e->near_i = calloc((size_t)e->pair_capacity, sizeof(int));
+    e->near_j = calloc((size_t)e->pair_capacity, sizeof(int));
+    e->near_reference = calloc(2 * n, sizeof(double));
+    e->n_near = -1;
     e->cell_capacity = 4 * n_robots + 16;
     e->cell_head = calloc((size_t)e->cell_capacity, sizeof(int));
     e->cell_next = calloc(n, sizeof(int));
@@ -43,6 +48,7 @@ rf_engine *rf_engine_new(int n_robots) {
     e->sliding = calloc(2 * n, sizeof(double));
     if (!e->q || !e->v || !e->th || !e->theta || !e->active || !e->members || !e->cq || !e->cv ||
         !e->cth || !e->ctheta || !e->work || !e->reference || !e->pair_i || !e->pair_j ||
+        !e->near_i || !e->near_j || !e->near_reference ||
         !e->cell_head || !e->cell_next || !e->scratch || !e->f || !e->sliding) {
         rf_engine_free(e);
         return NULL;
@@ -54,7 +60,7 @@ void rf_engine_free(rf_engine *e) {
     if (e == NULL) return;
     free(e->q); free(e->v); free(e->th); free(e->theta); free(e->active); free(e->members);
     free(e->cq); free(e->cv); free(e->cth); free(e->ctheta); free(e->work); free(e->reference);
-    free(e->pair_i); free(e->pair_j); free(e->cell_head); free(e->cell_next); free(e->scratch);
+    free(e->pair_i); free(e->pair_j); free(e->near_i); free(e->near_j); free(e->near_reference); free(e->cell_head); free(e->cell_next); free(e->scratch);
     free(e->f); free(e->sliding);
     free(e);
 }
@@ -169,13 +175,14 @@ void rf_engine_reference(const rf_engine *e, double t, double xo[2], double vo[2
 
 /* Derivatives of (q, v, theta_hat) of the members at one stage (eqs. 1, 8-20), the operations
  * of regionform.engine.kernels._rhs in its order. record: also keep f_l and s (for the metrics). */
-static void rhs(rf_engine *e, const double *x, const double *vel, const double *th,
+static void rhs(rf_engine *e, const double *restrict x, const double *restrict vel, const double *restrict th,
                 const double xo[2], const double vo[2], const double ao[2],
-                double *kq, double *kv, double *kt, int record) {
+                const int *pair_i, const int *pair_j, int n_pairs,
+                double *restrict kq, double *restrict kv, double *restrict kt, int record) {
     const rf_settings *s = &e->s;
     int n_robots = e->n_members, n_objectives = e->region.n;
-    double *plus = BUFFER(e, PLUS), *minus = BUFFER(e, MINUS);
-    double *plus_dot = BUFFER(e, PLUS_DOT), *minus_dot = BUFFER(e, MINUS_DOT);
+    double *restrict plus = BUFFER(e, PLUS), *restrict minus = BUFFER(e, MINUS);
+    double *restrict plus_dot = BUFFER(e, PLUS_DOT), *restrict minus_dot = BUFFER(e, MINUS_DOT);
     size_t n2 = 2u * (size_t)n_robots;
     memset(plus, 0, n2 * sizeof(double));
     memset(minus, 0, n2 * sizeof(double));
@@ -183,8 +190,8 @@ static void rhs(rf_engine *e, const double *x, const double *vel, const double *
     memset(minus_dot, 0, n2 * sizeof(double));
     /* eqs. 9, 13, 33-34: pair (i, j) adds its term to i and subtracts it from j (eq. 11) */
     double cut = s->r * s->r, kij = s->kij;
-    for (int p = 0; p < e->n_pairs; ++p) {
-        int i = e->pair_i[p], j = e->pair_j[p];
+    for (int p = 0; p < n_pairs; ++p) {
+        int i = pair_i[p], j = pair_j[p];
         double dx0 = x[2 * i] - x[2 * j], dx1 = x[2 * i + 1] - x[2 * j + 1];
         double g = cut - (dx0 * dx0 + dx1 * dx1);
         if (g > 0.0) {
@@ -206,64 +213,68 @@ static void rhs(rf_engine *e, const double *x, const double *vel, const double *
     }
     double kp = s->kp, alpha = s->alpha, gamma = s->gamma;
     double vo0 = vo[0], vo1 = vo[1], ao0 = ao[0], ao1 = ao[1];
-    for (int n = 0; n < n_robots; ++n) {
-        double x0 = x[2 * n], x1 = x[2 * n + 1];
-        double v0 = vel[2 * n], v1 = vel[2 * n + 1];
-        double dv0 = v0 - vo0, dv1 = v1 - vo1;
-        double xi0 = 0.0, xi1 = 0.0;
-        double rate_a0 = 0.0, rate_a1 = 0.0, rate_b0 = 0.0, rate_b1 = 0.0;
-        for (int m = 0; m < n_objectives; ++m) {
-            /* eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A */
-            double d0 = x0 - (xo[0] + e->region.offset[m][0]);
-            double d1 = x1 - (xo[1] + e->region.offset[m][1]);
-            double h00 = e->hessian[m][0][0], h01 = e->hessian[m][0][1];
-            double h10 = e->hessian[m][1][0], h11 = e->hessian[m][1][1];
-            double b0 = e->region.linear[m][0], b1 = e->region.linear[m][1];
+    double *restrict xi = BUFFER(e, XI), *restrict rate_a = BUFFER(e, RATE_A), *restrict rate_b = BUFFER(e, RATE_B);
+    memset(xi, 0, n2 * sizeof(double));
+    memset(rate_a, 0, n2 * sizeof(double));
+    memset(rate_b, 0, n2 * sizeof(double));
+    for (int m = 0; m < n_objectives; ++m) {
+        /* eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A */
+        double centre0 = xo[0] + e->region.offset[m][0], centre1 = xo[1] + e->region.offset[m][1];
+        double h00 = e->hessian[m][0][0], h01 = e->hessian[m][0][1];
+        double h10 = e->hessian[m][1][0], h11 = e->hessian[m][1][1];
+        double b0 = e->region.linear[m][0], b1 = e->region.linear[m][1];
+        double constant = e->region.constant[m], k = e->kl[m];
+        for (int n = 0; n < n_robots; ++n) {
+            double d0 = x[2 * n] - centre0, d1 = x[2 * n + 1] - centre1;
+            double dv0 = vel[2 * n] - vo0, dv1 = vel[2 * n + 1] - vo1;
             double g0 = (d0 * h00 + d1 * h10) + b0;
             double g1 = (d0 * h01 + d1 * h11) + b1;
-            double f = 0.5 * ((g0 + b0) * d0 + (g1 + b1) * d1) + e->region.constant[m];
+            double f = 0.5 * ((g0 + b0) * d0 + (g1 + b1) * d1) + constant;
             if (record) e->f[(size_t)n * RF_MAX_OBJECTIVES + (size_t)m] = f;
-            double w = e->kl[m] * (f > 0.0 ? f : 0.0);
+            double w = k * (f > 0.0 ? f : 0.0);
             /* eq. 8 and eqs. 31-32 (fdot switches off with the constraint) */
-            xi0 += w * g0;
-            xi1 += w * g1;
+            xi[2 * n] += w * g0;
+            xi[2 * n + 1] += w * g1;
             double fdot = f > 0.0 ? g0 * dv0 + g1 * dv1 : 0.0;
-            rate_a0 += (e->kl[m] * fdot) * g0;
-            rate_a1 += (e->kl[m] * fdot) * g1;
-            rate_b0 += w * (h00 * dv0 + h01 * dv1);
-            rate_b1 += w * (h10 * dv0 + h11 * dv1);
+            rate_a[2 * n] += (k * fdot) * g0;
+            rate_a[2 * n + 1] += (k * fdot) * g1;
+            rate_b[2 * n] += w * (h00 * dv0 + h01 * dv1);
+            rate_b[2 * n + 1] += w * (h10 * dv0 + h11 * dv1);
         }
+    }
+    double ks0 = s->Ks[0], ks1 = s->Ks[1], gain0 = s->adaptation_gain[0], gain1 = s->adaptation_gain[1];
+    int adapt = s->adapt;
+    const double *restrict true_theta = e->ctheta;
+    for (int n = 0; n < n_robots; ++n) {
+        double v0 = vel[2 * n], v1 = vel[2 * n + 1];
+        double xi0 = xi[2 * n], xi1 = xi[2 * n + 1];
         double rho0 = plus[2 * n] - minus[2 * n], rho1 = plus[2 * n + 1] - minus[2 * n + 1];
         double rho_dot0 = plus_dot[2 * n] - minus_dot[2 * n];
         double rho_dot1 = plus_dot[2 * n + 1] - minus_dot[2 * n + 1];
         /* eqs. 14-16 */
         double xr_dot0 = vo0 - alpha * xi0 - gamma * rho0;
         double xr_dot1 = vo1 - alpha * xi1 - gamma * rho1;
-        double xr_ddot0 = ao0 - alpha * (rate_a0 + rate_b0) - gamma * rho_dot0;
-        double xr_ddot1 = ao1 - alpha * (rate_a1 + rate_b1) - gamma * rho_dot1;
+        double xr_ddot0 = ao0 - alpha * (rate_a[2 * n] + rate_b[2 * n]) - gamma * rho_dot0;
+        double xr_ddot1 = ao1 - alpha * (rate_a[2 * n + 1] + rate_b[2 * n + 1]) - gamma * rho_dot1;
         double s0 = v0 - xr_dot0, s1 = v1 - xr_dot1;
         if (record) {
             e->sliding[2 * n] = s0;
             e->sliding[2 * n + 1] = s1;
         }
         /* eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18), then eq. 1: m q'' + d q' = u */
-        const double *hat = th + 2 * n, *true_theta = e->ctheta + 2 * n;
-        double u0 = -s->Ks[0] * s0 + (hat[0] * xr_ddot0 + hat[1] * xr_dot0);
-        double u1 = -s->Ks[1] * s1 + (hat[0] * xr_ddot1 + hat[1] * xr_dot1);
+        double m_hat = th[2 * n], d_hat = th[2 * n + 1];
+        double mass = true_theta[2 * n], damping = true_theta[2 * n + 1];
+        double u0 = -ks0 * s0 + (m_hat * xr_ddot0 + d_hat * xr_dot0);
+        double u1 = -ks1 * s1 + (m_hat * xr_ddot1 + d_hat * xr_dot1);
         u0 -= kp * (alpha * xi0 + gamma * rho0);
         u1 -= kp * (alpha * xi1 + gamma * rho1);
         kq[2 * n] = v0;
         kq[2 * n + 1] = v1;
-        kv[2 * n] = (u0 - true_theta[1] * v0) / true_theta[0];
-        kv[2 * n + 1] = (u1 - true_theta[1] * v1) / true_theta[0];
+        kv[2 * n] = (u0 - damping * v0) / mass;
+        kv[2 * n + 1] = (u1 - damping * v1) / mass;
         /* eq. 20: theta_hat' = -L Y^T s */
-        if (s->adapt) {
-            kt[2 * n] = -s->adaptation_gain[0] * (xr_ddot0 * s0 + xr_ddot1 * s1);
-            kt[2 * n + 1] = -s->adaptation_gain[1] * (xr_dot0 * s0 + xr_dot1 * s1);
-        } else {
-            kt[2 * n] = 0.0;
-            kt[2 * n + 1] = 0.0;
-        }
+        kt[2 * n] = adapt ? -gain0 * (xr_ddot0 * s0 + xr_ddot1 * s1) : 0.0;
+        kt[2 * n + 1] = adapt ? -gain1 * (xr_dot0 * s0 + xr_dot1 * s1) : 0.0;
     }
 }
 
@@ -317,7 +328,8 @@ static void rk4_step(rf_engine *e, double tk, double h) {
             st = ts;
         }
         int when = stage == 0 ? 0 : (stage == 3 ? 2 : 1);
-        rhs(e, sq, sv, st, xo[when], vo[when], ao[when], kq, kv, kt, 0);
+        rf_pairs_near(e, sq);
+        rhs(e, sq, sv, st, xo[when], vo[when], ao[when], e->near_i, e->near_j, e->n_near, kq, kv, kt, 0);
     }
     double *qn = BUFFER(e, QN), *vn = BUFFER(e, VN), *tn = BUFFER(e, TN);
     const double *k1q = BUFFER(e, 3), *k1v = BUFFER(e, 4), *k1t = BUFFER(e, 5);
@@ -384,6 +396,7 @@ int rf_engine_advance(rf_engine *e, double t, double interval, char *err, size_t
     double h = interval / (double)n;
     if (e->n_members > 0) {
         gather(e);
+        e->n_near = -1;  /* the state may have been set since the last step */
         for (long k = 0; k < n; ++k) {
             /* VerletPairs.update's rule, counting 1.5 max|v| h for the coming step */
             if (!e->has_reference || rf_pairs_stale(e, 1.0 * h)) {
@@ -422,7 +435,8 @@ void rf_engine_measure(rf_engine *e, rf_metrics *out) {
     if (!e->has_reference || rf_pairs_stale(e, 0.0)) rf_pairs_build(e);
     double xo[3][2];
     rf_engine_reference(e, e->time, xo[0], xo[1], xo[2]);
-    rhs(e, e->cq, e->cv, e->cth, xo[0], xo[1], xo[2], BUFFER(e, 3), BUFFER(e, 4), BUFFER(e, 5), 1);
+    rhs(e, e->cq, e->cv, e->cth, xo[0], xo[1], xo[2], e->pair_i, e->pair_j, e->n_pairs, BUFFER(e, 3),
+        BUFFER(e, 4), BUFFER(e, 5), 1);
     const rf_settings *s = &e->s;
     double kinetic = 0.0, estimate = 0.0, region = 0.0, spacing = 0.0, worst_distance = 0.0;
     int n_inside = 0, any_near = 0;

@@ -24,6 +24,8 @@
 #define RF_SUBSTEP_TOLERANCE 1e-9
 /* Robots with every objective below -RF_VIOLATION_SCREEN (m^2) are inside for sure. */
 #define RF_VIOLATION_SCREEN 1e-6
+/* Near pairs: within (1 + RF_NEAR_MARGIN) r; kept while no member moved 0.45 margin. */
+#define RF_NEAR_MARGIN 0.25
 /* Finite stand-in for "no pair" in the min_spacing output (regionform.fmi.variables). */
 #define RF_NO_PAIR_SPACING 1e300
 
@@ -61,13 +63,18 @@ typedef struct {
     int n_members;
     int *members;
     double *cq, *cv, *cth, *ctheta;
-    double *work;                             /* 22 (n, 2) buffers, as regionform.engine.kernels */
+    double *work;                             /* 25 (n, 2) buffers (rf_engine.c) */
 
     /* Verlet pair list over the members: within rN + skin, sorted i < j */
     double skin;
     int n_pairs, pair_capacity, has_reference;
     int *pair_i, *pair_j;
     double *reference;                        /* member positions at the last build */
+    /* near pairs: those of the list within (1 + RF_NEAR_MARGIN) r, in its order, taken at
+       near_reference; n_near < 0 when they must be taken anew (as regionform.engine.kernels) */
+    int n_near;
+    int *near_i, *near_j;
+    double *near_reference;
     int *cell_head, *cell_next, cell_capacity;
     int *scratch;
 
@@ -115,6 +122,7 @@ void rf_engine_measure(rf_engine *e, rf_metrics *out);
 /* pair list (rf_pairs.c) */
 int rf_pairs_build(rf_engine *e);
 int rf_pairs_stale(const rf_engine *e, double margin);
+void rf_pairs_near(rf_engine *e, const double *pos);
 double rf_nearest_spacing2(rf_engine *e);
 
 #endif

@@ -69,14 +69,18 @@ static void fill_cells(rf_engine *e, const grid *g, const double *pos, int m) {
     }
 }
 
+static int grow(int **list, int capacity) {
+    int *grown = realloc(*list, (size_t)capacity * sizeof(int));
+    if (grown == NULL) return -1;
+    *list = grown;
+    return 0;
+}
+
 static int grow_pairs(rf_engine *e) {
     int capacity = e->pair_capacity * 2;
-    int *pi = realloc(e->pair_i, (size_t)capacity * sizeof(int));
-    if (pi == NULL) return -1;
-    e->pair_i = pi;
-    int *pj = realloc(e->pair_j, (size_t)capacity * sizeof(int));
-    if (pj == NULL) return -1;
-    e->pair_j = pj;
+    if (grow(&e->pair_i, capacity) || grow(&e->pair_j, capacity) || grow(&e->near_i, capacity) ||
+        grow(&e->near_j, capacity))
+        return -1;
     e->pair_capacity = capacity;
     return 0;
 }
@@ -87,6 +91,7 @@ int rf_pairs_build(rf_engine *e) {
     for (int k = 0; k < 2 * m; ++k) e->reference[k] = pos[k];
     e->has_reference = 1;
     e->n_pairs = 0;
+    e->n_near = -1;
     if (m < 2) return 0;
     double radius = e->s.rN + e->skin;
     double radius2 = radius * radius;
@@ -132,6 +137,31 @@ int rf_pairs_stale(const rf_engine *e, double h) {
         speed2 = speed > speed2 || isnan(speed) ? speed : speed2;
     }
     return !(sqrt(worst2) + 1.5 * sqrt(speed2) * h <= 0.5 * e->skin);
+}
+
+/* The near pairs at member positions pos (2 per member), taken anew when n_near < 0 or some
+ * member moved more than 0.45 margin since they were: while no member does, no pair left out
+ * can come within r (triangle inequality), so the spacing forces summed over the near pairs
+ * are those summed over the whole list (regionform.engine.kernels._near_pairs). */
+void rf_pairs_near(rf_engine *e, const double *pos) {
+    double r = fabs(e->s.r), margin = RF_NEAR_MARGIN * r;
+    double reach2 = (r + margin) * (r + margin), slack2 = (0.45 * margin) * (0.45 * margin);
+    int away = e->n_near < 0;
+    for (int n = 0; n < e->n_members; ++n) {
+        double m0 = pos[2 * n] - e->near_reference[2 * n], m1 = pos[2 * n + 1] - e->near_reference[2 * n + 1];
+        away |= m0 * m0 + m1 * m1 > slack2;
+    }
+    if (!away) return;
+    int count = 0;
+    for (int p = 0; p < e->n_pairs; ++p) {
+        int i = e->pair_i[p], j = e->pair_j[p];
+        double dx0 = pos[2 * i] - pos[2 * j], dx1 = pos[2 * i + 1] - pos[2 * j + 1];
+        e->near_i[count] = i;
+        e->near_j[count] = j;
+        count += !(dx0 * dx0 + dx1 * dx1 >= reach2);
+    }
+    for (int k = 0; k < 2 * e->n_members; ++k) e->near_reference[k] = pos[k];
+    e->n_near = count;
 }
 
 /* Smallest squared distance between two members (INFINITY for fewer than two), exact: each
