@@ -59,6 +59,9 @@ _DIM = _MODEL.dim  # 2, or 3 for FMUs built with --dim 3 (robot[i].z, robot[i].v
 _AXES = ("x", "y", "z")[:_DIM]
 _ROBOT_OUT = _LAYOUT.slots([f"robot[{i}].{a}" for i in range(1, N_ROBOTS + 1)
                      for a in (*_AXES, *(f"v{a}" for a in _AXES))]).reshape(N_ROBOTS, 2 * _DIM)
+# contiguous (N, dim) slot arrays: numpy assigns through them ~8x faster than through strided views
+_POSITION_OUT = np.ascontiguousarray(_ROBOT_OUT[:, 0:_DIM])
+_VELOCITY_OUT = np.ascontiguousarray(_ROBOT_OUT[:, _DIM:])
 _ACTIVE = _LAYOUT.slots([f"robot[{i}].active" for i in range(1, N_ROBOTS + 1)])
 _ENTRY = _LAYOUT.slots([f"robot[{i}].{a}_entry" for i in range(1, N_ROBOTS + 1) for a in _AXES]).reshape(N_ROBOTS, _DIM)
 _REF = _LAYOUT.slots([f"reference.{p}{a}" for p in ("", "v", "a") for a in _AXES])
@@ -235,20 +238,22 @@ class __CLASS_NAME__(Fmi2Slave):
         """The host's region reference and motion inputs at communication point ``time``."""
         engine = self._engine
         reals, ints, bools = self._store.values
-        use = bool(bools[_USE_EXTERNAL])
-        ref = reals[_REF]
-        position, velocity, acceleration = ref[0:_DIM], ref[_DIM:2 * _DIM], ref[2 * _DIM:3 * _DIM]
-        if not use:
+        if not bools[_USE_EXTERNAL]:  # the scenario's path (this runs at every step: no values read)
             self._reference_samples = []
-        elif ints[_DIFFERENCED] == 1:  # from the positions at this and the last two points
-            kept = [(t, x) for t, x in self._reference_samples if t < time][1 - _SAMPLES_KEPT:]
-            self._reference_samples = kept + [(float(time), tuple(position.tolist()))]
-            velocity, acceleration = differenced_hold(self._reference_samples)
-        engine.set_external_reference(use, position, velocity, acceleration)
+            engine.set_external_reference(False)
+        else:
+            ref = reals[_REF]
+            position, velocity, acceleration = ref[0:_DIM], ref[_DIM:2 * _DIM], ref[2 * _DIM:3 * _DIM]
+            if ints[_DIFFERENCED] == 1:  # from the positions at this and the last two points
+                kept = [(t, x) for t, x in self._reference_samples if t < time][1 - _SAMPLES_KEPT:]
+                self._reference_samples = kept + [(float(time), tuple(position.tolist()))]
+                velocity, acceleration = differenced_hold(self._reference_samples)
+            engine.set_external_reference(True, position, velocity, acceleration)
         if _MOTION_IN is not None:
+            moving = bool(bools[_USE_EXTERNAL_MOTION])
+            inputs = dict(zip(_MOTION_KEYS, reals[_MOTION_IN].tolist())) if moving else {}
             try:
-                engine.set_external_motion(bool(bools[_USE_EXTERNAL_MOTION]),
-                                           **dict(zip(_MOTION_KEYS, reals[_MOTION_IN].tolist())))
+                engine.set_external_motion(moving, **inputs)
             except rf.errors.ParameterError as exc:  # an input out of range: name it as the host sees it
                 message = f"reference.{exc.key}: {exc.message}"
                 self.log(message, Fmi2Status.error)
@@ -310,8 +315,8 @@ class __CLASS_NAME__(Fmi2Slave):
         mark them stale, for the first read of one of them to compute (:meth:`_measure`)."""
         e = self._engine
         reals = self._store.values[0]
-        reals[_ROBOT_OUT[:, 0:_DIM]] = e.q[:, 0:_DIM]
-        reals[_ROBOT_OUT[:, _DIM:]] = e.v[:, 0:_DIM]
+        reals[_POSITION_OUT] = e.q[:, 0:_DIM]
+        reals[_VELOCITY_OUT] = e.v[:, 0:_DIM]
         if _HEADING_OUT is not None:
             reals[_HEADING_OUT] = e.q[:, 2]
         if metrics:

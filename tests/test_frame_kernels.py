@@ -196,7 +196,8 @@ def test_compiled_max_violation_is_region_distance(shape, moving):
     """measure_kernels' exact distance (the compiled measure()) against Region.distance on points
     in, on and around the region, static and turned / scaled: equal to round-off (libm's pow and
     hypot where numpy may use its own), 0 exactly where the region contains the point."""
-    from regionform.engine.frame_stepper import compiled_distance, frame_rows
+    from regionform.engine.frame_stepper import frame_rows
+    from regionform.engine.steppers import compiled_distance
     from regionform.motion.region_motion import make_motion
     from regionform.geometry.shape_registry import make_region
 
@@ -238,7 +239,7 @@ def test_compiled_max_violation_is_region_distance(shape, moving):
 
 
 def test_shapes_without_a_compiled_distance_say_so():
-    from regionform.engine.frame_stepper import compiled_distance
+    from regionform.engine.steppers import compiled_distance
     from regionform.geometry.shape_registry import make_region
 
     assert compiled_distance(make_region("crescent", r1=1.8, r2=1.1, offset=[-0.8, -0.8]), 2) is None

@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 import regionform
 from regionform.engine import kernels
 from regionform.engine.core import Engine
+from regionform.engine.steppers import CompiledStepper
 from regionform.errors import DivergenceError, ParameterError
 from regionform.control.neighbours import VerletPairs, nearest_spacing
 from regionform.scenario.core import load_scenario
@@ -173,6 +174,25 @@ def test_max_violation_screen_matches_full_distance(monkeypatch):
         engine.advance(0.01 * k, 0.01)
         xo = engine.reference(engine.time)[0]
         assert engine.measure()["max_violation"] == np.max(engine.region.distance(engine.q, xo))
+
+
+@needs_numba
+@pytest.mark.parametrize("name, overrides", [
+    ("ring", {}), ("ring", {"region": {"shape": "circle", "radius": 1.2}}), ("ellipse", {})])
+def test_compiled_max_violation_is_region_distance_to_the_bit(name, overrides, monkeypatch):
+    """The compiled path's max_violation (the exact distance in a kernel for discs and rings)
+    is Region.distance's largest value over every robot, bit for bit, at every output point."""
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    engine = Engine(load_scenario(name, overrides=overrides))
+    assert isinstance(engine.stepper, CompiledStepper)
+    assert (engine.stepper._distance is not None) == (name == "ring")
+    outside = 0
+    for k in range(60):
+        engine.advance(0.01 * k, 0.01)
+        full = np.max(engine.region.distance(engine.q, engine.reference(engine.time)[0]))
+        assert engine.measure()["max_violation"] == full
+        outside += full > 0
+    assert outside > 30  # the grid start lies partly outside: there is a distance to compare
 
 
 # ----------------------------------------------------------------------------- choosing a path

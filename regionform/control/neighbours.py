@@ -43,19 +43,20 @@ class VerletPairs:
         """Force a rebuild at the next :meth:`update` (robots joined, left or jumped)."""
         self._reference = None
 
-    def update(self, positions: np.ndarray, members: np.ndarray, margin: float = 0.0) -> None:
-        """Make sure the list holds every pair of ``members`` within ``cutoff``.
+    def update(self, positions: np.ndarray, members: np.ndarray | None = None, margin: float = 0.0) -> None:
+        """Make sure the list holds every pair of ``members`` (indices into ``positions``; None:
+        every row, in order) within ``cutoff``.
 
         ``margin`` is how far any robot may still move before the list is used next
         (for example max speed x step, covering the RK4 stages of the coming step).
         """
         if self._reference is not None:
-            moved = positions[members] - self._reference
+            moved = (positions if members is None else positions[members]) - self._reference
             # ndarray methods and math.sqrt: np.max's and np.sqrt's results without their dispatch
-            worst = math.sqrt(float(np.einsum("ij,ij->i", moved, moved).max())) if len(members) else 0.0
+            worst = math.sqrt(float(np.einsum("ij,ij->i", moved, moved).max())) if len(moved) else 0.0
             if worst + margin <= 0.5 * self.skin:
                 return
-        self._build(positions, members)
+        self._build(positions, np.arange(len(positions)) if members is None else members)
 
     def _build(self, positions: np.ndarray, members: np.ndarray) -> None:
         self.builds += 1

@@ -269,7 +269,7 @@ class Engine:
         q, v, th, theta = self.active_state()
         if len(q) == 0:
             return empty_metrics()
-        self.pairs.update(q[:, : self.dim], np.arange(len(q)))
+        self.pairs.update(q[:, : self.dim])
         return self.stepper.measure(self, q, v, th, theta)
 
     def lyapunov_rise_bound(self) -> float:

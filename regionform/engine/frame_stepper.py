@@ -15,7 +15,7 @@ import numpy as np
 
 from ..control.neighbours import nearest_spacing
 from ..control.swarm import VIOLATION_SCREEN
-from .steppers import CompiledStepper
+from .steppers import CompiledStepper, compiled_distances
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
@@ -63,31 +63,6 @@ def _coded_laws(motion):
             part for code, coefficients in codes for part in (code, np.array(coefficients, dtype=float)))
         _CODED_LAWS[0] = (motion, laws)
     return laws
-
-
-def compiled_distance(region, dim: int):
-    """(measure_kernels' distance kind, its coefficients) of ``region``'s exact distance, or None
-    when it has no compiled form (crescent, polygons, primitives, boxes, ...)."""
-    from . import measure_kernels
-
-    form = region.distance_form() if hasattr(region, "distance_form") else None
-    if form is None or (form[0] == "ellipse" and dim != 2):
-        return None
-    kind = {"balls": measure_kernels.DISTANCE_BALLS, "ellipse": measure_kernels.DISTANCE_ELLIPSE}[form[0]]
-    return kind, np.array(form[1], dtype=float)
-
-
-def compiled_distances(regions, dim: int):
-    """(kinds (G,), coefficients (G, width), zero-padded) of one region per group, what
-    measure_kernels.max_violation takes; None when some region has no compiled form."""
-    forms = [compiled_distance(region, dim) for region in regions]
-    if None in forms:
-        return None
-    width = max(len(coefficients) for _, coefficients in forms)
-    geometries = np.zeros((len(forms), width))
-    for g, (_, coefficients) in enumerate(forms):
-        geometries[g, : len(coefficients)] = coefficients
-    return np.array([kind for kind, _ in forms], dtype=np.intp), geometries
 
 
 def _point_mass_reason(model) -> str | None:

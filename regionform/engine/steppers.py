@@ -65,6 +65,31 @@ def rk4_step(rhs, t, h, q, v, th, theta):
     return q, v, th
 
 
+def compiled_distance(region, dim: int):
+    """(measure_kernels' distance kind, its coefficients) of ``region``'s exact distance, or None
+    when it has no compiled form (crescent, polygons, primitives, boxes, ...)."""
+    from . import measure_kernels
+
+    form = region.distance_form() if hasattr(region, "distance_form") else None
+    if form is None or (form[0] == "ellipse" and dim != 2):
+        return None
+    kind = {"balls": measure_kernels.DISTANCE_BALLS, "ellipse": measure_kernels.DISTANCE_ELLIPSE}[form[0]]
+    return kind, np.array(form[1], dtype=float)
+
+
+def compiled_distances(regions, dim: int):
+    """(kinds (G,), coefficients (G, width), zero-padded) of one region per group, what
+    measure_kernels.max_violation takes; None when some region has no compiled form."""
+    forms = [compiled_distance(region, dim) for region in regions]
+    if None in forms:
+        return None
+    width = max(len(coefficients) for _, coefficients in forms)
+    geometries = np.zeros((len(forms), width))
+    for g, (_, coefficients) in enumerate(forms):
+        geometries[g, : len(coefficients)] = coefficients
+    return np.array([kind for kind, _ in forms], dtype=np.intp), geometries
+
+
 def run_compiled_steps(engine, q, t: float, h: float, n: int, margin, call) -> None:
     """Drive a compiled kernel over n RK4 steps from t: ``call(done, check)`` advances the
     state in place from step ``done`` and returns (status, steps, local robot, speed) with
@@ -78,12 +103,11 @@ def run_compiled_steps(engine, q, t: float, h: float, n: int, margin, call) -> N
     from .kernels import STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
 
     pairs, dim = engine.pairs, engine.dim
-    members = np.arange(len(q))
     done = 0
     check = pairs.reference_positions is not None
     while done < n:
         if not check:
-            pairs.update(q[:, :dim], members, margin=margin())
+            pairs.update(q[:, :dim], margin=margin())
         status, steps, robot, speed = call(done, check)
         done += steps
         check = status != STATUS_REBUILD
@@ -115,7 +139,7 @@ class RK4Stepper:
         for k in range(n):
             tk = t + k * h
             if len(q):
-                engine.pairs.update(q[:, :dim], np.arange(len(q)), margin=speed_bound(v, dim) * h)
+                engine.pairs.update(q[:, :dim], margin=speed_bound(v, dim) * h)
                 q_new, v_new, th_new = rk4_step(engine.rhs, tk, h, q, v, th, theta)
                 engine.check_state(t + (k + 1) * h, q_new, v_new, th_new)
                 q, v, th = q_new, v_new, th_new
@@ -146,9 +170,18 @@ class CompiledStepper(RK4Stepper):
         return reason
 
     def __init__(self, engine):
-        from . import kernels
+        from . import frame_kernels, kernels, measure_kernels
 
         self._kernel = kernels.PointMassKernel(engine.region, engine.gains, engine.max_speed)
+        distance = compiled_distances([engine.region], engine.dim)
+        # Only the radial gap of discs and annuli takes Region.distance's operations in its order
+        # (its numbers to the last bit); the ellipse's Newton iteration starts from numpy's matrix
+        # product (~1e-12 apart), so a static ellipse keeps Region.distance.
+        radial = distance is not None and distance[0][0] == measure_kernels.DISTANCE_BALLS
+        self._distance = distance if radial else None
+        self._max_violation = measure_kernels.max_violation
+        self._still_frame = frame_kernels.IDENTITY_FRAME  # unread: the region translates
+        self._one_group = np.zeros(0, dtype=np.intp)
 
     def runs_now(self, swarm) -> bool:
         return not swarm.moving  # the kernel knows no rotating or scaling region
@@ -179,7 +212,9 @@ class CompiledStepper(RK4Stepper):
         return engine.swarm.reference(engine.time), ()
 
     def measure(self, engine, q, v, th, theta) -> dict:
-        """V, counts and the violation screen in one kernel call (the same numbers)."""
+        """V, counts and the violation screen in one kernel call, then the exact distance of the
+        robots near the boundary in another (regions with a compiled distance form; the others
+        through Region.distance): the numpy path's numbers."""
         inputs, placement = self._instant_inputs(engine)
         q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
         pairs = engine.pairs
@@ -188,14 +223,27 @@ class CompiledStepper(RK4Stepper):
         pos = q[:, : engine.dim]
         nearest = math.sqrt(nearest2)
         xo = inputs[0]
-        distance = engine.region.distance(pos[near], xo, *placement) if near.any() else np.zeros(1)
+        if self._distance is not None:
+            violation = self._compiled_violation(pos, xo, near)
+        else:
+            violation = float(engine.region.distance(pos[near], xo, *placement).max()) if near.any() else 0.0
         return {
             "V": value,
-            "max_violation": float(distance.max()),
+            "max_violation": violation,
             "min_spacing": nearest if nearest < pairs.cutoff else nearest_spacing(pos),
             "n_inside": n_inside,
             "n_active": len(q),
         }
+
+    def _compiled_violation(self, pos, xo, near) -> float:
+        """Region.distance's largest value over the robots ``near`` the boundary of the one
+        translating region (0 for none), from the f of the last metrics call."""
+        if len(self._one_group) != len(pos):
+            self._one_group = np.zeros(len(pos), dtype=np.intp)  # every robot follows the one region
+        kinds, geometries = self._distance
+        return float(self._max_violation(
+            np.ascontiguousarray(pos), np.ascontiguousarray(xo, dtype=float).reshape(1, -1), self._one_group,
+            self._still_frame, False, self._kernel.objectives, near, kinds, geometries))
 
 
 def compiles_first(stepper, *, stable_copy: bool) -> bool:

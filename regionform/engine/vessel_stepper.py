@@ -12,7 +12,8 @@ and nine estimates in V.
 
 from __future__ import annotations
 
-from .frame_stepper import FrameCompiledStepper, compiled_distances
+from .frame_stepper import FrameCompiledStepper
+from .steppers import compiled_distances
 
 
 class VesselCompiledStepper(FrameCompiledStepper):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
-from ctypes import byref, c_double, c_uint
+from ctypes import POINTER, byref, c_double, c_int, c_size_t, c_uint, c_void_p
 
 import numpy as np
 
@@ -16,6 +16,7 @@ from .native_build import check_supported, is_native, native_parameters
 from .variables import NO_PAIR_SPACING, parameters_from_scenario
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+_WARNING, _FATAL = 1, 4  # fmi2Status codes: anything above fmi2Warning failed
 _ABANDONED: list = []  # instances that returned fmi2Fatal: never freed (see FMUDriver._note_fatal)
 
 
@@ -84,6 +85,7 @@ class FMUInstance:
             self.vr = {v.name: v.valueReference for v in md.modelVariables}
             self.types = {v.name: v.type for v in md.modelVariables}
         self.fmu = None
+        self._do_step = None  # fmi2DoStep, set up at the first step
         self._instantiated = False
         self._fatal = False
         self._initializing = False  # in Initialization Mode (see stay_in_initialization)
@@ -158,8 +160,23 @@ class FMUInstance:
         # FMI 2.0 allows no further call after fmi2Fatal; pythonfmu 0.7.0 returns it for any
         # Python exception, and freeing such an instance crashes the process at the next
         # garbage collection. Such an instance is left allocated.
-        if getattr(exc, "status", None) == 4:
+        if getattr(exc, "status", None) == _FATAL:
             self._fatal = True
+
+    def _failure(self, function: str, status: int) -> str:
+        """What went wrong in a direct call of ``function`` that returned ``status`` (> fmi2Warning):
+        the FMU's last error message, else fmpy's words; an fmi2Fatal is noted as _note_fatal does."""
+        self._fatal = self._fatal or status == _FATAL
+        label = STATUS[status].lower() if 0 <= status < len(STATUS) else "illegal return code"
+        return self._last_error() or f"{function} failed with status {status} ({label})."
+
+    def _c_function(self, name: str, *argtypes):
+        """The FMU's C function ``name`` with its argument types set once, called without fmpy's
+        per-call wrapper (a Python method, a dict lookup and its logging check on every call):
+        the stepping and output calls of the master's loop. The caller checks the status."""
+        function = self.fmu.dll[name]  # a new function object: fmpy's own keeps its settings
+        function.argtypes, function.restype = argtypes, c_int
+        return function
 
     def _set_values(self, values: dict) -> None:
         groups: dict[str, tuple[list, list]] = {"Real": ([], []), "Integer": ([], []), "Boolean": ([], [])}
@@ -203,14 +220,14 @@ class FMUInstance:
     def do_step(self, t: float, h: float) -> None:
         if self._initializing:
             self._leave_initialization()
-        try:
-            self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-        except Exception as exc:
-            self._note_fatal(exc)
-            detail = self._last_error()
+        if self._do_step is None:
+            self._do_step = self._c_function("fmi2DoStep", c_void_p, c_double, c_double, c_int)
+        status = self._do_step(self.fmu.component, t, h, 1)  # noSetFMUStatePriorToCurrentPoint, as fmpy's
+        if status > _WARNING:
+            detail = self._failure("fmi2DoStep", status)
             if "diverged" in detail:
-                raise DivergenceError(t, None, detail, message=detail) from None
-            raise FMUError(f"FMU doStep at t = {t:.6g} failed: {detail or exc}") from None
+                raise DivergenceError(t, None, detail, message=detail)
+            raise FMUError(f"FMU doStep at t = {t:.6g} failed: {detail}")
 
     def close(self) -> None:
         fmu = getattr(self, "fmu", None)
@@ -233,6 +250,7 @@ class FMUInstance:
             except Exception:
                 pass
         self.fmu = None
+        self._do_step = None
         shutil.rmtree(getattr(self, "unzip_dir", "") or "/nonexistent", ignore_errors=True)
 
 
@@ -286,6 +304,7 @@ class FMUDriver(FMUInstance):
         self._entry_vr = [self.vr[f"robot[{i}].{a}_entry"] for i in range(1, n + 1) for a in axes]
         self.n, self.dim = n, dim
         self._heading_vr = [self.vr[f"robot[{i}].heading"] for i in range(1, n + 1)] if "robot[1].heading" in self.vr else []
+        self._outputs = None  # the output calls and their buffers, set up at the first read
 
     def set_active(self, active, entry_positions) -> None:
         self._call("setBoolean", lambda: self.fmu.setBoolean(self._active_vr, [bool(a) for a in active]))
@@ -299,23 +318,38 @@ class FMUDriver(FMUInstance):
         """Unicycle headings (rad), outputs robot[i].heading (regionform.robots.unicycle)."""
         return np.array(self.fmu.getReal(self._heading_vr))
 
-    def _get_outputs(self) -> np.ndarray:
-        """All real outputs in one fmi2GetReal into a reused buffer (fmpy's getReal builds two
-        ctypes arrays and a list per call: more than the step itself at output every 0.01 s)."""
-        if getattr(self, "_out_vr_array", None) is None:
-            n = len(self._real_out)
-            self._out_vr_array = (c_uint * n)(*self._real_out)
-            self._out_buffer = np.empty(n)
-            self._out_c = (c_double * n).from_buffer(self._out_buffer)
-        self.fmu.fmi2GetReal(self.fmu.component, self._out_vr_array, len(self._real_out), self._out_c)
-        return self._out_buffer.copy()
+    def _get_outputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """All real outputs in one fmi2GetReal and the counts in one fmi2GetInteger (fmpy's
+        getReal and getInteger build two ctypes arrays and a list per call: more than the step
+        itself at output every 0.01 s)."""
+        if self._outputs is None:
+            self._outputs = (_BufferedGet(self, "fmi2GetReal", self._real_out, c_double, np.float64),
+                             _BufferedGet(self, "fmi2GetInteger", self._int_out, c_int, np.int32))
+        return self._outputs[0](), self._outputs[1]()
 
     def read(self):
-        reals = self._get_outputs()
-        ints = self.fmu.getInteger(self._int_out)
+        reals, ints = self._get_outputs()
         k = self.n * self.dim
-        metrics = {name: float(value) for name, value in zip(REAL_METRICS, reals[2 * k:])}
-        metrics.update((name, int(value)) for name, value in zip(COUNT_METRICS, ints))
+        metrics = dict(zip(REAL_METRICS, reals[2 * k:].tolist()))
+        metrics.update(zip(COUNT_METRICS, ints.tolist()))
         if metrics["min_spacing"] >= NO_PAIR_SPACING:
             metrics["min_spacing"] = float("inf")
         return reals[:k].reshape(self.n, self.dim), reals[k : 2 * k].reshape(self.n, self.dim), metrics
+
+
+class _BufferedGet:
+    """One fmi2Get<Type> call of fixed value references into a buffer made once."""
+
+    def __init__(self, instance: FMUInstance, function: str, references, c_type, dtype):
+        self.instance, self.function_name = instance, function
+        self.function = instance._c_function(function, c_void_p, POINTER(c_uint), c_size_t, POINTER(c_type))
+        self.references = (c_uint * len(references))(*references)
+        self.values = np.empty(len(references), dtype=dtype)
+        self.into = (c_type * len(references)).from_buffer(self.values)
+
+    def __call__(self) -> np.ndarray:
+        """A copy of the current values."""
+        status = self.function(self.instance.fmu.component, self.references, len(self.values), self.into)
+        if status > _WARNING:
+            raise FMUError(f"FMU {self.function_name} failed: {self.instance._failure(self.function_name, status)}")
+        return self.values.copy()

@@ -212,12 +212,19 @@ class _PaperPath(Path):
         return _rows(self._x0 + half, self._y0 + 2.0 * sin_half, 0.5, math.cos(half), 0.0, -0.5 * sin_half)
 
     def _sample(self, t):
+        # one block filled column by column (np.column_stack's calls cost more than the arithmetic
+        # at a communication step's 30 stage times); sin and cos of the whole contiguous column,
+        # as before: a vectorised libm may round differently from a strided or scalar call
         half = 0.5 * t
         sin_half = np.sin(half)
-        position = np.column_stack((self._x0 + half, self._y0 + 2.0 * sin_half))
-        velocity = np.column_stack((np.full_like(t, 0.5), np.cos(half)))
-        acceleration = np.column_stack((np.zeros_like(t), -0.5 * sin_half))
-        return position, velocity, acceleration
+        out = np.empty((3, t.shape[0], 2))
+        out[0, :, 0] = self._x0 + half
+        out[0, :, 1] = self._y0 + 2.0 * sin_half
+        out[1, :, 0] = 0.5
+        out[1, :, 1] = np.cos(half)
+        out[2, :, 0] = 0.0
+        out[2, :, 1] = -0.5 * sin_half
+        return out[0], out[1], out[2]
 
 
 class _LinePath(Path):

@@ -74,6 +74,7 @@ class EngineDriver:
         # the swarm FMU's reference.* inputs (fmi.table), applied at each step as its slave does
         self._reference = {"reference.use_external": False,
                            **{f"reference.{p}{a}": 0.0 for p in ("", "v", "a") for a in axes}}
+        self._reference_keys = [[f"reference.{p}{a}" for a in axes] for p in ("", "v", "a")]
 
     def set_active(self, active, entry_positions) -> None:
         self.engine.apply_inputs(active, entry_positions)
@@ -101,9 +102,11 @@ class EngineDriver:
         return out
 
     def do_step(self, t: float, h: float) -> None:
-        ref, axes = self._reference, "xyz"[: self.engine.dim]
-        self.engine.set_external_reference(bool(ref["reference.use_external"]),
-                                           *([ref[f"reference.{p}{a}"] for a in axes] for p in ("", "v", "a")))
+        ref = self._reference
+        if ref["reference.use_external"]:
+            self.engine.set_external_reference(True, *([ref[key] for key in keys] for keys in self._reference_keys))
+        else:
+            self.engine.set_external_reference(False)
         self.engine.advance(t, h)
 
     def read_positions(self):
