@@ -441,7 +441,9 @@ class FramePointMassKernel:
         moving = frames.shape[-1] != 0
         if not moving:
             frames = _identity_frames(frames.shape[:-1])
-        xo, vo, ao = (_per_group(a, q.shape[1]) for a in (xo, vo, ao))
+        if xo.ndim == 3:  # one group: (K, 3, 1, dim)
+            xo, vo, ao = xo[:, :, None, :], vo[:, :, None, :], ao[:, :, None, :]
+        xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
         status, steps, robot, speed = _advance(
             q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
@@ -478,12 +480,6 @@ class FramePointMassKernel:
                self.scalars, self._work, self._theta_work, self._stage_hess, self._f, self._s,
                self._axes)
         return self._f.copy(), self._s.copy()
-
-
-def _per_group(samples, dim: int) -> np.ndarray:
-    """(K, 3, G, dim) from (K, 3, dim) (one group) or (K, 3, G, dim)."""
-    samples = np.asarray(samples, dtype=float)
-    return np.ascontiguousarray(samples[:, :, None, :] if samples.ndim == 3 else samples)
 
 
 IDENTITY_FRAME = frame_row(None)  # a translating region's frame row, made once
