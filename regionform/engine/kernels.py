@@ -397,11 +397,6 @@ class PointMassKernel:
             self.kl, self.ks, self.gain, self.scalars, work, self._f, self._s, float(screen), self._near_robots)
         return float(value), int(n_inside), float(nearest2), self._near_robots.copy()
 
-    @property
-    def objectives(self) -> np.ndarray:
-        """f (N, M) of the last :meth:`metrics` call (the kernel's buffer)."""
-        return self._f
-
 
 # ----------------------------------------------------------------------------- FMU cache
 

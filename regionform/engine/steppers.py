@@ -243,7 +243,7 @@ class CompiledStepper(RK4Stepper):
         kinds, geometries = self._distance
         return float(self._max_violation(
             np.ascontiguousarray(pos), np.ascontiguousarray(xo, dtype=float).reshape(1, -1), self._one_group,
-            self._still_frame, False, self._kernel.objectives, near, kinds, geometries))
+            self._still_frame, False, self._kernel._f, near, kinds, geometries))  # f of that metrics call
 
 
 def compiles_first(stepper, *, stable_copy: bool) -> bool:
