@@ -8,6 +8,7 @@ from a scenario document that the ordinary scenario validation checks.
 """
 
 import importlib
+import math
 import os
 import sys
 
@@ -329,7 +330,7 @@ class __CLASS_NAME__(Fmi2Slave):
         The engine only changes in do_step, so a late read sees the same numbers as at the step."""
         reals, ints = self._store.values[0], self._store.values[1]
         m = self._engine.measure()
-        spacing = m["min_spacing"] if np.isfinite(m["min_spacing"]) else fv.NO_PAIR_SPACING
+        spacing = m["min_spacing"] if math.isfinite(m["min_spacing"]) else fv.NO_PAIR_SPACING
         for name in REAL_METRICS:
             reals[_METRIC_SLOT[name]] = spacing if name == "min_spacing" else m[name]
         for name in COUNT_METRICS:

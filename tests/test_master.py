@@ -87,6 +87,42 @@ def test_fmu_backend_refuses_a_scenario_of_another_size(fmu9):
         simulate(ring_scenario(100, **{"simulation.stop_time": 0.1}), "fmu", fmu_path=fmu9)
 
 
+def test_runs_of_one_fmu_in_one_process_share_one_unpacked_copy(fmu9, tmp_path, monkeypatch):
+    """A second run of the same FMU file reuses its unpacked copy and gives the same numbers; a
+    rebuilt file (another time stamp) is unpacked afresh, its stale copy removed once no
+    instance uses it; every copy goes at exit."""
+    import os
+    import shutil
+
+    import fmpy
+
+    from regionform.fmi import fmu_driver
+
+    scenario = ring_scenario(9, **{"simulation.stop_time": 0.05})
+    copy = tmp_path / "swarm.fmu"
+    shutil.copyfile(fmu9, copy)
+    unpacked, extract = [], fmpy.extract
+    monkeypatch.setattr(fmpy, "extract", lambda path: unpacked.append(path) or extract(path))
+    first, second = (simulate(scenario, "fmu", fmu_path=copy) for _ in range(2))
+    np.testing.assert_array_equal(first.positions, second.positions)
+    assert len(unpacked) == 1
+
+    extractions = fmu_driver._Extractions()  # its own, to watch the folders come and go
+    old = extractions.acquire(copy)
+    assert extractions.acquire(copy) == old and os.path.isdir(old)
+    extractions.release(old)
+    stamp = os.stat(copy).st_mtime_ns + 10**9
+    os.utime(copy, ns=(stamp, stamp))  # rebuilt in place
+    fresh = extractions.acquire(copy)
+    assert fresh != old and os.path.isdir(old)  # one instance still uses the old copy
+    extractions.release(old)
+    assert not os.path.exists(old) and os.path.isdir(fresh)
+    extractions.release(fresh)
+    assert os.path.isdir(fresh)  # kept for the next run
+    extractions.remove_all()
+    assert not os.path.exists(fresh)
+
+
 # ------------------------------------------------------------------- CSV
 
 @pytest.fixture(scope="module")

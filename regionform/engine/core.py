@@ -153,7 +153,8 @@ class Engine:
         active = np.asarray(active, dtype=bool)
         if active.shape != (self.n_robots,):
             raise RegionformError(f"active must hold {self.n_robots} flags, got shape {active.shape}")
-        if np.array_equal(active, self.active):
+        # the bytes first: an FMU hands its flags over at every step, nearly always unchanged
+        if active.tobytes() == self.active.tobytes() or np.array_equal(active, self.active):
             return
         joining = active & ~self.active
         if entry_positions is not None and joining.any():

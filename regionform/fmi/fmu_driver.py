@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
+import threading
 from ctypes import POINTER, byref, c_double, c_int, c_size_t, c_uint, c_void_p
 
 import numpy as np
@@ -18,6 +20,62 @@ from .variables import NO_PAIR_SPACING, parameters_from_scenario
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _WARNING, _FATAL = 1, 4  # fmi2Status codes: anything above fmi2Warning failed
 _ABANDONED: list = []  # instances that returned fmi2Fatal: never freed (see FMUDriver._note_fatal)
+
+
+class _Extractions:
+    """One unpacked copy of each FMU file per process, shared by its instances (FMI 2.0 lets one
+    unpacked FMU and its loaded library serve any number of instances) and removed at exit:
+    unpacking the ~200 files of a Python-runtime FMU and removing them again took longer
+    than a 1 s run of the 100-robot ring. A file changed on disk (rebuilt: another size, time
+    stamp or inode) is unpacked afresh; the stale copy goes once no instance uses it."""
+
+    def __init__(self):
+        self._lock = threading.Lock()  # campaign workers may be threads of one process
+        self._folders: dict[str, tuple[tuple, str]] = {}  # real path -> (its stat key, folder)
+        self._users: dict[str, int] = {}  # folder -> instances using it
+        self._registered = False
+
+    def acquire(self, fmu_path) -> str:
+        """The unpacked folder of ``fmu_path``, unpacked now unless a current copy exists."""
+        from fmpy import extract
+
+        path = os.path.realpath(fmu_path)
+        info = os.stat(path)
+        key = (info.st_size, info.st_mtime_ns, info.st_ino)
+        with self._lock:
+            known, folder = self._folders.get(path, (None, None))
+            if known != key or not os.path.isdir(folder):
+                if folder is not None and not self._users.get(folder):
+                    self._remove(folder)
+                folder = extract(path)
+                self._folders[path] = (key, folder)
+                if not self._registered:
+                    atexit.register(self.remove_all)
+                    self._registered = True
+            self._users[folder] = self._users.get(folder, 0) + 1
+            return folder
+
+    def release(self, folder: str) -> None:
+        """One instance less uses ``folder``; a stale copy nobody uses any more is removed."""
+        with self._lock:
+            self._users[folder] = max(self._users.get(folder, 0) - 1, 0)
+            current = {f for _, f in self._folders.values()}
+            if not self._users[folder] and folder not in current:
+                self._remove(folder)
+
+    def _remove(self, folder: str) -> None:
+        self._users.pop(folder, None)
+        shutil.rmtree(folder, ignore_errors=True)
+
+    def remove_all(self) -> None:
+        with self._lock:
+            for folder in {f for _, f in self._folders.values()} | set(self._users):
+                shutil.rmtree(folder, ignore_errors=True)
+            self._folders.clear()
+            self._users.clear()
+
+
+_EXTRACTIONS = _Extractions()
 
 
 def read_fmu_description(fmu_path):
@@ -73,7 +131,6 @@ class FMUInstance:
 
     def __init__(self, fmu_path, start_values: dict, start_time: float, instance_name: str = "regionform",
                  model_description=None, *, stay_in_initialization: bool = False, validate=()):
-        from fmpy import extract
         from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
         self.messages: list[tuple[str, str]] = []
@@ -90,7 +147,7 @@ class FMUInstance:
         self._fatal = False
         self._initializing = False  # in Initialization Mode (see stay_in_initialization)
         try:
-            self.unzip_dir = extract(str(fmu_path))
+            self.unzip_dir = _EXTRACTIONS.acquire(fmu_path)
         except Exception as exc:  # zipfile and OS errors: a broken file, not a bug of ours
             raise FMUError(f"{fmu_path}: cannot unpack the FMU ({exc})") from None
         self._callbacks = fmi2CallbackFunctions()
@@ -251,7 +308,9 @@ class FMUInstance:
                 pass
         self.fmu = None
         self._do_step = None
-        shutil.rmtree(getattr(self, "unzip_dir", "") or "/nonexistent", ignore_errors=True)
+        if getattr(self, "unzip_dir", None):
+            _EXTRACTIONS.release(self.unzip_dir)
+            self.unzip_dir = None
 
 
 class FMUDriver(FMUInstance):
