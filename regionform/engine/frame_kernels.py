@@ -443,7 +443,8 @@ class FramePointMassKernel:
             frames = _identity_frames(frames.shape[:-1])
         if xo.ndim == 3:  # one group: (K, 3, 1, dim)
             xo, vo, ao = xo[:, :, None, :], vo[:, :, None, :], ao[:, :, None, :]
-        xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
+        xo, vo, ao = (np.ascontiguousarray(xo, dtype=float), np.ascontiguousarray(vo, dtype=float),
+                      np.ascontiguousarray(ao, dtype=float))
         status, steps, robot, speed = _advance(
             q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
@@ -472,14 +473,15 @@ class FramePointMassKernel:
 
 
     def terms(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j):
-        """(f (N, M), s (N, dim)) of a translating region at one instant, x_o etc. (G, dim)."""
+        """(f (N, M), s (N, dim)) of a translating region at one instant, x_o etc. (G, dim): the
+        kernel's buffers, overwritten by the next call."""
         self._buffers(len(q))
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
         _terms(q, v, th, theta, xo, vo, ao, IDENTITY_FRAME, False, pair_i, pair_j, self.group_of, self.n_objectives,
                self.inter, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
                self.scalars, self._work, self._theta_work, self._stage_hess, self._f, self._s,
                self._axes)
-        return self._f.copy(), self._s.copy()
+        return self._f, self._s
 
 
 IDENTITY_FRAME = frame_row(None)  # a translating region's frame row, made once
