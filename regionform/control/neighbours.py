@@ -32,12 +32,8 @@ class VerletPairs:
 
     @property
     def reference_positions(self) -> np.ndarray | None:
-        """Positions of the members at the last build (read-only view; None before a build)."""
-        if self._reference is None:
-            return None
-        view = self._reference.view()
-        view.setflags(write=False)
-        return view
+        """Positions of the members at the last build (read-only; None before a build)."""
+        return self._reference
 
     def invalidate(self) -> None:
         """Force a rebuild at the next :meth:`update` (robots joined, left or jumped)."""
@@ -61,7 +57,7 @@ class VerletPairs:
     def _build(self, positions: np.ndarray, members: np.ndarray) -> None:
         self.builds += 1
         self._members = members.copy()
-        self._reference = positions[members].copy()
+        self._reference = _read_only(positions[members].copy())
         if len(members) < 2:
             self.i = np.empty(0, dtype=np.intp)
             self.j = np.empty(0, dtype=np.intp)
@@ -89,9 +85,14 @@ class VerletPairs:
     def set_state(self, state: dict) -> None:
         self.i = state["i"].copy()
         self.j = state["j"].copy()
-        self._reference = None if state["reference"] is None else state["reference"].copy()
+        self._reference = None if state["reference"] is None else _read_only(state["reference"].copy())
         self._members = None if state["members"] is None else state["members"].copy()
         self.builds = state["builds"]
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)  # handed out as reference_positions: made read-only once, not per access
+    return array
 
 
 def nearest_spacing(positions: np.ndarray, pairs: VerletPairs | None = None, pair_distance2=None) -> float:

@@ -187,14 +187,16 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
         if coupling:
             coupling.open(scenario.start_time)
         bar = _progress_bar(scenario, progress)  # after the FMUs: a failed build or load leaves no bar open
-        for k, t in enumerate(points):
+        # Python floats and bools: stepping through numpy scalars costs more than the loop's own work
+        times, outputs = points.tolist(), is_output.tolist()
+        for k, t in enumerate(times):
             if coupling:
                 coupling.exchange(driver)  # Jacobi: every input takes its source's value at t
 
             # Outputs first, then the events' inputs (the usual co-simulation order): the FMU
             # applies inputs in its next doStep, so a row at an event time shows the state
             # before the event on both backends.
-            if is_output[k]:
+            if outputs[k]:
                 pos, vel, m = driver.read()
                 positions[recorded], velocities[recorded] = pos, vel
                 active_series[recorded] = active
@@ -206,7 +208,7 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
                     signals[recorded] = coupling.record()
                 recorded += 1
                 if bar is not None:
-                    bar.update(float(t - scenario.start_time) - bar.n)
+                    bar.update(t - scenario.start_time - bar.n)
             due = [e for e in events if e.time <= t + tol]
             if due:
                 events = events[len(due):]
@@ -217,11 +219,12 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
                     if e.join_positions is not None:
                         entry[list(e.join)] = e.join_positions
                 driver.set_active(active, entry)
-            if k + 1 < len(points):
+            if k + 1 < len(times):
                 # Communication points come from t0 + k h (and event times), never from a running sum.
-                driver.do_step(float(t), float(points[k + 1] - t))
+                interval = times[k + 1] - t
+                driver.do_step(t, interval)
                 if coupling:
-                    coupling.do_step(float(t), float(points[k + 1] - t))
+                    coupling.do_step(t, interval)
     except DivergenceError as exc:
         status, message = "incomplete", str(exc)
     except KeyboardInterrupt:
