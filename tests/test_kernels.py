@@ -195,6 +195,39 @@ def test_compiled_max_violation_is_region_distance_to_the_bit(name, overrides, m
     assert outside > 30  # the grid start lies partly outside: there is a distance to compare
 
 
+@needs_numba
+def test_compiled_pair_list_check_is_numpys(monkeypatch):
+    """measure_kernels.largest_planar_move gives VerletPairs.update's numpy distance bit for bit
+    (NaN for a NaN row), and a ring run with it rebuilds its list at the same steps as with
+    numpy's check, with the same numbers."""
+    from regionform.engine import measure_kernels
+
+    rng = np.random.default_rng(5)
+    for scale in (1e-9, 1e-3, 1.0, 1e3):
+        positions, reference = rng.normal(0, scale, (200, 2)), rng.normal(0, scale, (200, 2))
+        moved = positions - reference
+        assert measure_kernels.largest_planar_move(positions, reference) == np.sqrt(
+            np.einsum("ij,ij->i", moved, moved).max())
+    positions[7, 1] = np.nan
+    assert np.isnan(measure_kernels.largest_planar_move(positions, reference))
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+    runs = []
+    for compiled_check in (True, False):
+        engine = Engine(load_scenario("ring", overrides={"simulation.stop_time": 1.0}))
+        assert engine.pairs.largest_move is not None  # the compiled ring path installs it
+        if not compiled_check:
+            engine.pairs.largest_move = None
+        builds = []
+        for k in range(150):
+            engine.advance(0.01 * k, 0.01)
+            metrics = engine.measure()
+            builds.append(engine.pairs.builds)
+        runs.append((builds, engine.q.copy(), metrics))
+    assert runs[0][0] == runs[1][0] and runs[0][0][-1] > 5
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2]
+
+
 # ----------------------------------------------------------------------------- choosing a path
 
 def test_kernel_variable_forces_numpy_and_rejects_typos(monkeypatch):

@@ -29,6 +29,9 @@ class VerletPairs:
         self._reference: np.ndarray | None = None  # positions at the last build
         self._members: np.ndarray | None = None  # robot indices the list was built for
         self.builds = 0
+        # largest_move(positions, reference) -> the largest distance between their rows, the
+        # floats of update's own numpy check: a compiled one a stepper may install (planar)
+        self.largest_move = None
 
     @property
     def reference_positions(self) -> np.ndarray | None:
@@ -47,9 +50,12 @@ class VerletPairs:
         (for example max speed x step, covering the RK4 stages of the coming step).
         """
         if self._reference is not None:
-            moved = (positions if members is None else positions[members]) - self._reference
-            # ndarray methods and math.sqrt: np.max's and np.sqrt's results without their dispatch
-            worst = math.sqrt(float(np.einsum("ij,ij->i", moved, moved).max())) if len(moved) else 0.0
+            if self.largest_move is not None and members is None and positions.shape == self._reference.shape:
+                worst = self.largest_move(positions, self._reference)
+            else:
+                moved = (positions if members is None else positions[members]) - self._reference
+                # ndarray methods and math.sqrt: np.max's and np.sqrt's results without their dispatch
+                worst = math.sqrt(float(np.einsum("ij,ij->i", moved, moved).max())) if len(moved) else 0.0
             if worst + margin <= 0.5 * self.skin:
                 return
         self._build(positions, np.arange(len(positions)) if members is None else members)

@@ -9,6 +9,8 @@ exact region distance of measure(), and the metrics of several groups.
   the robots near the boundary, for discs, annuli, balls and shells (the radial gap) and
   ellipses (Newton on the nearest-point equation, every point iterated until all have
   converged, as the numpy code), in the region's frame when it turns and scales;
+- :func:`largest_planar_move`: how far the robots moved since the pair list was built
+  (control.neighbours.VerletPairs.update's check, the same floats for planar positions);
 - :func:`groups_metrics`: V of eq. 22 with per-pair weights, the robots inside, the nearest
   pair and inter_group_rate of several groups (regionform.control.groups), every sum in numpy's
   order of additions (:func:`numpy_order_sum`), so the same floats as the numpy path.
@@ -177,6 +179,20 @@ def _group_violation(q, rows, xo, frame, moving, f, kind, geometry):
 # _PAIRWISE_BLOCK terms summed in 8 interleaved partial sums, longer runs split in halves
 _PAIRWISE_BLOCK = 128
 _STACK = 192  # pending halves of numpy_order_sum: more than 2 per halving of any array length
+
+
+@_jit
+def largest_planar_move(positions, reference):
+    """max over rows of |positions[n] - reference[n]| ((N, 2) each): sqrt of the largest
+    d0 d0 + d1 d1, the floats of numpy's einsum("ij,ij->i") for two columns; NaN when a row is."""
+    worst2 = 0.0
+    for n in range(positions.shape[0]):
+        d0, d1 = positions[n, 0] - reference[n, 0], positions[n, 1] - reference[n, 1]
+        moved2 = d0 * d0 + d1 * d1
+        if moved2 != moved2:
+            return math.nan
+        worst2 = max(worst2, moved2)
+    return math.sqrt(worst2)
 
 
 @_jit

@@ -180,6 +180,8 @@ class CompiledStepper(RK4Stepper):
         radial = distance is not None and distance[0][0] == measure_kernels.DISTANCE_BALLS
         self._distance = distance if radial else None
         self._max_violation = measure_kernels.max_violation
+        if engine.dim == 2:  # the pair list's check in compiled code (the same floats in the plane)
+            engine.pairs.largest_move = measure_kernels.largest_planar_move
         self._still_frame = frame_kernels.IDENTITY_FRAME  # unread: the region translates
         self._one_group = np.zeros(0, dtype=np.intp)
 
