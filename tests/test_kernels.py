@@ -124,6 +124,37 @@ def test_random_swarms_agree_over_one_communication_step(n, region, seed, spread
 
 
 @needs_numba
+def test_pairs_crossing_r_give_the_numpy_paths_floats(monkeypatch):
+    """The kernel sums the spacing forces over the near pairs only (within 1.25 r, retaken when a
+    robot moved 0.45 of the margin): a crowd whose pairs come within r and leave again in every
+    call, one call per 0.1 s, must still give the numpy path's positions to the last bit."""
+    scenario = load_scenario("ring", overrides={"robots.count": 60})
+    slow, fast = _engines(scenario, monkeypatch)
+    rng = np.random.default_rng(7)
+    angle = rng.uniform(0.0, 2.0 * np.pi, 60)
+    q = np.column_stack([1.25 * np.cos(angle), 1.25 * np.sin(angle)]) + rng.normal(0.0, 0.05, (60, 2))
+    v = rng.normal(0.0, 1.0, (60, 2))
+    th = np.column_stack([rng.uniform(0.5, 1.5, 60), rng.uniform(0.0, 0.5, 60)])
+    theta = np.column_stack([rng.uniform(0.5, 2.0, 60), rng.uniform(0.0, 1.0, 60)])
+
+    def within_r(engine):
+        d = engine.q[engine.pairs.i] - engine.q[engine.pairs.j]
+        return {(i, j) for i, j, close in zip(engine.pairs.i, engine.pairs.j, (d * d).sum(1) < 0.09) if close}
+
+    for engine in (slow, fast):
+        engine.q, engine.v, engine.theta_hat, engine.theta = q.copy(), v.copy(), th.copy(), theta.copy()
+        engine.pairs.invalidate()
+    seen = []
+    for k in range(4):
+        for engine in (slow, fast):
+            engine.advance(0.1 * k, 0.1)
+        seen.append(within_r(fast))
+        for name in ("q", "v", "theta_hat"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+    assert all(a != b for a, b in zip(seen, seen[1:]))  # pairs came within r and left in every call
+
+
+@needs_numba
 def test_external_reference_agrees(monkeypatch):
     scenario = load_scenario("ring")
     slow, fast = _engines(scenario, monkeypatch)

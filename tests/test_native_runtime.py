@@ -165,6 +165,24 @@ def test_same_numbers_as_the_engine_beyond_the_shipped_files(native_fmu, variant
         assert _relative_deviation(engine.metrics[metric], native.metrics[metric]) <= 1e-9, metric
 
 
+def test_pairs_crossing_r_give_the_engines_floats(native_fmu):
+    """The runtime sums the spacing forces over the near pairs only (within 1.25 r, taken anew once
+    a member moved 0.45 of the margin): a crowd packed closer than r spreads out fast, its pairs
+    leaving r (and others coming within it) all along, 500 RK4 steps per communication step,
+    and every position and velocity must equal the engine's to the last bit."""
+    crowd = {"kind": "grid", "spacing": 0.22, "center": [0.0, 0.0]}
+    scenario = load_scenario("ring", overrides={"simulation.stop_time": 3.0, "simulation.output_interval": 0.5,
+                                                "robots.initial": crowd, "controller.kij": 100.0})
+    engine = simulate(scenario, "engine")
+    native = simulate(scenario, "fmu", fmu_path=native_fmu)
+    assert engine.status == native.status == "complete"
+    np.testing.assert_array_equal(engine.positions, native.positions)
+    np.testing.assert_array_equal(engine.velocities, native.velocities)
+    gaps = np.linalg.norm(engine.positions[:, :, None, :] - engine.positions[:, None, :, :], axis=-1)
+    within = np.triu(gaps < scenario.r, k=1)
+    assert (within[1:] != within[:-1]).any(axis=(1, 2)).all()  # the set changed in every step
+
+
 def test_dense_swarm_of_2000(tmp_path):
     """~90 candidate pairs per robot: the pair list grows past its first allocation."""
     n = 2000

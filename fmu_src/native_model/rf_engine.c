@@ -60,7 +60,8 @@ void rf_engine_free(rf_engine *e) {
     if (e == NULL) return;
     free(e->q); free(e->v); free(e->th); free(e->theta); free(e->active); free(e->members);
     free(e->cq); free(e->cv); free(e->cth); free(e->ctheta); free(e->work); free(e->reference);
-    free(e->pair_i); free(e->pair_j); free(e->near_i); free(e->near_j); free(e->near_reference); free(e->cell_head); free(e->cell_next); free(e->scratch);
+    free(e->pair_i); free(e->pair_j); free(e->near_i); free(e->near_j); free(e->near_reference);
+    free(e->cell_head); free(e->cell_next); free(e->scratch);
     free(e->f); free(e->sliding);
     free(e);
 }
