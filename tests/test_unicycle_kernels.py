@@ -2,7 +2,8 @@
 (regionform.robots.unicycle): the same scenario run with REGIONFORM_KERNEL=numpy and =numba.
 
 The stage formulas are written in the numpy path's order, so positions, velocities, wheel
-speeds and metrics agree bit for bit (asserted exactly).
+speeds and metrics agree bit for bit (asserted exactly): the compiled commands at the end of
+a step (the outputs p' = lambda p'_cmd) and the compiled terms of V (eq. 22) included.
 """
 
 from __future__ import annotations
@@ -28,6 +29,11 @@ CASES = {
         "shape": "ellipse", "a": 2.0, "b": 1.2, "angle": 10.0,
         "rotation": {"kind": "rate", "rate": 30.0},
         "scale": {"kind": "sinusoid", "mean": 1.0, "amplitude": 0.2, "period": 2.0}}}),
+    # a translating region without a compiled distance: measure() keeps Region.distance
+    "still_ellipse": ("unicycle_ring", {"simulation.stop_time": 1.0, "region": {
+        "shape": "ellipse", "a": 1.0, "b": 0.6, "angle": 0.0}}),
+    # some robots take no part: the commands, metrics and wheel speeds of the active ones
+    "some_inactive": ("unicycle_tight", {"simulation.stop_time": 1.0, "robots.inactive": [2, 9, 17]}),
 }
 
 
@@ -51,6 +57,8 @@ def test_compiled_unicycles_equal_the_numpy_stepper(case, monkeypatch):
     for name in ("V", "max_violation", "min_spacing", "n_inside", "n_active"):
         np.testing.assert_array_equal(fast.metrics[name], slow.metrics[name], err_msg=name)
     assert np.max(np.abs(fast.positions[-1] - fast.positions[0])) > 1e-2  # they drove
+    if case != "turning_region":  # robots start outside the region (its wide ellipse holds them all)
+        assert np.max(fast.metrics["max_violation"]) > 0.0
 
 
 @needs_numba

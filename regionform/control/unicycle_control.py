@@ -126,13 +126,24 @@ def advance_unicycle(engine, t: float, h: float, n: int) -> None:
 
 
 def _record(engine, name, active_values) -> None:
+    """engine.<name> = a new (n_robots, 2) array: the active robots' rows, zeros for the others."""
+    if len(active_values) == engine.n_robots:  # all active: the rows are the robots
+        setattr(engine, name, np.array(active_values, dtype=float))
+        return
     full = np.zeros((engine.n_robots, 2))
     full[engine.members] = active_values
     setattr(engine, name, full)
 
 
-def state_commands(engine, t: float, q, theta) -> dict:
-    """:func:`commands` of the active robots (``q``, ``theta``) at time t, the pair list up to date.
+def numpy_state_commands(engine, t: float, q, theta) -> dict:
+    """:func:`commands` at the stored states q (p_x, p_y, th) of the active robots."""
+    return commands(engine.swarm, engine.pairs, t, q[:, :2], q[:, 2], theta)
+
+
+def state_commands(engine, t: float, q, theta, compute=numpy_state_commands) -> dict:
+    """:func:`commands` of the active robots (``q``, ``theta``) at time t, the pair list up to date,
+    by ``compute(engine, t, q, theta)`` (a compiled stepper's holds at least f, xo, speeds and
+    point_velocity, the same numbers).
 
     The last refresh_point_velocity of a step and the measure() of the output point that
     follows ask for the same commands: they are kept (``engine.unicycle_commands``) and handed
@@ -140,23 +151,24 @@ def state_commands(engine, t: float, q, theta) -> dict:
     state are the ones they were computed from (the same numbers, computed once).
     """
     frames = engine.swarm.frames
-    depends = (engine.pairs.i, engine.pairs.j, engine.swarm, frames.external, frames.motion, theta)
+    depends = (engine.pairs.i, engine.pairs.j, engine.swarm, frames.external, frames.motion, theta, compute)
     kept = getattr(engine, "unicycle_commands", None)
     if (kept is not None and kept[0] == t and all(a is b for a, b in zip(kept[1], depends))
             and np.array_equal(kept[2], q)):
         return kept[3]
-    c = commands(engine.swarm, engine.pairs, t, q[:, :2], q[:, 2], theta)
+    c = compute(engine, t, q, theta)
     engine.unicycle_commands = (t, depends, q.copy(), c)
     return c
 
 
-def refresh_point_velocity(engine, t: float) -> None:
-    """Set v = (p', th') of the current state at time t (the outputs robot[i].vx, .vy)."""
+def refresh_point_velocity(engine, t: float, compute=numpy_state_commands) -> None:
+    """Set v = (p', th') of the current state at time t (the outputs robot[i].vx, .vy), the
+    commands from ``compute`` (as :func:`state_commands`)."""
     q, v, th, theta = engine.active_state()
     if not len(q):
         return
     engine.pairs.update(q[:, :2], np.arange(len(q)))
-    c = state_commands(engine, t, q, theta)
+    c = state_commands(engine, t, q, theta, compute)
     v = np.empty_like(q)
     v[:, :2] = c["point_velocity"]
     v[:, 2] = c["speeds"][:, 1]
