@@ -167,7 +167,7 @@ def refresh_point_velocity(engine, t: float, compute=numpy_state_commands) -> No
     q, v, th, theta = engine.active_state()
     if not len(q):
         return
-    engine.pairs.update(q[:, :2], np.arange(len(q)))
+    engine.pairs.update(q[:, :2])  # the rows are the active robots (members 0..N-1)
     c = state_commands(engine, t, q, theta, compute)
     v = np.empty_like(q)
     v[:, :2] = c["point_velocity"]

@@ -51,6 +51,8 @@ class UnicycleCompiledStepper(UnicycleStepper):
         self._distance = distance if distance is not None and distance[0][0] == measure_kernels.DISTANCE_BALLS else None
         self._max_violation = measure_kernels.max_violation
         self._one_group = np.zeros(0, dtype=np.intp)
+        # the pair list's check in compiled code (the same floats: the points are planar)
+        engine.pairs.largest_move = measure_kernels.largest_planar_move
         self._compute = self._commands  # one bound method: state_commands keeps its result per compute function
 
     def start(self, engine) -> None:
