@@ -94,3 +94,16 @@ def test_without_numba_the_unicycles_run_on_numpy_and_numba_is_refused(monkeypat
     monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
     with pytest.raises(ParameterError, match="numba was asked for, but numba is not installed"):
         Engine(scenario)
+
+
+@needs_numba
+def test_compiled_speed_limit_is_the_numpy_one():
+    """The pair list's margin 1.5 |p'|_max h: the same float from both, so the same rebuilds."""
+    from regionform.control.unicycle_control import speed_limit
+    from regionform.engine import unicycle_kernels
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 30, 257):
+        theta = rng.uniform(0.01, 3.0, size=(n, 3))
+        assert unicycle_kernels.speed_limit(theta) == speed_limit(theta)
+    assert unicycle_kernels.speed_limit(np.empty((0, 3))) == speed_limit(np.empty((0, 3))) == 0.0

@@ -37,9 +37,10 @@ STATUS_DONE, STATUS_REBUILD, STATUS_NOT_FINITE, STATUS_TOO_FAST = 0, 1, 2, 3  # 
 # frame values per stage as regionform.engine.frame_kernels.FRAME_WIDTH: R (4), s, Omega (4), Omega' (4), s'/s, (s'/s)'
 _R, _S, _SPIN, _GROWTH = 0, 4, 5, 13
 
-# work buffers, each (N, 3): stage pose, k1..k4, new pose, stage speeds (v, w) x 4, the drho sums, stage p' and lambda
-_PS, _K, _PN, _SPEEDS, _PLUS, _MINUS, _EXTRA = 0, 1, 5, 6, 10, 11, 12
-_N_WORK = 13
+# work buffers, each (N, 3): stage pose, k1..k4, new pose, stage speeds (v, w) x 4, the drho sums, stage p' and
+# lambda, cos and sin of the headings
+_PS, _K, _PN, _SPEEDS, _PLUS, _MINUS, _EXTRA, _TRIG = 0, 1, 5, 6, 10, 11, 12, 13
+_N_WORK = 14
 
 _STILL_FRAME = np.zeros(15)  # the frame row of a translating region: R = I, s = 1 (read only where s divides)
 _STILL_FRAME[_R] = _STILL_FRAME[_R + 3] = _STILL_FRAME[_S] = 1.0
@@ -51,23 +52,25 @@ def _jit(function):
 
 @_jit
 def _rates(pose, xo, vo, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, scalars, theta,
-           rates, speeds, plus, minus, f_out, point_out):
+           rates, speeds, plus, minus, f_out, point_out, trig):
     """Pose rates (N, 3) and limited [v, w] (N, 2 of 3) at one stage."""
     for n in range(pose.shape[0]):  # the controlled points, kept in rates until the pose rates overwrite them
-        rates[n, 0] = pose[n, 0] + theta[n, 0] * math.cos(pose[n, 2])
-        rates[n, 1] = pose[n, 1] + theta[n, 0] * math.sin(pose[n, 2])
+        trig[n, 0], trig[n, 1] = math.cos(pose[n, 2]), math.sin(pose[n, 2])
+        rates[n, 0] = pose[n, 0] + theta[n, 0] * trig[n, 0]
+        rates[n, 1] = pose[n, 1] + theta[n, 0] * trig[n, 1]
     commands(rates, pose, xo, vo, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, scalars,
-             theta, rates, speeds, plus, minus, f_out, point_out)
+             theta, rates, speeds, plus, minus, f_out, point_out, trig, False)
 
 
 @_jit
 def commands(point, heading, xo, vo, frame, moving, pair_i, pair_j, offsets, hessians, linear, constants, kl, scalars,
-             theta, rates, speeds, plus, minus, f_out, point_out):
+             theta, rates, speeds, plus, minus, f_out, point_out, trig, fill_trig):
     """The commands of regionform.control.unicycle_control.commands at the points ``point`` (N, >= 2)
     with the headings heading[:, 2]: f_out (N, M) the objectives (eq. 3), speeds (N, 2 of >= 2) the
     limited [v, w], point_out (N, 3) the limited p' = lambda p'_cmd (eq. 14 with s = 0) and lambda,
     rates (N, 3) the pose rates; plus, minus (N, >= 2) hold the two sums of drho (eqs. 9, 13).
-    ``rates`` may be ``point``: robot n's point is read before its rates are written."""
+    ``rates`` may be ``point``: robot n's point is read before its rates are written. trig (N, >= 2):
+    cos and sin of the headings, computed here when ``fill_trig``, else the caller's."""
     kij, alpha, gamma, r = scalars[0], scalars[1], scalars[2], scalars[3]
     n_robots, n_objectives = point.shape[0], offsets.shape[0]
     plus[:, :] = 0.0
@@ -113,7 +116,9 @@ def commands(point, heading, xo, vo, frame, moving, pair_i, pair_j, offsets, hes
         # p'_cmd = carrier - (alpha dxi + gamma drho), then [v, w] = J^-1 p'_cmd, limited by one factor
         wanted0 = carrier0 - (alpha * xi0 + gamma * (plus[n, 0] - minus[n, 0]))
         wanted1 = carrier1 - (alpha * xi1 + gamma * (plus[n, 1] - minus[n, 1]))
-        c, sn = math.cos(heading[n, 2]), math.sin(heading[n, 2])
+        if fill_trig:
+            trig[n, 0], trig[n, 1] = math.cos(heading[n, 2]), math.sin(heading[n, 2])
+        c, sn = trig[n, 0], trig[n, 1]
         raw_v = c * wanted0 + sn * wanted1
         raw_w = (c * wanted1 - sn * wanted0) / theta[n, 0]
         lam = 1.0 / max(1.0, max(abs(raw_v) / theta[n, 1], abs(raw_w) / theta[n, 2]))
@@ -156,7 +161,7 @@ def _advance(q, v, pose, theta, xo, vo, frames, moving, pair_i, pair_j, referenc
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
             _rates(stage_pose, xo[k, when], vo[k, when], frames[k, when], moving, pair_i, pair_j, offsets, hessians,
                    linear, constants, kl, scalars, theta, work[_K + stage], work[_SPEEDS + stage], work[_PLUS],
-                   work[_MINUS], stage_f, work[_EXTRA])
+                   work[_MINUS], stage_f, work[_EXTRA], work[_TRIG])
         s1, s2, s3, s4 = work[_SPEEDS], work[_SPEEDS + 1], work[_SPEEDS + 2], work[_SPEEDS + 3]
         for n in range(n_robots):
             for c in range(3):
@@ -188,6 +193,22 @@ def _advance(q, v, pose, theta, xo, vo, frames, moving, pair_i, pair_j, referenc
         q[:, :] = ps
         v[:, :] = work[_PLUS]
     return STATUS_DONE, xo.shape[0], -1, 0.0
+
+
+@_jit
+def speed_limit(theta):
+    """regionform.control.unicycle_control.speed_limit, the same float: the largest
+    sqrt(v_max^2 + l^2 w_max^2) over the rows (l, v_max, w_max) of theta; 0 for none."""
+    if theta.shape[0] == 0:
+        return 0.0
+    top = -np.inf
+    for n in range(theta.shape[0]):
+        reach = theta[n, 0] * theta[n, 2]
+        value = theta[n, 1] * theta[n, 1] + reach * reach
+        if value != value:
+            return math.nan
+        top = max(top, value)
+    return math.sqrt(top)
 
 
 @_jit
@@ -264,7 +285,7 @@ class UnicycleKernel:
         moving = frame is not None
         commands(q, q, xo, vo, frame if moving else _STILL_FRAME, moving, pair_i, pair_j, self.offsets, self.hessians,
                  self.linear, self.constants, self.kl, self.scalars, theta, self._work[_PS], speeds, self._work[_PLUS],
-                 self._work[_MINUS], f, point)
+                 self._work[_MINUS], f, point, self._work[_TRIG], True)
         return f, speeds, point
 
     def advance(self, q, v, pose, theta, xo, vo, frames, pair_i, pair_j, reference, half_skin: float, margin: float,

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..control.neighbours import nearest_spacing
 from ..control.swarm import VIOLATION_SCREEN
-from ..control.unicycle_control import UnicycleStepper, _record, refresh_point_velocity, speed_limit, state_commands
+from ..control.unicycle_control import UnicycleStepper, _record, refresh_point_velocity, state_commands
 from ..robots.unicycle import pose_from_point
 from .frame_stepper import frame_rows
 from .steppers import compiled_distances, run_compiled_steps, stage_times
@@ -45,6 +45,7 @@ class UnicycleCompiledStepper(UnicycleStepper):
         self._kernel = unicycle_kernels.UnicycleKernel(kernels.quadratic_forms(engine.region, 2), engine.gains,
                                                        engine.max_speed)
         self._metric_terms = unicycle_kernels.metric_terms
+        self._speed_limit = unicycle_kernels.speed_limit
         distance = compiled_distances([engine.region], 2)
         # Only the radial gap of discs and annuli of a translating region takes Region.distance's
         # operations in its order (steppers.CompiledStepper); the others keep Region.distance.
@@ -78,7 +79,7 @@ class UnicycleCompiledStepper(UnicycleStepper):
         if not len(q):
             return
         pose = pose_from_point(q, theta[:, 0])
-        margin = 1.5 * speed_limit(theta) * h
+        margin = 1.5 * self._speed_limit(theta) * h  # unicycle_control.speed_limit's float, compiled
         times = stage_times(t, h, n)
         xo, vo, _ = engine.swarm.frames.reference_samples(times)
         motion = engine.swarm.motion
