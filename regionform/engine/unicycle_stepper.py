@@ -115,7 +115,7 @@ class UnicycleCompiledStepper(UnicycleStepper):
                                                 self._kernel.kl, pairs.i, pairs.j, float(gains.r ** 2),
                                                 VIOLATION_SCREEN, region, estimate, spacing, near)
         # controller.lyapunov's four terms in its order; a unicycle has no kinetic term (V is V_p)
-        kinetic = float(engine.model.kinetic(q, np.zeros_like(q), theta).sum())
+        kinetic = float(engine.model.kinetic(q, np.zeros(q.shape), theta).sum())
         value = (kinetic + 0.5 * float(estimate.sum()) + 0.5 * gains.alpha * gains.kp * float(region.sum())
                  + 0.5 * gains.gamma * gains.kp * gains.kij * float(spacing.sum()))
         pos = q[:, :2]

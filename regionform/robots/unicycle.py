@@ -85,7 +85,8 @@ def pose_from_point(state, lookahead):
     """The pose (x, y, th) (N, 3) of stored states (p_x, p_y, th): the inverse of point_from_pose."""
     th = state[:, 2]
     pose = np.empty((state.shape[0], 3))
-    pose[:, :2] = state[:, :2] - lookahead[:, None] * np.column_stack((np.cos(th), np.sin(th)))
+    pose[:, 0] = state[:, 0] - lookahead * np.cos(th)  # column by column: column_stack costs more at N ~ 30
+    pose[:, 1] = state[:, 1] - lookahead * np.sin(th)
     pose[:, 2] = th
     return pose
 
