@@ -13,11 +13,13 @@ rotate by theta(t) and scale by s(t) about x_o(t) (regionform.motion.region_moti
 
 Every formula is written in the numpy path's order of operations (regionform.control.controller,
 regionform.motion.frames, regionform.motion.region_motion), so the numbers agree to round-off of the few sums
-whose order numpy leaves to BLAS. The rebuild rule of the Verlet list and the divergence
-guard are those of regionform.engine.kernels, whose status codes this file repeats.
+whose order numpy leaves to BLAS. The rebuild rule of the Verlet list, the near pairs the
+spacing sums run over and the divergence guard are those of regionform.engine.kernels (whose
+status codes this file repeats), and so is the layout: (dim, N) rows, robots innermost.
 
 The caller passes x_o, x_o', x_o'' and the frame at every stage time: ``frames[k, stage]``
 holds R (row-major 4), s, Omega (4), Omega' (4), s'/s, (s'/s)' (:data:`FRAME_WIDTH` values).
+regionform.engine.frame_stepper.FramePointMassKernel holds the constants and buffers.
 
 Like kernels.py this file has no package-relative imports: the FMU loads it from a stable
 copy by path so that numba's on-disk cache keeps hitting.
@@ -42,15 +44,19 @@ STATUS_DONE, STATUS_REBUILD, STATUS_NOT_FINITE, STATUS_TOO_FAST = 0, 1, 2, 3  # 
 FRAME_WIDTH = 15
 _R, _S, _SPIN, _SPIN_RATE, _GROWTH, _GROWTH_RATE = 0, 4, 5, 9, 13, 14
 
-# work buffers, each (N, dim), numbered as in regionform.engine.kernels
-_QS, _VS, _TS = 0, 1, 2
-_K = 3
-_QN, _VN, _TN = 15, 16, 17
-_PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 18, 19, 20, 21
-_N_WORK = 22
-# per-robot scratch rows, each (3,)
-_REL, _REL_VEL, _CARRIER, _CARRIER_RATE, _DV, _LOCAL, _GRAD0, _GRAD, _XI, _RATE_A, _RATE_B, _HDV = range(12)
-_N_SCRATCH = 12
+# work buffers, each (dim, N): one row per coordinate, robots innermost
+_QS, _VS, _K = 0, 1, 2                   # stage state; k_q, k_v of stage k at 2 + 2 k, 3 + 2 k
+_Q, _V, _QN, _VN = 10, 11, 12, 13         # state and candidate next state (swapped each step)
+_PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 14, 15, 16, 17
+_XI, _RATE_A, _RATE_B, _CARRIER, _CARRIER_RATE, _DV, _LOCAL = 18, 19, 20, 21, 22, 23, 24
+_NEAR_REFERENCE, _N_WORK = 25, 26        # positions where the near pairs were taken
+# theta buffers, each (2, N): stage theta_hat, k_t of stage k at 1 + k, theta_hat, next, true theta
+_TS, _KT, _TH, _TN, _THETA, _N_THETA = 0, 1, 5, 6, 7, 8
+# per-robot constants of its group, each row (N,): k_p, alpha, gamma, adapt, K_s (3), L (2)
+_KP, _ALPHA, _GAMMA, _ADAPT, _KS, _GAIN, _N_ROBOT = 0, 1, 2, 3, 4, 7, 9
+# objective rows of forms: offset (3), Hessian 2 A (3 x 3, row-major), b (3), c, k_l
+_OFFSET, _HESS, _LINEAR, _CONSTANT, _KL, _N_FORM = 0, 3, 12, 15, 16, 17
+_NEAR_MARGIN = 0.25                      # near pairs: within (1 + this) r, as regionform.engine.kernels
 
 
 def frame_row(frame) -> np.ndarray:
@@ -72,271 +78,362 @@ def _jit(function):
 
 
 def _jit_inlined(function):
-    """_jit, and numba inlines the function into its callers: a call that hands over some thirty
-    arrays costs about as much as the right-hand side of 30 robots (measured: one RK4 step 20%
-    faster). numba inlines only calls of at most 30 arguments (CPython passes more as *args)."""
+    """_jit, and numba inlines the function into its callers (only calls of at most 30 arguments):
+    numba counts references to arrays with atomic operations at every call and every view made,
+    which took a third of the time of 30 robots (perf); so the step loop makes no views either."""
     return (numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(function) if AVAILABLE
             else function)
 
 
-@_jit
-def _stage_hessians(hessians, frame, moving, out):
-    """hess f_l in the frame: (R hess f0_l) R^T / s^2, as Region._evaluate_moving (one group: a
-    moving region is never one of several groups)."""
-    if not moving:
-        out[:, :, :, :] = hessians
-        return
-    hessians, out = hessians[0], out[0]
-    s2 = frame[_S] * frame[_S]
-    for m in range(hessians.shape[0]):
-        rh00 = frame[_R] * hessians[m, 0, 0] + frame[_R + 1] * hessians[m, 1, 0]
-        rh01 = frame[_R] * hessians[m, 0, 1] + frame[_R + 1] * hessians[m, 1, 1]
-        rh10 = frame[_R + 2] * hessians[m, 0, 0] + frame[_R + 3] * hessians[m, 1, 0]
-        rh11 = frame[_R + 2] * hessians[m, 0, 1] + frame[_R + 3] * hessians[m, 1, 1]
-        out[m, 0, 0] = (rh00 * frame[_R] + rh01 * frame[_R + 1]) / s2
-        out[m, 0, 1] = (rh00 * frame[_R + 2] + rh01 * frame[_R + 3]) / s2
-        out[m, 1, 0] = (rh10 * frame[_R] + rh11 * frame[_R + 1]) / s2
-        out[m, 1, 1] = (rh10 * frame[_R + 2] + rh11 * frame[_R + 3]) / s2
-
-
-@_jit
-def _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot, axes):
-    """eqs. 9, 13, 33-34 over the pair list: i gets +term, j gets -term (eq. 11), summed as two
-    bincounts; r_ij, k_ij of the pair's group, or the inter-group ones (regionform.control.groups)."""
-    dim = len(axes)
-    plus[:, :] = 0.0
-    minus[:, :] = 0.0
-    plus_dot[:, :] = 0.0
-    minus_dot[:, :] = 0.0
+@_jit_inlined
+def _near_pairs(work, x, pair_i, pair_j, group_of, scalars, inter, reach2, slack2, near, pair_constants, count, axes):
+    """The pairs of the list (in its order) closer than sqrt(reach2) at positions work[x] (dim, N),
+    with each one's r_ij^2 and k_ij (its group's, or the inter-group ones: regionform.control.groups),
+    taken anew when ``count`` < 0 or some robot moved more than sqrt(slack2) since: the only pairs
+    :func:`_spacing` can find within r_ij. Returns how many there are (the first ``count``)."""
+    away = count < 0
+    for n in range(work.shape[2]):
+        moved2 = 0.0
+        for c in range(len(axes)):
+            moved2 += (work[x, c, n] - work[_NEAR_REFERENCE, c, n]) * (work[x, c, n] - work[_NEAR_REFERENCE, c, n])
+        away |= moved2 > slack2
+    if not away:
+        return count
+    count = 0
     for p in range(pair_i.shape[0]):
         i, j = pair_i[p], pair_j[p]
+        d2 = 0.0
+        for c in range(len(axes)):
+            d2 += (work[x, c, i] - work[x, c, j]) * (work[x, c, i] - work[x, c, j])
         a = group_of[i]
-        if a == group_of[j]:
-            r, kij = scalars[a, 4], scalars[a, 1]
-        else:
-            r, kij = inter[0], inter[1]
-        cut = r * r
-        dx2 = 0.0
-        for c in range(dim):
-            dx2 += (x[i, c] - x[j, c]) * (x[i, c] - x[j, c])
-        g = cut - dx2
-        if g > 0.0:
-            gdot = 0.0
-            for c in range(dim):
-                gdot += (x[i, c] - x[j, c]) * (vel[i, c] - vel[j, c])
-            gdot = -2.0 * gdot
-            coefficient = -2.0 * kij * g
-            for c in range(dim):
-                dx = x[i, c] - x[j, c]
-                force = coefficient * dx
-                force_dot = (-2.0 * kij) * (gdot * dx + g * (vel[i, c] - vel[j, c]))
-                plus[i, c] += force
-                minus[j, c] += force
-                plus_dot[i, c] += force_dot
-                minus_dot[j, c] += force_dot
+        r, kij = (scalars[a, 4], scalars[a, 1]) if a == group_of[j] else (inter[0], inter[1])
+        near[0, count], near[1, count] = i, j
+        pair_constants[0, count], pair_constants[1, count] = r * r, kij
+        count += not (d2 >= reach2)
+    for c in range(len(axes)):
+        for n in range(work.shape[2]):
+            work[_NEAR_REFERENCE, c, n] = work[x, c, n]
+    return count
 
 
 @_jit_inlined
-def _rhs(x, vel, th, theta, xo_all, vo_all, ao_all, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
-         forms, kq, kv, kt, plus, minus, plus_dot, minus_dot, stage_hess, f_out, s_out, record, axes):
-    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20). Robot n follows
-    group g = group_of[n]: x_o etc. (G, dim), objectives and gains per group (one row: one group);
-    ``forms`` = (offsets, Hessians, linear terms, constants, k_l, K_s, adaptation gains, scalars)."""
-    offsets_all, hessians, linear_all, constants_all, kl_all, ks_all, gain_all, scalars = forms
-    n_robots, dim = x.shape[0], len(axes)
-    _spacing(x, vel, pair_i, pair_j, group_of, scalars, inter, plus, minus, plus_dot, minus_dot, axes)
-    _stage_hessians(hessians, frame, moving, stage_hess)
-    scratch = np.empty((_N_SCRATCH, 3))  # one per call: measured ~5% faster than a buffer passed in
-    rel, rel_vel, carrier, carrier_rate = scratch[_REL], scratch[_REL_VEL], scratch[_CARRIER], scratch[_CARRIER_RATE]
-    dv, local, grad0, grad = scratch[_DV], scratch[_LOCAL], scratch[_GRAD0], scratch[_GRAD]
-    xi, rate_a, rate_b, hdv = scratch[_XI], scratch[_RATE_A], scratch[_RATE_B], scratch[_HDV]
-    growth, growth_rate, s = frame[_GROWTH], frame[_GROWTH_RATE], frame[_S]
-    for n in range(n_robots):
-        g = group_of[n]
-        kp, alpha, gamma, adapt = scalars[g, 0], scalars[g, 2], scalars[g, 3], scalars[g, 5]
-        # plain indexing, no per-robot views: a view per robot costs more than its arithmetic here
-        # the carrier: v_o, a_o, or w(x, t) and dw/dt of the moving frame (motion.MotionFrame)
-        for c in range(dim):
-            rel[c] = x[n, c] - xo_all[g, c]
-            rel_vel[c] = vel[n, c] - vo_all[g, c]
+def _spacing(work, x, near, pair_constants, n_near, axes):
+    """eqs. 9, 13, 33-34 over the near pairs at work[x], work[x + 1] (positions, velocities): i
+    gets +term, j gets -term (eq. 11), summed as two bincounts."""
+    for row in range(_PLUS, _MINUS_DOT + 1):
+        for c in range(len(axes)):
+            for n in range(work.shape[2]):
+                work[row, c, n] = 0.0
+    for p in range(n_near):
+        i, j = near[0, p], near[1, p]
+        cut, kij = pair_constants[0, p], pair_constants[1, p]
+        dx2 = 0.0
+        for c in range(len(axes)):
+            dx2 += (work[x, c, i] - work[x, c, j]) * (work[x, c, i] - work[x, c, j])
+        g = cut - dx2
+        if g > 0.0:
+            gdot = 0.0
+            for c in range(len(axes)):
+                gdot += (work[x, c, i] - work[x, c, j]) * (work[x + 1, c, i] - work[x + 1, c, j])
+            gdot = -2.0 * gdot
+            coefficient = -2.0 * kij * g
+            for c in range(len(axes)):
+                dx = work[x, c, i] - work[x, c, j]
+                force = coefficient * dx
+                force_dot = (-2.0 * kij) * (gdot * dx + g * (work[x + 1, c, i] - work[x + 1, c, j]))
+                work[_PLUS, c, i] += force
+                work[_MINUS, c, j] += force
+                work[_PLUS_DOT, c, i] += force_dot
+                work[_MINUS_DOT, c, j] += force_dot
+
+
+@_jit_inlined
+def _carrier(work, x, xo, vo, ao, frames, k, when, moving, group_of, axes):
+    """The velocity carrying each robot, its rate, v - carrier and (moving) R^T (x - x_o) / s, as
+    rows of work: v_o, a_o of the robot's group, or w(x, t) and dw/dt of the moving frame
+    (motion.MotionFrame; one group, in the plane). Also zeroes the sums of _objective."""
+    for row in range(_XI, _RATE_B + 1):
+        for c in range(len(axes)):
+            for n in range(work.shape[2]):
+                work[row, c, n] = 0.0
+    if moving:
+        xo0, xo1, vo0, vo1 = xo[k, when, 0, 0], xo[k, when, 0, 1], vo[k, when, 0, 0], vo[k, when, 0, 1]
+        ao0, ao1, s = ao[k, when, 0, 0], ao[k, when, 0, 1], frames[k, when, _S]
+        r00, r01, r10, r11 = frames[k, when, _R], frames[k, when, _R + 1], frames[k, when, _R + 2], frames[k, when, _R + 3]
+        w00, w01 = frames[k, when, _SPIN], frames[k, when, _SPIN + 1]
+        w10, w11 = frames[k, when, _SPIN + 2], frames[k, when, _SPIN + 3]
+        a00, a01 = frames[k, when, _SPIN_RATE], frames[k, when, _SPIN_RATE + 1]
+        a10, a11 = frames[k, when, _SPIN_RATE + 2], frames[k, when, _SPIN_RATE + 3]
+        growth, growth_rate = frames[k, when, _GROWTH], frames[k, when, _GROWTH_RATE]
+        for n in range(work.shape[2]):
+            rel0, rel1 = work[x, 0, n] - xo0, work[x, 1, n] - xo1
+            rel_vel0, rel_vel1 = work[x + 1, 0, n] - vo0, work[x + 1, 1, n] - vo1
+            carrier0 = vo0 + ((rel0 * w00 + rel1 * w01) + growth * rel0)
+            carrier1 = vo1 + ((rel0 * w10 + rel1 * w11) + growth * rel1)
+            work[_CARRIER, 0, n], work[_CARRIER, 1, n] = carrier0, carrier1
+            work[_CARRIER_RATE, 0, n] = ao0 + ((((rel0 * a00 + rel1 * a01) + (rel_vel0 * w00 + rel_vel1 * w01))
+                                               + growth_rate * rel0) + growth * rel_vel0)
+            work[_CARRIER_RATE, 1, n] = ao1 + ((((rel0 * a10 + rel1 * a11) + (rel_vel0 * w10 + rel_vel1 * w11))
+                                               + growth_rate * rel1) + growth * rel_vel1)
+            work[_LOCAL, 0, n] = (rel0 * r00 + rel1 * r10) / s
+            work[_LOCAL, 1, n] = (rel0 * r01 + rel1 * r11) / s
+            work[_DV, 0, n] = work[x + 1, 0, n] - carrier0
+            work[_DV, 1, n] = work[x + 1, 1, n] - carrier1
+        return
+    for g in range(xo.shape[2]):
+        for c in range(len(axes)):
+            vo_c, ao_c = vo[k, when, g, c], ao[k, when, g, c]
+            for n in range(work.shape[2]):
+                mine = group_of[n] == g
+                work[_CARRIER, c, n] = vo_c if mine else work[_CARRIER, c, n]
+                work[_CARRIER_RATE, c, n] = ao_c if mine else work[_CARRIER_RATE, c, n]
+                work[_DV, c, n] = work[x + 1, c, n] - vo_c if mine else work[_DV, c, n]
+
+
+@_jit_inlined
+def _objective(work, x, g, m, xo, frames, k, when, moving, group_of, forms, f_out, record, axes):
+    """Adds objective m of group g (eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A,
+    in the region's frame) to dxi and its rates (eq. 8, eqs. 31-32: fdot switches off with the
+    constraint) of the group's robots; forms padded to 3 coordinates."""
+    three, last = len(axes) == 3, len(axes) - 1
+    o0, o1, o2 = forms[g, m, _OFFSET], forms[g, m, _OFFSET + 1], forms[g, m, _OFFSET + 2]
+    c0, c1, c2 = xo[k, when, g, 0] + o0, xo[k, when, g, 1] + o1, xo[k, when, g, last] + o2
+    h00, h01, h02 = forms[g, m, _HESS], forms[g, m, _HESS + 1], forms[g, m, _HESS + 2]
+    h10, h11, h12 = forms[g, m, _HESS + 3], forms[g, m, _HESS + 4], forms[g, m, _HESS + 5]
+    h20, h21, h22 = forms[g, m, _HESS + 6], forms[g, m, _HESS + 7], forms[g, m, _HESS + 8]
+    b0, b1, b2 = forms[g, m, _LINEAR], forms[g, m, _LINEAR + 1], forms[g, m, _LINEAR + 2]
+    constant, kl = forms[g, m, _CONSTANT], forms[g, m, _KL]
+    r00, r01, r10, r11 = frames[k, when, _R], frames[k, when, _R + 1], frames[k, when, _R + 2], frames[k, when, _R + 3]
+    s = frames[k, when, _S]
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = h00, h01, h02, h10, h11, h12, h20, h21, h22
+    if moving:  # hess f in the frame: (R hess f0) R^T / s^2, as Region._evaluate_moving (one group, planar)
+        rh00, rh01, rh10, rh11 = r00 * h00 + r01 * h10, r00 * h01 + r01 * h11, r10 * h00 + r11 * h10, r10 * h01 + r11 * h11
+        s2 = s * s
+        e00, e01 = (rh00 * r00 + rh01 * r01) / s2, (rh00 * r10 + rh01 * r11) / s2
+        e10, e11 = (rh10 * r00 + rh11 * r01) / s2, (rh10 * r10 + rh11 * r11) / s2
+    for n in range(work.shape[2]):
+        mine = group_of[n] == g
         if moving:
-            for c in range(2):
-                spin_rel = rel[0] * frame[_SPIN + 2 * c] + rel[1] * frame[_SPIN + 2 * c + 1]
-                carrier[c] = vo_all[g, c] + (spin_rel + growth * rel[c])
-            for c in range(2):
-                spin_rate_rel = rel[0] * frame[_SPIN_RATE + 2 * c] + rel[1] * frame[_SPIN_RATE + 2 * c + 1]
-                spin_rel_vel = rel_vel[0] * frame[_SPIN + 2 * c] + rel_vel[1] * frame[_SPIN + 2 * c + 1]
-                carrier_rate[c] = ao_all[g, c] + (((spin_rate_rel + spin_rel_vel) + growth_rate * rel[c])
-                                           + growth * rel_vel[c])
-            for c in range(2):
-                local[c] = (rel[0] * frame[_R + c] + rel[1] * frame[_R + 2 + c]) / s
+            d0, d1, d2 = work[_LOCAL, 0, n] - o0, work[_LOCAL, 1, n] - o1, 0.0
         else:
-            for c in range(dim):
-                carrier[c] = vo_all[g, c]
-                carrier_rate[c] = ao_all[g, c]
-        for c in range(dim):
-            dv[c] = vel[n, c] - carrier[c]
-            xi[c] = 0.0
-            rate_a[c] = 0.0
-            rate_b[c] = 0.0
+            d0, d1, d2 = work[x, 0, n] - c0, work[x, 1, n] - c1, (work[x, last, n] - c2 if three else 0.0)
+        a0, a1, a2 = (0.0 + d0 * h00) + d1 * h10, (0.0 + d0 * h01) + d1 * h11, (0.0 + d0 * h02) + d1 * h12
+        if three:
+            a0, a1, a2 = a0 + d2 * h20, a1 + d2 * h21, a2 + d2 * h22
+        q0, q1, q2 = a0 + b0, a1 + b1, a2 + b2
+        f = (0.0 + (q0 + b0) * d0) + (q1 + b1) * d1
+        if three:
+            f += (q2 + b2) * d2
+        f = 0.5 * f + constant
+        if moving:
+            q0, q1 = (q0 * r00 + q1 * r01) / s, (q0 * r10 + q1 * r11) / s
+        if record and mine:
+            f_out[n, m] = f
+        w = kl * max(f, 0.0)
+        dv0, dv1, dv2 = work[_DV, 0, n], work[_DV, 1, n], work[_DV, last, n]
+        fdot = (0.0 + q0 * dv0) + q1 * dv1
+        if three:
+            fdot += q2 * dv2
+        fdot = fdot if f > 0.0 else 0.0
+        hdv0, hdv1, hdv2 = (0.0 + e00 * dv0) + e01 * dv1, (0.0 + e10 * dv0) + e11 * dv1, (0.0 + e20 * dv0) + e21 * dv1
+        if three:
+            hdv0, hdv1, hdv2 = hdv0 + e02 * dv2, hdv1 + e12 * dv2, hdv2 + e22 * dv2
+        work[_XI, 0, n] = work[_XI, 0, n] + w * q0 if mine else work[_XI, 0, n]
+        work[_XI, 1, n] = work[_XI, 1, n] + w * q1 if mine else work[_XI, 1, n]
+        work[_RATE_A, 0, n] = work[_RATE_A, 0, n] + (kl * fdot) * q0 if mine else work[_RATE_A, 0, n]
+        work[_RATE_A, 1, n] = work[_RATE_A, 1, n] + (kl * fdot) * q1 if mine else work[_RATE_A, 1, n]
+        work[_RATE_B, 0, n] = work[_RATE_B, 0, n] + w * hdv0 if mine else work[_RATE_B, 0, n]
+        work[_RATE_B, 1, n] = work[_RATE_B, 1, n] + w * hdv1 if mine else work[_RATE_B, 1, n]
+        if three:
+            work[_XI, last, n] = work[_XI, last, n] + w * q2 if mine else work[_XI, last, n]
+            work[_RATE_A, last, n] = work[_RATE_A, last, n] + (kl * fdot) * q2 if mine else work[_RATE_A, last, n]
+            work[_RATE_B, last, n] = work[_RATE_B, last, n] + w * hdv2 if mine else work[_RATE_B, last, n]
+
+
+@_jit_inlined
+def _rhs(work, theta_work, x, t, kr, ktr, xo, vo, ao, frames, k, when, moving, near, pair_constants, n_near, group_of,
+         n_objectives, forms, robot, f_out, s_out, record, axes):
+    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20): q, v at rows x,
+    x + 1 of work, theta_hat at theta_work[t], into work[kr], work[kr + 1], theta_work[ktr]. Robot
+    n follows group group_of[n]: x_o etc. at [k, when] (G, dim), its gains in ``robot``. Each
+    robot's numbers come from the numpy path's operations in its order; robots are the inner loops
+    (per objective, then for eqs. 14-20) so that they are computed several at once."""
+    _spacing(work, x, near, pair_constants, n_near, axes)
+    _carrier(work, x, xo, vo, ao, frames, k, when, moving, group_of, axes)
+    for g in range(xo.shape[2]):
         for m in range(n_objectives[g]):
-            # eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A (in the region's frame)
-            for c in range(dim):
-                if moving:
-                    local_d = local[c] - offsets_all[g, m, c]
-                else:
-                    local_d = x[n, c] - (xo_all[g, c] + offsets_all[g, m, c])
-                rel[c] = local_d  # rel is free once the carrier is known
-            f = 0.0
-            for c in range(dim):
-                acc = 0.0
-                for k in range(dim):
-                    acc += rel[k] * hessians[g, m, k, c]
-                grad0[c] = acc + linear_all[g, m, c]
-                f += (grad0[c] + linear_all[g, m, c]) * rel[c]
-            f = 0.5 * f + constants_all[g, m]
-            if moving:
-                for c in range(2):
-                    grad[c] = (grad0[0] * frame[_R + 2 * c] + grad0[1] * frame[_R + 2 * c + 1]) / s
-            else:
-                for c in range(dim):
-                    grad[c] = grad0[c]
-            if record:
-                f_out[n, m] = f
-            w = kl_all[g, m] * max(f, 0.0)
-            # eq. 8 and eqs. 31-32 (fdot switches off with the constraint)
-            fdot = 0.0
-            if f > 0.0:
-                for c in range(dim):
-                    fdot += grad[c] * dv[c]
-            for c in range(dim):
-                acc = 0.0
-                for k in range(dim):
-                    acc += stage_hess[g, m, c, k] * dv[k]
-                hdv[c] = acc
-            for c in range(dim):
-                xi[c] += w * grad[c]
-                rate_a[c] += (kl_all[g, m] * fdot) * grad[c]
-                rate_b[c] += w * hdv[c]
-        if record:  # a smaller group's padding: inactive and satisfied (regionform.control.groups.PADDED_OBJECTIVE)
-            for m in range(n_objectives[g], f_out.shape[1]):
-                f_out[n, m] = -1.0
+            _objective(work, x, g, m, xo, frames, k, when, moving, group_of, forms, f_out, record, axes)
+    w00, w01 = frames[k, when, _SPIN], frames[k, when, _SPIN + 1]
+    w10, w11, growth = frames[k, when, _SPIN + 2], frames[k, when, _SPIN + 3], frames[k, when, _GROWTH]
+    for n in range(work.shape[2]):
+        kp, alpha, gamma = robot[_KP, n], robot[_ALPHA, n], robot[_GAMMA, n]
         # eqs. 14-16, then eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18) and eq. 1
-        s_dot_xr_ddot = 0.0
-        s_dot_xr_dot = 0.0
-        for c in range(dim):
-            xi_rate = rate_a[c] + rate_b[c]
+        s_dot_xr_ddot = s_dot_xr_dot = 0.0
+        for c in range(len(axes)):
+            xi = work[_XI, c, n]
+            xi_rate = work[_RATE_A, c, n] + work[_RATE_B, c, n]
             if moving:  # + (Omega - (s'/s) I) dxi: the frame turns and shrinks the gradients
-                xi_rate += xi[0] * frame[_SPIN + 2 * c] + xi[1] * frame[_SPIN + 2 * c + 1] - growth * xi[c]
-            rho = plus[n, c] - minus[n, c]
-            rho_dot = plus_dot[n, c] - minus_dot[n, c]
-            xr_dot = carrier[c] - alpha * xi[c] - gamma * rho
-            xr_ddot = carrier_rate[c] - alpha * xi_rate - gamma * rho_dot
-            sliding = vel[n, c] - xr_dot
+                xi_rate += (work[_XI, 0, n] * (w00 if c == 0 else w10) + work[_XI, 1, n] * (w01 if c == 0 else w11)
+                            - growth * xi)
+            rho = work[_PLUS, c, n] - work[_MINUS, c, n]
+            rho_dot = work[_PLUS_DOT, c, n] - work[_MINUS_DOT, c, n]
+            xr_dot = work[_CARRIER, c, n] - alpha * xi - gamma * rho
+            xr_ddot = work[_CARRIER_RATE, c, n] - alpha * xi_rate - gamma * rho_dot
+            vel = work[x + 1, c, n]
+            sliding = vel - xr_dot
             if record:
                 s_out[n, c] = sliding
-            u = -ks_all[g, c] * sliding + (th[n, 0] * xr_ddot + th[n, 1] * xr_dot)
-            u -= kp * (alpha * xi[c] + gamma * rho)
-            kq[n, c] = vel[n, c]
-            kv[n, c] = (u - theta[n, 1] * vel[n, c]) / theta[n, 0]
+            u = -robot[_KS + c, n] * sliding + (theta_work[t, 0, n] * xr_ddot + theta_work[t, 1, n] * xr_dot)
+            u -= kp * (alpha * xi + gamma * rho)
+            work[kr, c, n] = vel
+            work[kr + 1, c, n] = (u - theta_work[_THETA, 1, n] * vel) / theta_work[_THETA, 0, n]
             s_dot_xr_ddot += xr_ddot * sliding
             s_dot_xr_dot += xr_dot * sliding
         # eq. 20: theta_hat' = -L Y^T s
-        if adapt != 0.0:
-            kt[n, 0] = -gain_all[g, 0] * s_dot_xr_ddot
-            kt[n, 1] = -gain_all[g, 1] * s_dot_xr_dot
-        else:
-            kt[n, 0] = 0.0
-            kt[n, 1] = 0.0
+        theta_work[ktr, 0, n] = -robot[_GAIN, n] * s_dot_xr_ddot if robot[_ADAPT, n] != 0.0 else 0.0
+        theta_work[ktr, 1, n] = -robot[_GAIN + 1, n] * s_dot_xr_dot if robot[_ADAPT, n] != 0.0 else 0.0
+
+
+@_jit_inlined
+def _load_state(q, v, th, theta, work, theta_work, group_of, ks, gain, scalars, robot, axes):
+    """The state into rows _Q, _V, _TH, _THETA; each robot's k_p, alpha, gamma, adapt, K_s, L: its group's."""
+    for n in range(q.shape[0]):
+        for c in range(len(axes)):
+            work[_Q, c, n], work[_V, c, n] = q[n, c], v[n, c]
+        for c in range(2):
+            theta_work[_TH, c, n], theta_work[_THETA, c, n] = th[n, c], theta[n, c]
+        g = group_of[n]
+        robot[_KP, n], robot[_ALPHA, n], robot[_GAMMA, n] = scalars[g, 0], scalars[g, 2], scalars[g, 3]
+        robot[_ADAPT, n], robot[_GAIN, n], robot[_GAIN + 1, n] = scalars[g, 5], gain[g, 0], gain[g, 1]
+        for c in range(len(axes)):
+            robot[_KS + c, n] = ks[g, c]
+
+
+@_jit_inlined
+def _guard(work, theta_work, x, t, max_speed, axes):
+    """The engine's divergence guard on work[x], work[x + 1], theta_work[t]: (STATUS_DONE, -1, 0.0),
+    or the first non-finite robot, or the fastest one (the first of equals) when it exceeds
+    max_speed. Flags first, in vectorised code."""
+    bad = too_fast = False
+    for n in range(work.shape[2]):
+        finite = np.isfinite(theta_work[t, 0, n]) and np.isfinite(theta_work[t, 1, n])
+        vel2 = 0.0
+        for c in range(len(axes)):
+            finite = finite and np.isfinite(work[x, c, n]) and np.isfinite(work[x + 1, c, n])
+            vel2 += work[x + 1, c, n] * work[x + 1, c, n]
+        bad |= not finite
+        too_fast |= math.sqrt(vel2) > max_speed
+    fastest, top = -1, -1.0
+    for n in range(work.shape[2] if bad or too_fast else 0):
+        finite = np.isfinite(theta_work[t, 0, n]) and np.isfinite(theta_work[t, 1, n])
+        vel2 = 0.0
+        for c in range(len(axes)):
+            finite = finite and np.isfinite(work[x, c, n]) and np.isfinite(work[x + 1, c, n])
+            vel2 += work[x + 1, c, n] * work[x + 1, c, n]
+        if not finite:
+            return STATUS_NOT_FINITE, n, 0.0
+        if math.sqrt(vel2) > top:
+            fastest, top = n, math.sqrt(vel2)
+    return (STATUS_TOO_FAST, fastest, top) if too_fast else (STATUS_DONE, -1, 0.0)
 
 
 @_jit
 def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, reference,
-             half_skin, h, check_first, max_speed, offsets, hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess,
-             f_out, s_out, axes):
+             half_skin, h, check_first, max_speed, forms, ks, gain, scalars, work, theta_work, robot, near,
+             pair_constants, f_out, s_out, axes):
     """Up to len(xo) RK4 steps in place; xo[k] (3, G, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
-    t_k + h. The pair-list check and the guard are regionform.engine.kernels._advance's.
-    Returns (status, steps done, local robot or -1, speed)."""
+    t_k + h. The pair-list check, the near pairs and the guard are regionform.engine.kernels._advance's.
+    Returns (status, steps done, local robot or -1, speed). The state is worked on as (dim, N)
+    rows of ``work`` and written back on return."""
     n_robots, dim = q.shape[0], len(axes)
-    half = 0.5 * h
-    sixth = h / 6.0
-    qs, vs = work[_QS], work[_VS]
-    qn, vn = work[_QN], work[_VN]
-    ts, tn = theta_work[_TS], theta_work[_TN]
-    plus, minus, plus_dot, minus_dot = work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT]
-    forms = (offsets, hessians, linear, constants, kl, ks, gain, scalars)
+    half, sixth = 0.5 * h, h / 6.0
+    _load_state(q, v, th, theta, work, theta_work, group_of, ks, gain, scalars, robot, axes)
+    # near pairs: within r + margin (the largest r_ij); while no robot moved 0.45 margin since they
+    # were taken, no other pair of the list can come within r_ij (triangle inequality): skipping is exact
+    reach = np.abs(scalars[:, 4]).max()
+    reach = max(reach, abs(inter[0])) if scalars.shape[0] > 1 else reach
+    margin = _NEAR_MARGIN * reach
+    reach2, slack2 = (reach + margin) ** 2, (0.45 * margin) ** 2
+    n_near = -1
+    cur, cur_t = _Q, _TH  # rows of the state (q, then v); each step writes the other pair
+    status, done, robot_index, speed = STATUS_DONE, xo.shape[0], -1, 0.0
     for k in range(xo.shape[0]):
         if k > 0 or check_first:
-            worst2 = 0.0
-            speed2 = 0.0
+            worst2 = speed2 = 0.0
             for n in range(n_robots):
-                moved2 = 0.0
-                vel2 = 0.0
+                moved2 = vel2 = 0.0
                 for c in range(dim):
-                    moved2 += (q[n, c] - reference[n, c]) * (q[n, c] - reference[n, c])
-                    vel2 += v[n, c] * v[n, c]
+                    moved2 += (work[cur, c, n] - reference[n, c]) * (work[cur, c, n] - reference[n, c])
+                    vel2 += work[cur + 1, c, n] * work[cur + 1, c, n]
                 worst2 = max(worst2, moved2)
                 speed2 = max(speed2, vel2)
             if not (math.sqrt(worst2) + 1.5 * math.sqrt(speed2) * h <= half_skin):
-                return STATUS_REBUILD, k, -1, 0.0
+                status, done = STATUS_REBUILD, k
+                break
         for stage in range(4):
-            kq, kv, kt = work[_K + 3 * stage], work[_K + 3 * stage + 1], theta_work[_K + 3 * stage + 2]
-            if stage == 0:
-                sq, sv, st = q, v, th
-            else:
+            kr, ktr = _K + 2 * stage, _KT + stage
+            x, t = cur, cur_t
+            if stage > 0:
                 factor = h if stage == 3 else half
-                pq, pv, pt = work[_K + 3 * stage - 3], work[_K + 3 * stage - 2], theta_work[_K + 3 * stage - 1]
-                for n in range(n_robots):
-                    for c in range(dim):
-                        qs[n, c] = q[n, c] + factor * pq[n, c]
-                        vs[n, c] = v[n, c] + factor * pv[n, c]
-                    for c in range(2):
-                        ts[n, c] = th[n, c] + factor * pt[n, c]
-                sq, sv, st = qs, vs, ts
+                for c in range(dim):
+                    for n in range(n_robots):
+                        work[_QS, c, n] = work[cur, c, n] + factor * work[kr - 2, c, n]
+                        work[_VS, c, n] = work[cur + 1, c, n] + factor * work[kr - 1, c, n]
+                for c in range(2):
+                    for n in range(n_robots):
+                        theta_work[_TS, c, n] = theta_work[cur_t, c, n] + factor * theta_work[ktr - 1, c, n]
+                x, t = _QS, _TS
+            n_near = _near_pairs(work, x, pair_i, pair_j, group_of, scalars, inter, reach2, slack2, near, pair_constants,
+                                 n_near, axes)
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
-            _rhs(sq, sv, st, theta, xo[k, when], vo[k, when], ao[k, when], frames[k, when], moving, pair_i, pair_j,
-                 group_of, n_objectives, inter, forms, kq, kv, kt, plus, minus, plus_dot, minus_dot, stage_hess, f_out,
-                 s_out, False, axes)
-        for n in range(n_robots):
-            for c in range(dim):
-                qn[n, c] = q[n, c] + sixth * (work[3, n, c] + 2.0 * (work[6, n, c] + work[9, n, c]) + work[12, n, c])
-                vn[n, c] = v[n, c] + sixth * (work[4, n, c] + 2.0 * (work[7, n, c] + work[10, n, c]) + work[13, n, c])
-            for c in range(2):
-                tn[n, c] = th[n, c] + sixth * (theta_work[5, n, c] + 2.0 * (theta_work[8, n, c] + theta_work[11, n, c])
-                                               + theta_work[14, n, c])
-        for n in range(n_robots):
-            finite = np.isfinite(tn[n, 0]) and np.isfinite(tn[n, 1])
-            for c in range(dim):
-                finite = finite and np.isfinite(qn[n, c]) and np.isfinite(vn[n, c])
-            if not finite:
-                return STATUS_NOT_FINITE, k, n, 0.0
-        fastest, top = -1, -1.0
-        for n in range(n_robots):
-            vel2 = 0.0
-            for c in range(dim):
-                vel2 += vn[n, c] * vn[n, c]
-            speed = math.sqrt(vel2)
-            if speed > top:
-                fastest, top = n, speed
-        if n_robots and top > max_speed:
-            return STATUS_TOO_FAST, k, fastest, top
-        q[:, :] = qn
-        v[:, :] = vn
-        th[:, :] = tn
-    return STATUS_DONE, xo.shape[0], -1, 0.0
+            _rhs(work, theta_work, x, t, kr, ktr, xo, vo, ao, frames, k, when, moving, near, pair_constants, n_near,
+                 group_of, n_objectives, forms, robot, f_out, s_out, False, axes)
+        nxt, nxt_t = _Q + _QN - cur, _TH + _TN - cur_t
+        for c in range(dim):
+            for n in range(n_robots):
+                work[nxt, c, n] = work[cur, c, n] + sixth * (work[2, c, n] + 2.0 * (work[4, c, n] + work[6, c, n])
+                                                             + work[8, c, n])
+                work[nxt + 1, c, n] = work[cur + 1, c, n] + sixth * (work[3, c, n] + 2.0 * (work[5, c, n] + work[7, c, n])
+                                                                     + work[9, c, n])
+        for c in range(2):
+            for n in range(n_robots):
+                theta_work[nxt_t, c, n] = theta_work[cur_t, c, n] + sixth * (
+                    theta_work[1, c, n] + 2.0 * (theta_work[2, c, n] + theta_work[3, c, n]) + theta_work[4, c, n])
+        status, robot_index, speed = _guard(work, theta_work, nxt, nxt_t, max_speed, axes)
+        if status != STATUS_DONE:
+            done = k
+            break
+        cur, cur_t = nxt, nxt_t
+    for n in range(n_robots):
+        for c in range(dim):
+            q[n, c], v[n, c] = work[cur, c, n], work[cur + 1, c, n]
+        th[n, 0], th[n, 1] = theta_work[cur_t, 0, n], theta_work[cur_t, 1, n]
+    return status, done, robot_index, speed
 
 
 @_jit
-def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
-             hessians, linear, constants, kl_all, ks, gain_all, scalars_all, work, theta_work, stage_hess, f_out,
-             s_out, screen, near, axes):
+def _terms(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, forms, ks, gain,
+           scalars, work, theta_work, robot, near, pair_constants, f_out, s_out, axes):
+    """f (N, M) and s (N, dim) at one instant, x_o etc. (1, 1, G, dim), over the whole pair list."""
+    _load_state(q, v, th, theta, work, theta_work, group_of, ks, gain, scalars, robot, axes)
+    n_pairs = _near_pairs(work, _Q, pair_i, pair_j, group_of, scalars, inter, np.inf, 0.0, near, pair_constants, -1,
+                          axes)
+    _rhs(work, theta_work, _Q, _TH, _K, _KT, xo, vo, ao, frames, 0, 0, moving, near, pair_constants, n_pairs, group_of,
+         n_objectives, forms, robot, f_out, s_out, True, axes)
+    for n in range(q.shape[0]):  # a smaller group's padding: inactive and satisfied (control.groups.PADDED_OBJECTIVE)
+        for m in range(n_objectives[group_of[n]], f_out.shape[1]):
+            f_out[n, m] = -1.0
+
+
+@_jit
+def _metrics(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, forms, ks,
+             gain, scalars, work, theta_work, robot, near, pair_constants, f_out, s_out, screen, near_robots,
+             axes):
     """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.engine.kernels._metrics)
-    of one group (x_o etc. (1, dim)); also fills f_out, s_out and near (robots with some f_l > -screen)."""
-    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
-         (offsets, hessians, linear, constants, kl_all, ks, gain_all, scalars_all), work[3], work[4], theta_work[5],
-         work[_PLUS], work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
-    scalars, kl, gain = scalars_all[0], kl_all[0], gain_all[0]
-    kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
+    of one group (x_o etc. (1, 1, 1, dim)); also fills f_out, s_out and near_robots (robots with some f_l > -screen)."""
+    _terms(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, forms, ks, gain,
+           scalars, work, theta_work, robot, near, pair_constants, f_out, s_out, axes)
+    kp, kij, alpha, gamma, r, adapt = scalars[0, 0], scalars[0, 1], scalars[0, 2], scalars[0, 3], scalars[0, 4], scalars[0, 5]
     dim = len(axes)
     kinetic = estimate = region = spacing = 0.0
     n_inside = 0
@@ -347,16 +444,16 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_o
         kinetic += 0.5 * theta[n, 0] * s2
         for c in range(2):
             dtheta = theta[n, c] - th[n, c]
-            estimate += dtheta * dtheta * (1.0 / gain[c] if adapt != 0.0 else 1.0)
+            estimate += dtheta * dtheta * (1.0 / gain[0, c] if adapt != 0.0 else 1.0)
         inside, worst = True, -np.inf
         for m in range(f_out.shape[1]):
             f = f_out[n, m]
             if not f <= 0.0:
                 inside = False
-                region += kl[m] * f * f
+                region += forms[0, m, _KL] * f * f
             worst = max(worst, f)
         n_inside += inside
-        near[n] = not worst <= -screen
+        near_robots[n] = not worst <= -screen
     nearest2 = np.inf
     for p in range(pair_i.shape[0]):
         i, j = pair_i[p], pair_j[p]
@@ -371,127 +468,33 @@ def _metrics(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_o
     return value, n_inside, nearest2
 
 
-@_jit
-def _terms(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter, offsets,
-           hessians, linear, constants, kl, ks, gain, scalars, work, theta_work, stage_hess, f_out, s_out, axes):
-    """f (N, M) and s (N, dim) at one instant, x_o etc. (G, dim): what the metrics of several groups read."""
-    _rhs(q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, group_of, n_objectives, inter,
-         (offsets, hessians, linear, constants, kl, ks, gain, scalars), work[3], work[4], theta_work[5], work[_PLUS],
-         work[_MINUS], work[_PLUS_DOT], work[_MINUS_DOT], stage_hess, f_out, s_out, True, axes)
+def pack_forms(forms, gains, dim: int):
+    """(objectives per group, forms (G, M, _N_FORM), K_s (G, dim), L (G, 2), scalars (G, 6)) of the
+    groups' quadratic forms (regionform.engine.kernels.quadratic_forms) and controller.Gains, as
+    :func:`_advance` reads them; a smaller group's rows are padded with zeros."""
+    n_groups, width = len(forms), max(len(f[3]) for f in forms)
+    n_objectives = np.array([len(f[3]) for f in forms], dtype=np.intp)
+    # one row per objective, padded to 3 coordinates: the plane's forms go through the same code as space's
+    table, ks = np.zeros((n_groups, width, _N_FORM)), np.zeros((n_groups, dim))
+    gain, scalars = np.zeros((n_groups, 2)), np.zeros((n_groups, 6))
+    for g, ((offsets, matrices, linear, constants), gains_g) in enumerate(zip(forms, gains)):
+        m = len(constants)
+        hessians = np.zeros((m, 3, 3))
+        hessians[:, :dim, :dim] = 2.0 * np.asarray(matrices, dtype=float)
+        table[g, :m, _OFFSET:_OFFSET + dim] = offsets
+        table[g, :m, _HESS:_HESS + 9] = hessians.reshape(m, 9)
+        table[g, :m, _LINEAR:_LINEAR + dim] = linear
+        table[g, :m, _CONSTANT] = constants
+        table[g, :m, _KL] = np.broadcast_to(np.asarray(gains_g.kl, dtype=float), (m,))
+        ks[g] = np.broadcast_to(np.asarray(gains_g.Ks, dtype=float), (dim,))
+        gain[g] = np.broadcast_to(np.asarray(gains_g.adaptation_gain, dtype=float), (2,))
+        scalars[g] = (gains_g.kp, gains_g.kij, gains_g.alpha, gains_g.gamma, gains_g.r, 1.0 if gains_g.adapt else 0.0)
+    return n_objectives, table, ks, gain, scalars
 
 
-class FramePointMassKernel:
-    """The compiled path for one engine: constants and buffers, reused.
-
-    ``forms`` and ``gains`` hold one entry per group (regionform.engine.kernels.quadratic_forms and
-    controller.Gains); ``inter`` = (r, k_ij) between robots of different groups; the rows of
-    the state follow group ``group_of[n]`` (all 0 for one group), set before each call.
-    """
-
-    def __init__(self, forms, gains, max_speed: float, dim: int, inter=(float("nan"), float("nan"))):
-        self.dim = int(dim)
-        # the kernels take dim as len(axes): a tuple's length is a compile-time constant to numba,
-        # so each dimension gets its own machine code with the loops over coordinates unrolled
-        self._axes = tuple(range(self.dim))
-        n_groups = len(forms)
-        width = max(len(f[3]) for f in forms)
-        self.n_objectives = np.array([len(f[3]) for f in forms], dtype=np.intp)
-        self.offsets = np.zeros((n_groups, width, self.dim))
-        self.hessians = np.zeros((n_groups, width, self.dim, self.dim))
-        self.linear = np.zeros((n_groups, width, self.dim))
-        self.constants = np.zeros((n_groups, width))
-        self.kl = np.zeros((n_groups, width))
-        self.ks = np.zeros((n_groups, self.dim))
-        self.gain = np.zeros((n_groups, 2))
-        self.scalars = np.zeros((n_groups, 6))
-        for g, ((offsets, matrices, linear, constants), gain) in enumerate(zip(forms, gains)):
-            m = len(constants)
-            self.offsets[g, :m] = offsets
-            self.hessians[g, :m] = 2.0 * np.asarray(matrices, dtype=float)
-            self.linear[g, :m] = linear
-            self.constants[g, :m] = constants
-            self.kl[g, :m] = np.broadcast_to(np.asarray(gain.kl, dtype=float), (m,))
-            self.ks[g] = np.broadcast_to(np.asarray(gain.Ks, dtype=float), (self.dim,))
-            self.gain[g] = np.broadcast_to(np.asarray(gain.adaptation_gain, dtype=float), (2,))
-            self.scalars[g] = (gain.kp, gain.kij, gain.alpha, gain.gamma, gain.r, 1.0 if gain.adapt else 0.0)
-        self.inter = np.array(inter, dtype=float)
-        self.max_speed = float(max_speed)
-        self.group_of = np.zeros(0, dtype=np.intp)
-        self._stage_hess = np.zeros_like(self.hessians)
-        self._n = -1
-
-    def _buffers(self, n_robots: int) -> None:
-        if self._n != n_robots:
-            self._n = n_robots
-            self._work = np.zeros((_N_WORK, n_robots, self.dim))
-            self._theta_work = np.zeros((_N_WORK, n_robots, 2))
-            self._f = np.zeros((n_robots, self.constants.shape[1]))
-            self._s = np.zeros((n_robots, self.dim))
-            self._near = np.zeros(n_robots, dtype=np.bool_)
-        if len(self.group_of) != n_robots:
-            self.group_of = np.zeros(n_robots, dtype=np.intp)
-
-    def advance(self, q, v, th, theta, xo, vo, ao, frames, pair_i, pair_j, reference, half_skin: float, h: float,
-                check_first: bool):
-        """Advance (q, v, th) in place by up to len(xo) steps: (status, steps, robot, speed).
-
-        x_o etc. (K, 3, G, dim) or (K, 3, dim) for one group; ``frames`` (K, 3, FRAME_WIDTH),
-        or (K, 3, 0) for a translating region."""
-        self._buffers(len(q))
-        moving = frames.shape[-1] != 0
-        if not moving:
-            frames = _identity_frames(frames.shape[:-1])
-        if xo.ndim == 3:  # one group: (K, 3, 1, dim)
-            xo, vo, ao = xo[:, :, None, :], vo[:, :, None, :], ao[:, :, None, :]
-        xo, vo, ao = (np.ascontiguousarray(xo, dtype=float), np.ascontiguousarray(vo, dtype=float),
-                      np.ascontiguousarray(ao, dtype=float))
-        status, steps, robot, speed = _advance(
-            q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
-            self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
-            self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
-            self._work, self._theta_work, self._stage_hess, self._f, self._s, self._axes)
-        return int(status), int(steps), int(robot), float(speed)
-
-    def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
-        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen)
-        of one group; ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
-        self._buffers(len(q))
-        moving = frame.shape[-1] != 0
-        frame = np.ascontiguousarray(frame, dtype=float) if moving else IDENTITY_FRAME
-        xo, vo, ao = (np.ascontiguousarray(a, dtype=float).reshape(1, -1) for a in (xo, vo, ao))
-        value, n_inside, nearest2 = _metrics(
-            q, v, th, theta, xo, vo, ao, frame, moving, pair_i, pair_j, self.group_of, self.n_objectives, self.inter,
-            self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain, self.scalars,
-            self._work, self._theta_work, self._stage_hess, self._f, self._s, float(screen),
-            self._near, self._axes)
-        return float(value), int(n_inside), float(nearest2), self._near.copy()
-
-    @property
-    def objectives(self) -> np.ndarray:
-        """f (N, M) of the last :meth:`metrics` or :meth:`terms` call (the kernel's buffer)."""
-        return self._f
-
-
-    def terms(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j):
-        """(f (N, M), s (N, dim)) of a translating region at one instant, x_o etc. (G, dim): the
-        kernel's buffers, overwritten by the next call."""
-        self._buffers(len(q))
-        xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
-        _terms(q, v, th, theta, xo, vo, ao, IDENTITY_FRAME, False, pair_i, pair_j, self.group_of, self.n_objectives,
-               self.inter, self.offsets, self.hessians, self.linear, self.constants, self.kl, self.ks, self.gain,
-               self.scalars, self._work, self._theta_work, self._stage_hess, self._f, self._s,
-               self._axes)
-        return self._f, self._s
+def work_buffers(dim: int, n_robots: int):
+    """The buffers :func:`_advance` works in for n_robots: (work, theta_work, robot)."""
+    return np.zeros((_N_WORK, dim, n_robots)), np.zeros((_N_THETA, 2, n_robots)), np.zeros((_N_ROBOT, n_robots))
 
 
 IDENTITY_FRAME = frame_row(None)  # a translating region's frame row, made once
-
-
-_IDENTITY_FRAMES = [np.empty((0, 3, FRAME_WIDTH))]  # the longest run of identity frames asked for yet
-
-
-def _identity_frames(shape) -> np.ndarray:
-    """Identity frames of shape (K, 3, FRAME_WIDTH), contiguous: a slice of one array kept."""
-    if len(_IDENTITY_FRAMES[0]) < shape[0] or _IDENTITY_FRAMES[0].shape[1:-1] != tuple(shape[1:]):
-        _IDENTITY_FRAMES[0] = np.ascontiguousarray(np.broadcast_to(IDENTITY_FRAME, tuple(shape) + (FRAME_WIDTH,)))
-    return _IDENTITY_FRAMES[0][: shape[0]]

@@ -94,9 +94,9 @@ class FrameCompiledStepper(CompiledStepper):
         return None
 
     def __init__(self, engine):
-        from . import frame_kernels, kernels
+        from . import kernels
 
-        self._kernel = frame_kernels.FramePointMassKernel(
+        self._kernel = FramePointMassKernel(
             [kernels.quadratic_forms(engine.region, engine.dim)], [engine.gains], engine.max_speed, engine.dim)
         self._distance = compiled_distances([engine.region], engine.dim)
 
@@ -172,12 +172,12 @@ class GroupsCompiledStepper(FrameCompiledStepper):
         return None
 
     def __init__(self, engine):
-        from . import frame_kernels, kernels
+        from . import kernels
 
         swarm = engine.swarm
         self._distances = compiled_distances([group.region for group in swarm.members], engine.dim)
         self._everyone = np.ones(0, dtype=np.bool_)  # the near mask of the groups' distance: every robot
-        self._kernel = frame_kernels.FramePointMassKernel(
+        self._kernel = FramePointMassKernel(
             [kernels.quadratic_forms(group.region, engine.dim) for group in swarm.members],
             [group.gains for group in swarm.members], engine.max_speed, engine.dim,
             inter=(swarm.groups.inter_r, swarm.groups.inter_kij))
@@ -237,3 +237,98 @@ class GroupsCompiledStepper(FrameCompiledStepper):
             "n_active": len(q),
             "inter_group_rate": float(rate),
         }
+
+
+class FramePointMassKernel:
+    """The compiled path (regionform.engine.frame_kernels) for one engine: constants and buffers, reused.
+
+    ``forms`` and ``gains`` hold one entry per group (regionform.engine.kernels.quadratic_forms and
+    controller.Gains); ``inter`` = (r, k_ij) between robots of different groups; the rows of
+    the state follow group ``group_of[n]`` (all 0 for one group), set before each call.
+    """
+
+    def __init__(self, forms, gains, max_speed: float, dim: int, inter=(float("nan"), float("nan"))):
+        from . import frame_kernels  # numba; in an FMU, the stable copy (kernels.use_stable_copy)
+
+        self._kernels = frame_kernels
+        self.dim = int(dim)
+        # the kernels take dim as len(axes): a tuple's length is a compile-time constant to numba,
+        # so each dimension gets its own machine code with the loops over coordinates unrolled
+        self._axes = tuple(range(self.dim))
+        self.n_objectives, self.forms, self.ks, self.gain, self.scalars = frame_kernels.pack_forms(forms, gains, dim)
+        self._constants = (self.forms, self.ks, self.gain, self.scalars)
+        self.inter = np.array(inter, dtype=float)
+        self.max_speed = float(max_speed)
+        self.group_of = np.zeros(0, dtype=np.intp)
+        self._n = -1
+        self._pairs = np.zeros((2, 0), dtype=np.intp)  # the near pairs (i, j) and their (r_ij^2, k_ij)
+        self._pair_constants = np.zeros((2, 0))
+        self._identity = np.empty((0, 3, frame_kernels.FRAME_WIDTH))  # the longest run of identity frames yet
+
+    def _buffers(self, n_robots: int, n_pairs: int) -> tuple:
+        """(work buffers, near pairs, their constants, f, s) of the kernel calls, grown as needed."""
+        if self._n != n_robots:
+            self._n = n_robots
+            self._work = self._kernels.work_buffers(self.dim, n_robots)
+            self._f = np.zeros((n_robots, self.forms.shape[1]))
+            self._s = np.zeros((n_robots, self.dim))
+            self._near = np.zeros(n_robots, dtype=np.bool_)
+        if len(self.group_of) != n_robots:
+            self.group_of = np.zeros(n_robots, dtype=np.intp)
+        if self._pairs.shape[1] < n_pairs:
+            self._pairs = np.zeros((2, n_pairs), dtype=np.intp)
+            self._pair_constants = np.zeros((2, n_pairs))
+        return (*self._work, self._pairs, self._pair_constants, self._f, self._s)
+
+    def _identity_frames(self, shape) -> np.ndarray:
+        """Identity frames of shape (K, 3, FRAME_WIDTH), contiguous: a slice of one array kept."""
+        if len(self._identity) < shape[0] or self._identity.shape[1:-1] != tuple(shape[1:]):
+            row = self._kernels.IDENTITY_FRAME
+            self._identity = np.ascontiguousarray(np.broadcast_to(row, tuple(shape) + row.shape))
+        return self._identity[: shape[0]]
+
+    def advance(self, q, v, th, theta, xo, vo, ao, frames, pair_i, pair_j, reference, half_skin: float, h: float,
+                check_first: bool):
+        """Advance (q, v, th) in place by up to len(xo) steps: (status, steps, robot, speed).
+
+        x_o etc. (K, 3, G, dim) or (K, 3, dim) for one group; ``frames`` (K, 3, FRAME_WIDTH),
+        or (K, 3, 0) for a translating region."""
+        buffers = self._buffers(len(q), len(pair_i))
+        moving = frames.shape[-1] != 0
+        if not moving:
+            frames = self._identity_frames(frames.shape[:-1])
+        if xo.ndim == 3:  # one group: (K, 3, 1, dim)
+            xo, vo, ao = xo[:, :, None, :], vo[:, :, None, :], ao[:, :, None, :]
+        xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
+        status, steps, robot, speed = self._kernels._advance(
+            q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
+            self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
+            *self._constants, *buffers, self._axes)
+        return int(status), int(steps), int(robot), float(speed)
+
+    def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
+        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen)
+        of one group; ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
+        buffers = self._buffers(len(q), len(pair_i))
+        moving = frame.shape[-1] != 0
+        frame = np.ascontiguousarray(frame, dtype=float) if moving else self._kernels.IDENTITY_FRAME
+        xo, vo, ao = (np.ascontiguousarray(a, dtype=float).reshape(1, 1, 1, -1) for a in (xo, vo, ao))
+        value, n_inside, nearest2 = self._kernels._metrics(
+            q, v, th, theta, xo, vo, ao, frame.reshape(1, 1, -1), moving, pair_i, pair_j, self.group_of,
+            self.n_objectives, self.inter, *self._constants, *buffers, float(screen), self._near, self._axes)
+        return float(value), int(n_inside), float(nearest2), self._near.copy()
+
+    @property
+    def objectives(self) -> np.ndarray:
+        """f (N, M) of the last :meth:`metrics` or :meth:`terms` call (the kernel's buffer)."""
+        return self._f
+
+    def terms(self, q, v, th, theta, xo, vo, ao, pair_i, pair_j):
+        """(f (N, M), s (N, dim)) of a translating region at one instant, x_o etc. (G, dim): the
+        kernel's buffers, overwritten by the next call."""
+        buffers = self._buffers(len(q), len(pair_i))
+        xo, vo, ao = (np.ascontiguousarray(a, dtype=float)[None, None] for a in (xo, vo, ao))
+        self._kernels._terms(q, v, th, theta, xo, vo, ao, self._kernels.IDENTITY_FRAME.reshape(1, 1, -1), False,
+                             pair_i, pair_j, self.group_of, self.n_objectives, self.inter, *self._constants, *buffers,
+                             self._axes)
+        return self._f, self._s
