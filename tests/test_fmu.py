@@ -149,6 +149,9 @@ def test_a_run_unpacks_reads_and_instantiates_the_fmu_once(fmu9, monkeypatch):
 
         monkeypatch.setattr(owner, name, wrapper)
 
+    # a process unpacks each FMU file once (fmu_driver._Extractions): start from none unpacked,
+    # whichever test ran fmu9 before
+    monkeypatch.setattr(fmu_driver, "_EXTRACTIONS", fmu_driver._Extractions())
     counted(fmpy, "extract")
     counted(fmpy, "read_model_description")
     counted(fmu_driver, "read_variable_index")
