@@ -49,7 +49,7 @@ _QS, _VS, _K = 0, 1, 2                   # stage state; k_q, k_v of stage k at 2
 _Q, _V, _QN, _VN = 10, 11, 12, 13         # state and candidate next state (swapped each step)
 _PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 14, 15, 16, 17
 _XI, _RATE_A, _RATE_B, _CARRIER, _CARRIER_RATE, _DV, _LOCAL = 18, 19, 20, 21, 22, 23, 24
-_NEAR_REFERENCE, _N_WORK = 25, 26        # positions where the near pairs were taken
+_NEAR_REFERENCE, _SLIDING, _N_WORK = 25, 26, 27  # positions where the near pairs were taken; s (eq. 16)
 # theta buffers, each (2, N): stage theta_hat, k_t of stage k at 1 + k, theta_hat, next, true theta
 _TS, _KT, _TH, _TN, _THETA, _N_THETA = 0, 1, 5, 6, 7, 8
 # per-robot constants of its group, each row (N,): k_p, alpha, gamma, adapt, K_s (3), L (2)
@@ -78,220 +78,9 @@ def _jit(function):
 
 
 def _jit_inlined(function):
-    """_jit, and numba inlines the function into its callers (only calls of at most 30 arguments):
-    numba counts references to arrays with atomic operations at every call and every view made,
-    which took a third of the time of 30 robots (perf); so the step loop makes no views either."""
+    """_jit, and numba inlines the function into its callers (only calls of at most 30 arguments)."""
     return (numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(function) if AVAILABLE
             else function)
-
-
-@_jit_inlined
-def _near_pairs(work, x, pair_i, pair_j, group_of, scalars, inter, reach2, slack2, near, pair_constants, count, axes):
-    """The pairs of the list (in its order) closer than sqrt(reach2) at positions work[x] (dim, N),
-    with each one's r_ij^2 and k_ij (its group's, or the inter-group ones: regionform.control.groups),
-    taken anew when ``count`` < 0 or some robot moved more than sqrt(slack2) since: the only pairs
-    :func:`_spacing` can find within r_ij. Returns how many there are (the first ``count``)."""
-    away = count < 0
-    for n in range(work.shape[2]):
-        moved2 = 0.0
-        for c in range(len(axes)):
-            moved2 += (work[x, c, n] - work[_NEAR_REFERENCE, c, n]) * (work[x, c, n] - work[_NEAR_REFERENCE, c, n])
-        away |= moved2 > slack2
-    if not away:
-        return count
-    count = 0
-    for p in range(pair_i.shape[0]):
-        i, j = pair_i[p], pair_j[p]
-        d2 = 0.0
-        for c in range(len(axes)):
-            d2 += (work[x, c, i] - work[x, c, j]) * (work[x, c, i] - work[x, c, j])
-        a = group_of[i]
-        r, kij = (scalars[a, 4], scalars[a, 1]) if a == group_of[j] else (inter[0], inter[1])
-        near[0, count], near[1, count] = i, j
-        pair_constants[0, count], pair_constants[1, count] = r * r, kij
-        count += not (d2 >= reach2)
-    for c in range(len(axes)):
-        for n in range(work.shape[2]):
-            work[_NEAR_REFERENCE, c, n] = work[x, c, n]
-    return count
-
-
-@_jit_inlined
-def _spacing(work, x, near, pair_constants, n_near, axes):
-    """eqs. 9, 13, 33-34 over the near pairs at work[x], work[x + 1] (positions, velocities): i
-    gets +term, j gets -term (eq. 11), summed as two bincounts."""
-    for row in range(_PLUS, _MINUS_DOT + 1):
-        for c in range(len(axes)):
-            for n in range(work.shape[2]):
-                work[row, c, n] = 0.0
-    for p in range(n_near):
-        i, j = near[0, p], near[1, p]
-        cut, kij = pair_constants[0, p], pair_constants[1, p]
-        dx2 = 0.0
-        for c in range(len(axes)):
-            dx2 += (work[x, c, i] - work[x, c, j]) * (work[x, c, i] - work[x, c, j])
-        g = cut - dx2
-        if g > 0.0:
-            gdot = 0.0
-            for c in range(len(axes)):
-                gdot += (work[x, c, i] - work[x, c, j]) * (work[x + 1, c, i] - work[x + 1, c, j])
-            gdot = -2.0 * gdot
-            coefficient = -2.0 * kij * g
-            for c in range(len(axes)):
-                dx = work[x, c, i] - work[x, c, j]
-                force = coefficient * dx
-                force_dot = (-2.0 * kij) * (gdot * dx + g * (work[x + 1, c, i] - work[x + 1, c, j]))
-                work[_PLUS, c, i] += force
-                work[_MINUS, c, j] += force
-                work[_PLUS_DOT, c, i] += force_dot
-                work[_MINUS_DOT, c, j] += force_dot
-
-
-@_jit_inlined
-def _carrier(work, x, xo, vo, ao, frames, k, when, moving, group_of, axes):
-    """The velocity carrying each robot, its rate, v - carrier and (moving) R^T (x - x_o) / s, as
-    rows of work: v_o, a_o of the robot's group, or w(x, t) and dw/dt of the moving frame
-    (motion.MotionFrame; one group, in the plane). Also zeroes the sums of _objective."""
-    for row in range(_XI, _RATE_B + 1):
-        for c in range(len(axes)):
-            for n in range(work.shape[2]):
-                work[row, c, n] = 0.0
-    if moving:
-        xo0, xo1, vo0, vo1 = xo[k, when, 0, 0], xo[k, when, 0, 1], vo[k, when, 0, 0], vo[k, when, 0, 1]
-        ao0, ao1, s = ao[k, when, 0, 0], ao[k, when, 0, 1], frames[k, when, _S]
-        r00, r01, r10, r11 = frames[k, when, _R], frames[k, when, _R + 1], frames[k, when, _R + 2], frames[k, when, _R + 3]
-        w00, w01 = frames[k, when, _SPIN], frames[k, when, _SPIN + 1]
-        w10, w11 = frames[k, when, _SPIN + 2], frames[k, when, _SPIN + 3]
-        a00, a01 = frames[k, when, _SPIN_RATE], frames[k, when, _SPIN_RATE + 1]
-        a10, a11 = frames[k, when, _SPIN_RATE + 2], frames[k, when, _SPIN_RATE + 3]
-        growth, growth_rate = frames[k, when, _GROWTH], frames[k, when, _GROWTH_RATE]
-        for n in range(work.shape[2]):
-            rel0, rel1 = work[x, 0, n] - xo0, work[x, 1, n] - xo1
-            rel_vel0, rel_vel1 = work[x + 1, 0, n] - vo0, work[x + 1, 1, n] - vo1
-            carrier0 = vo0 + ((rel0 * w00 + rel1 * w01) + growth * rel0)
-            carrier1 = vo1 + ((rel0 * w10 + rel1 * w11) + growth * rel1)
-            work[_CARRIER, 0, n], work[_CARRIER, 1, n] = carrier0, carrier1
-            work[_CARRIER_RATE, 0, n] = ao0 + ((((rel0 * a00 + rel1 * a01) + (rel_vel0 * w00 + rel_vel1 * w01))
-                                               + growth_rate * rel0) + growth * rel_vel0)
-            work[_CARRIER_RATE, 1, n] = ao1 + ((((rel0 * a10 + rel1 * a11) + (rel_vel0 * w10 + rel_vel1 * w11))
-                                               + growth_rate * rel1) + growth * rel_vel1)
-            work[_LOCAL, 0, n] = (rel0 * r00 + rel1 * r10) / s
-            work[_LOCAL, 1, n] = (rel0 * r01 + rel1 * r11) / s
-            work[_DV, 0, n] = work[x + 1, 0, n] - carrier0
-            work[_DV, 1, n] = work[x + 1, 1, n] - carrier1
-        return
-    for g in range(xo.shape[2]):
-        for c in range(len(axes)):
-            vo_c, ao_c = vo[k, when, g, c], ao[k, when, g, c]
-            for n in range(work.shape[2]):
-                mine = group_of[n] == g
-                work[_CARRIER, c, n] = vo_c if mine else work[_CARRIER, c, n]
-                work[_CARRIER_RATE, c, n] = ao_c if mine else work[_CARRIER_RATE, c, n]
-                work[_DV, c, n] = work[x + 1, c, n] - vo_c if mine else work[_DV, c, n]
-
-
-@_jit_inlined
-def _objective(work, x, g, m, xo, frames, k, when, moving, group_of, forms, f_out, record, axes):
-    """Adds objective m of group g (eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A,
-    in the region's frame) to dxi and its rates (eq. 8, eqs. 31-32: fdot switches off with the
-    constraint) of the group's robots; forms padded to 3 coordinates."""
-    three, last = len(axes) == 3, len(axes) - 1
-    o0, o1, o2 = forms[g, m, _OFFSET], forms[g, m, _OFFSET + 1], forms[g, m, _OFFSET + 2]
-    c0, c1, c2 = xo[k, when, g, 0] + o0, xo[k, when, g, 1] + o1, xo[k, when, g, last] + o2
-    h00, h01, h02 = forms[g, m, _HESS], forms[g, m, _HESS + 1], forms[g, m, _HESS + 2]
-    h10, h11, h12 = forms[g, m, _HESS + 3], forms[g, m, _HESS + 4], forms[g, m, _HESS + 5]
-    h20, h21, h22 = forms[g, m, _HESS + 6], forms[g, m, _HESS + 7], forms[g, m, _HESS + 8]
-    b0, b1, b2 = forms[g, m, _LINEAR], forms[g, m, _LINEAR + 1], forms[g, m, _LINEAR + 2]
-    constant, kl = forms[g, m, _CONSTANT], forms[g, m, _KL]
-    r00, r01, r10, r11 = frames[k, when, _R], frames[k, when, _R + 1], frames[k, when, _R + 2], frames[k, when, _R + 3]
-    s = frames[k, when, _S]
-    e00, e01, e02, e10, e11, e12, e20, e21, e22 = h00, h01, h02, h10, h11, h12, h20, h21, h22
-    if moving:  # hess f in the frame: (R hess f0) R^T / s^2, as Region._evaluate_moving (one group, planar)
-        rh00, rh01, rh10, rh11 = r00 * h00 + r01 * h10, r00 * h01 + r01 * h11, r10 * h00 + r11 * h10, r10 * h01 + r11 * h11
-        s2 = s * s
-        e00, e01 = (rh00 * r00 + rh01 * r01) / s2, (rh00 * r10 + rh01 * r11) / s2
-        e10, e11 = (rh10 * r00 + rh11 * r01) / s2, (rh10 * r10 + rh11 * r11) / s2
-    for n in range(work.shape[2]):
-        mine = group_of[n] == g
-        if moving:
-            d0, d1, d2 = work[_LOCAL, 0, n] - o0, work[_LOCAL, 1, n] - o1, 0.0
-        else:
-            d0, d1, d2 = work[x, 0, n] - c0, work[x, 1, n] - c1, (work[x, last, n] - c2 if three else 0.0)
-        a0, a1, a2 = (0.0 + d0 * h00) + d1 * h10, (0.0 + d0 * h01) + d1 * h11, (0.0 + d0 * h02) + d1 * h12
-        if three:
-            a0, a1, a2 = a0 + d2 * h20, a1 + d2 * h21, a2 + d2 * h22
-        q0, q1, q2 = a0 + b0, a1 + b1, a2 + b2
-        f = (0.0 + (q0 + b0) * d0) + (q1 + b1) * d1
-        if three:
-            f += (q2 + b2) * d2
-        f = 0.5 * f + constant
-        if moving:
-            q0, q1 = (q0 * r00 + q1 * r01) / s, (q0 * r10 + q1 * r11) / s
-        if record and mine:
-            f_out[n, m] = f
-        w = kl * max(f, 0.0)
-        dv0, dv1, dv2 = work[_DV, 0, n], work[_DV, 1, n], work[_DV, last, n]
-        fdot = (0.0 + q0 * dv0) + q1 * dv1
-        if three:
-            fdot += q2 * dv2
-        fdot = fdot if f > 0.0 else 0.0
-        hdv0, hdv1, hdv2 = (0.0 + e00 * dv0) + e01 * dv1, (0.0 + e10 * dv0) + e11 * dv1, (0.0 + e20 * dv0) + e21 * dv1
-        if three:
-            hdv0, hdv1, hdv2 = hdv0 + e02 * dv2, hdv1 + e12 * dv2, hdv2 + e22 * dv2
-        work[_XI, 0, n] = work[_XI, 0, n] + w * q0 if mine else work[_XI, 0, n]
-        work[_XI, 1, n] = work[_XI, 1, n] + w * q1 if mine else work[_XI, 1, n]
-        work[_RATE_A, 0, n] = work[_RATE_A, 0, n] + (kl * fdot) * q0 if mine else work[_RATE_A, 0, n]
-        work[_RATE_A, 1, n] = work[_RATE_A, 1, n] + (kl * fdot) * q1 if mine else work[_RATE_A, 1, n]
-        work[_RATE_B, 0, n] = work[_RATE_B, 0, n] + w * hdv0 if mine else work[_RATE_B, 0, n]
-        work[_RATE_B, 1, n] = work[_RATE_B, 1, n] + w * hdv1 if mine else work[_RATE_B, 1, n]
-        if three:
-            work[_XI, last, n] = work[_XI, last, n] + w * q2 if mine else work[_XI, last, n]
-            work[_RATE_A, last, n] = work[_RATE_A, last, n] + (kl * fdot) * q2 if mine else work[_RATE_A, last, n]
-            work[_RATE_B, last, n] = work[_RATE_B, last, n] + w * hdv2 if mine else work[_RATE_B, last, n]
-
-
-@_jit_inlined
-def _rhs(work, theta_work, x, t, kr, ktr, xo, vo, ao, frames, k, when, moving, near, pair_constants, n_near, group_of,
-         n_objectives, forms, robot, f_out, s_out, record, axes):
-    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20): q, v at rows x,
-    x + 1 of work, theta_hat at theta_work[t], into work[kr], work[kr + 1], theta_work[ktr]. Robot
-    n follows group group_of[n]: x_o etc. at [k, when] (G, dim), its gains in ``robot``. Each
-    robot's numbers come from the numpy path's operations in its order; robots are the inner loops
-    (per objective, then for eqs. 14-20) so that they are computed several at once."""
-    _spacing(work, x, near, pair_constants, n_near, axes)
-    _carrier(work, x, xo, vo, ao, frames, k, when, moving, group_of, axes)
-    for g in range(xo.shape[2]):
-        for m in range(n_objectives[g]):
-            _objective(work, x, g, m, xo, frames, k, when, moving, group_of, forms, f_out, record, axes)
-    w00, w01 = frames[k, when, _SPIN], frames[k, when, _SPIN + 1]
-    w10, w11, growth = frames[k, when, _SPIN + 2], frames[k, when, _SPIN + 3], frames[k, when, _GROWTH]
-    for n in range(work.shape[2]):
-        kp, alpha, gamma = robot[_KP, n], robot[_ALPHA, n], robot[_GAMMA, n]
-        # eqs. 14-16, then eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18) and eq. 1
-        s_dot_xr_ddot = s_dot_xr_dot = 0.0
-        for c in range(len(axes)):
-            xi = work[_XI, c, n]
-            xi_rate = work[_RATE_A, c, n] + work[_RATE_B, c, n]
-            if moving:  # + (Omega - (s'/s) I) dxi: the frame turns and shrinks the gradients
-                xi_rate += (work[_XI, 0, n] * (w00 if c == 0 else w10) + work[_XI, 1, n] * (w01 if c == 0 else w11)
-                            - growth * xi)
-            rho = work[_PLUS, c, n] - work[_MINUS, c, n]
-            rho_dot = work[_PLUS_DOT, c, n] - work[_MINUS_DOT, c, n]
-            xr_dot = work[_CARRIER, c, n] - alpha * xi - gamma * rho
-            xr_ddot = work[_CARRIER_RATE, c, n] - alpha * xi_rate - gamma * rho_dot
-            vel = work[x + 1, c, n]
-            sliding = vel - xr_dot
-            if record:
-                s_out[n, c] = sliding
-            u = -robot[_KS + c, n] * sliding + (theta_work[t, 0, n] * xr_ddot + theta_work[t, 1, n] * xr_dot)
-            u -= kp * (alpha * xi + gamma * rho)
-            work[kr, c, n] = vel
-            work[kr + 1, c, n] = (u - theta_work[_THETA, 1, n] * vel) / theta_work[_THETA, 0, n]
-            s_dot_xr_ddot += xr_ddot * sliding
-            s_dot_xr_dot += xr_dot * sliding
-        # eq. 20: theta_hat' = -L Y^T s
-        theta_work[ktr, 0, n] = -robot[_GAIN, n] * s_dot_xr_ddot if robot[_ADAPT, n] != 0.0 else 0.0
-        theta_work[ktr, 1, n] = -robot[_GAIN + 1, n] * s_dot_xr_dot if robot[_ADAPT, n] != 0.0 else 0.0
 
 
 @_jit_inlined
@@ -339,12 +128,17 @@ def _guard(work, theta_work, x, t, max_speed, axes):
 
 @_jit
 def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, reference,
-             half_skin, h, check_first, max_speed, forms, ks, gain, scalars, work, theta_work, robot, near,
-             pair_constants, f_out, s_out, axes):
+             half_skin, h, check_first, max_speed, forms, ks, gain, scalars, work, theta_work, robot, f_rows, near,
+             pair_constants, f_out, s_out, instant, axes):
     """Up to len(xo) RK4 steps in place; xo[k] (3, G, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
     t_k + h. The pair-list check, the near pairs and the guard are regionform.engine.kernels._advance's.
     Returns (status, steps done, local robot or -1, speed). The state is worked on as (dim, N)
-    rows of ``work`` and written back on return."""
+    rows of ``work`` and written back on return. ``instant``: no step, f (N, M) and s (N, dim) of
+    the state at xo[0, 0] over the whole pair list into f_out, s_out (what measure() reads).
+
+    The whole step loop is this one function: numba counts references to arrays with atomic
+    operations wherever an array is handed to a function or a view is made, which took a
+    quarter to a third of the time of 30 robots (perf); so neither happens in the loop."""
     n_robots, dim = q.shape[0], len(axes)
     half, sixth = 0.5 * h, h / 6.0
     _load_state(q, v, th, theta, work, theta_work, group_of, ks, gain, scalars, robot, axes)
@@ -353,7 +147,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
     reach = np.abs(scalars[:, 4]).max()
     reach = max(reach, abs(inter[0])) if scalars.shape[0] > 1 else reach
     margin = _NEAR_MARGIN * reach
-    reach2, slack2 = (reach + margin) ** 2, (0.45 * margin) ** 2
+    reach2, slack2 = ((reach + margin) ** 2, (0.45 * margin) ** 2) if not instant else (np.inf, 0.0)
     n_near = -1
     cur, cur_t = _Q, _TH  # rows of the state (q, then v); each step writes the other pair
     status, done, robot_index, speed = STATUS_DONE, xo.shape[0], -1, 0.0
@@ -370,7 +164,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
             if not (math.sqrt(worst2) + 1.5 * math.sqrt(speed2) * h <= half_skin):
                 status, done = STATUS_REBUILD, k
                 break
-        for stage in range(4):
+        for stage in range(1 if instant else 4):
             kr, ktr = _K + 2 * stage, _KT + stage
             x, t = cur, cur_t
             if stage > 0:
@@ -383,11 +177,186 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
                     for n in range(n_robots):
                         theta_work[_TS, c, n] = theta_work[cur_t, c, n] + factor * theta_work[ktr - 1, c, n]
                 x, t = _QS, _TS
-            n_near = _near_pairs(work, x, pair_i, pair_j, group_of, scalars, inter, reach2, slack2, near, pair_constants,
-                                 n_near, axes)
+            # the near pairs at work[x] (dim, N), in the list's order, with each one's r_ij^2 and k_ij (its
+            # group's, or the inter-group ones: regionform.control.groups), taken anew when some robot
+            # moved more than sqrt(slack2) since: the only pairs that can be within r_ij
+            away = n_near < 0
+            for n in range(work.shape[2]):
+                moved2 = 0.0
+                for c in range(len(axes)):
+                    moved2 += (work[x, c, n] - work[_NEAR_REFERENCE, c, n]) * (work[x, c, n] - work[_NEAR_REFERENCE, c, n])
+                away |= moved2 > slack2
+            if away:
+                n_near = 0
+                for p in range(pair_i.shape[0]):
+                    i, j = pair_i[p], pair_j[p]
+                    d2 = 0.0
+                    for c in range(len(axes)):
+                        d2 += (work[x, c, i] - work[x, c, j]) * (work[x, c, i] - work[x, c, j])
+                    a = group_of[i]
+                    r, kij = (scalars[a, 4], scalars[a, 1]) if a == group_of[j] else (inter[0], inter[1])
+                    near[0, n_near], near[1, n_near] = i, j
+                    pair_constants[0, n_near], pair_constants[1, n_near] = r * r, kij
+                    n_near += not (d2 >= reach2)
+                for c in range(len(axes)):
+                    for n in range(work.shape[2]):
+                        work[_NEAR_REFERENCE, c, n] = work[x, c, n]
+            # the right-hand side (eqs. 1, 8-20) of q, v at rows x, x + 1 of work and theta_hat at
+            # theta_work[t] into work[kr], work[kr + 1], theta_work[ktr]; robot n follows group group_of[n]:
+            # x_o etc. at [k, when] (G, dim), its gains in ``robot``. Each robot's numbers come from the numpy
+            # path's operations in its order; robots are the inner loops (per objective, then for eqs.
+            # 14-20) so that they are computed several at once. f and s go to f_rows and work[_SLIDING].
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
-            _rhs(work, theta_work, x, t, kr, ktr, xo, vo, ao, frames, k, when, moving, near, pair_constants, n_near,
-                 group_of, n_objectives, forms, robot, f_out, s_out, False, axes)
+            # eqs. 9, 13, 33-34 over the near pairs: i gets +term, j gets -term (eq. 11), summed as two bincounts
+            for row in range(_PLUS, _MINUS_DOT + 1):
+                for c in range(len(axes)):
+                    for n in range(work.shape[2]):
+                        work[row, c, n] = 0.0
+            for p in range(n_near):
+                i, j = near[0, p], near[1, p]
+                cut, kij = pair_constants[0, p], pair_constants[1, p]
+                dx2 = 0.0
+                for c in range(len(axes)):
+                    dx2 += (work[x, c, i] - work[x, c, j]) * (work[x, c, i] - work[x, c, j])
+                gap = cut - dx2
+                if gap > 0.0:
+                    gdot = 0.0
+                    for c in range(len(axes)):
+                        gdot += (work[x, c, i] - work[x, c, j]) * (work[x + 1, c, i] - work[x + 1, c, j])
+                    gdot = -2.0 * gdot
+                    coefficient = -2.0 * kij * gap
+                    for c in range(len(axes)):
+                        dx = work[x, c, i] - work[x, c, j]
+                        force = coefficient * dx
+                        force_dot = (-2.0 * kij) * (gdot * dx + gap * (work[x + 1, c, i] - work[x + 1, c, j]))
+                        work[_PLUS, c, i] += force
+                        work[_MINUS, c, j] += force
+                        work[_PLUS_DOT, c, i] += force_dot
+                        work[_MINUS_DOT, c, j] += force_dot
+            # the velocity carrying each robot, its rate, v - carrier and (moving) R^T (x - x_o) / s: v_o, a_o
+            # of the robot's group, or w(x, t) and dw/dt of the moving frame (motion.MotionFrame; one group, planar)
+            for row in range(_XI, _RATE_B + 1):
+                for c in range(len(axes)):
+                    for n in range(work.shape[2]):
+                        work[row, c, n] = 0.0
+            if moving:
+                xo0, xo1, vo0, vo1 = xo[k, when, 0, 0], xo[k, when, 0, 1], vo[k, when, 0, 0], vo[k, when, 0, 1]
+                ao0, ao1, s = ao[k, when, 0, 0], ao[k, when, 0, 1], frames[k, when, _S]
+                r00, r01, r10, r11 = frames[k, when, _R], frames[k, when, _R + 1], frames[k, when, _R + 2], frames[k, when, _R + 3]
+                w00, w01 = frames[k, when, _SPIN], frames[k, when, _SPIN + 1]
+                w10, w11 = frames[k, when, _SPIN + 2], frames[k, when, _SPIN + 3]
+                a00, a01 = frames[k, when, _SPIN_RATE], frames[k, when, _SPIN_RATE + 1]
+                a10, a11 = frames[k, when, _SPIN_RATE + 2], frames[k, when, _SPIN_RATE + 3]
+                growth, growth_rate = frames[k, when, _GROWTH], frames[k, when, _GROWTH_RATE]
+                for n in range(work.shape[2]):
+                    rel0, rel1 = work[x, 0, n] - xo0, work[x, 1, n] - xo1
+                    rel_vel0, rel_vel1 = work[x + 1, 0, n] - vo0, work[x + 1, 1, n] - vo1
+                    carrier0 = vo0 + ((rel0 * w00 + rel1 * w01) + growth * rel0)
+                    carrier1 = vo1 + ((rel0 * w10 + rel1 * w11) + growth * rel1)
+                    work[_CARRIER, 0, n], work[_CARRIER, 1, n] = carrier0, carrier1
+                    work[_CARRIER_RATE, 0, n] = ao0 + ((((rel0 * a00 + rel1 * a01) + (rel_vel0 * w00 + rel_vel1 * w01))
+                                                       + growth_rate * rel0) + growth * rel_vel0)
+                    work[_CARRIER_RATE, 1, n] = ao1 + ((((rel0 * a10 + rel1 * a11) + (rel_vel0 * w10 + rel_vel1 * w11))
+                                                       + growth_rate * rel1) + growth * rel_vel1)
+                    work[_LOCAL, 0, n] = (rel0 * r00 + rel1 * r10) / s
+                    work[_LOCAL, 1, n] = (rel0 * r01 + rel1 * r11) / s
+                    work[_DV, 0, n] = work[x + 1, 0, n] - carrier0
+                    work[_DV, 1, n] = work[x + 1, 1, n] - carrier1
+            else:
+                for g in range(xo.shape[2]):
+                    for c in range(len(axes)):
+                        vo_c, ao_c = vo[k, when, g, c], ao[k, when, g, c]
+                        for n in range(work.shape[2]):
+                            mine = group_of[n] == g
+                            work[_CARRIER, c, n] = vo_c if mine else work[_CARRIER, c, n]
+                            work[_CARRIER_RATE, c, n] = ao_c if mine else work[_CARRIER_RATE, c, n]
+                            work[_DV, c, n] = work[x + 1, c, n] - vo_c if mine else work[_DV, c, n]
+            for g in range(xo.shape[2]):
+                for m in range(n_objectives[g]):
+                    # objective m of group g (eq. 3: f = d^T A d + b.d + c, grad = 2 A d + b, Hessian 2 A, in the
+                    # region's frame) into dxi and its rates (eq. 8, eqs. 31-32: fdot switches off with the constraint)
+                    three, last = len(axes) == 3, len(axes) - 1
+                    o0, o1, o2 = forms[g, m, _OFFSET], forms[g, m, _OFFSET + 1], forms[g, m, _OFFSET + 2]
+                    c0, c1, c2 = xo[k, when, g, 0] + o0, xo[k, when, g, 1] + o1, xo[k, when, g, last] + o2
+                    h00, h01, h02 = forms[g, m, _HESS], forms[g, m, _HESS + 1], forms[g, m, _HESS + 2]
+                    h10, h11, h12 = forms[g, m, _HESS + 3], forms[g, m, _HESS + 4], forms[g, m, _HESS + 5]
+                    h20, h21, h22 = forms[g, m, _HESS + 6], forms[g, m, _HESS + 7], forms[g, m, _HESS + 8]
+                    b0, b1, b2 = forms[g, m, _LINEAR], forms[g, m, _LINEAR + 1], forms[g, m, _LINEAR + 2]
+                    constant, kl = forms[g, m, _CONSTANT], forms[g, m, _KL]
+                    r00, r01, r10, r11 = frames[k, when, _R], frames[k, when, _R + 1], frames[k, when, _R + 2], frames[k, when, _R + 3]
+                    s = frames[k, when, _S]
+                    e00, e01, e02, e10, e11, e12, e20, e21, e22 = h00, h01, h02, h10, h11, h12, h20, h21, h22
+                    if moving:  # hess f in the frame: (R hess f0) R^T / s^2, as Region._evaluate_moving (one group, planar)
+                        rh00, rh01, rh10, rh11 = r00 * h00 + r01 * h10, r00 * h01 + r01 * h11, r10 * h00 + r11 * h10, r10 * h01 + r11 * h11
+                        s2 = s * s
+                        e00, e01 = (rh00 * r00 + rh01 * r01) / s2, (rh00 * r10 + rh01 * r11) / s2
+                        e10, e11 = (rh10 * r00 + rh11 * r01) / s2, (rh10 * r10 + rh11 * r11) / s2
+                    for n in range(work.shape[2]):
+                        mine = group_of[n] == g
+                        if moving:
+                            d0, d1, d2 = work[_LOCAL, 0, n] - o0, work[_LOCAL, 1, n] - o1, 0.0
+                        else:
+                            d0, d1, d2 = work[x, 0, n] - c0, work[x, 1, n] - c1, (work[x, last, n] - c2 if three else 0.0)
+                        a0, a1, a2 = (0.0 + d0 * h00) + d1 * h10, (0.0 + d0 * h01) + d1 * h11, (0.0 + d0 * h02) + d1 * h12
+                        if three:
+                            a0, a1, a2 = a0 + d2 * h20, a1 + d2 * h21, a2 + d2 * h22
+                        q0, q1, q2 = a0 + b0, a1 + b1, a2 + b2
+                        f = (0.0 + (q0 + b0) * d0) + (q1 + b1) * d1
+                        if three:
+                            f += (q2 + b2) * d2
+                        f = 0.5 * f + constant
+                        if moving:
+                            q0, q1 = (q0 * r00 + q1 * r01) / s, (q0 * r10 + q1 * r11) / s
+                        f_rows[m, n] = f if mine else f_rows[m, n]
+                        w = kl * max(f, 0.0)
+                        dv0, dv1, dv2 = work[_DV, 0, n], work[_DV, 1, n], work[_DV, last, n]
+                        fdot = (0.0 + q0 * dv0) + q1 * dv1
+                        if three:
+                            fdot += q2 * dv2
+                        fdot = fdot if f > 0.0 else 0.0
+                        hdv0, hdv1, hdv2 = (0.0 + e00 * dv0) + e01 * dv1, (0.0 + e10 * dv0) + e11 * dv1, (0.0 + e20 * dv0) + e21 * dv1
+                        if three:
+                            hdv0, hdv1, hdv2 = hdv0 + e02 * dv2, hdv1 + e12 * dv2, hdv2 + e22 * dv2
+                        work[_XI, 0, n] = work[_XI, 0, n] + w * q0 if mine else work[_XI, 0, n]
+                        work[_XI, 1, n] = work[_XI, 1, n] + w * q1 if mine else work[_XI, 1, n]
+                        work[_RATE_A, 0, n] = work[_RATE_A, 0, n] + (kl * fdot) * q0 if mine else work[_RATE_A, 0, n]
+                        work[_RATE_A, 1, n] = work[_RATE_A, 1, n] + (kl * fdot) * q1 if mine else work[_RATE_A, 1, n]
+                        work[_RATE_B, 0, n] = work[_RATE_B, 0, n] + w * hdv0 if mine else work[_RATE_B, 0, n]
+                        work[_RATE_B, 1, n] = work[_RATE_B, 1, n] + w * hdv1 if mine else work[_RATE_B, 1, n]
+                        if three:
+                            work[_XI, last, n] = work[_XI, last, n] + w * q2 if mine else work[_XI, last, n]
+                            work[_RATE_A, last, n] = work[_RATE_A, last, n] + (kl * fdot) * q2 if mine else work[_RATE_A, last, n]
+                            work[_RATE_B, last, n] = work[_RATE_B, last, n] + w * hdv2 if mine else work[_RATE_B, last, n]
+            w00, w01 = frames[k, when, _SPIN], frames[k, when, _SPIN + 1]
+            w10, w11, growth = frames[k, when, _SPIN + 2], frames[k, when, _SPIN + 3], frames[k, when, _GROWTH]
+            for n in range(work.shape[2]):
+                kp, alpha, gamma = robot[_KP, n], robot[_ALPHA, n], robot[_GAMMA, n]
+                # eqs. 14-16, then eq. 19 with Y theta_hat = m_hat xr'' + d_hat xr' (eq. 18) and eq. 1
+                s_dot_xr_ddot = s_dot_xr_dot = 0.0
+                for c in range(len(axes)):
+                    xi = work[_XI, c, n]
+                    xi_rate = work[_RATE_A, c, n] + work[_RATE_B, c, n]
+                    if moving:  # + (Omega - (s'/s) I) dxi: the frame turns and shrinks the gradients
+                        xi_rate += (work[_XI, 0, n] * (w00 if c == 0 else w10) + work[_XI, 1, n] * (w01 if c == 0 else w11)
+                                    - growth * xi)
+                    rho = work[_PLUS, c, n] - work[_MINUS, c, n]
+                    rho_dot = work[_PLUS_DOT, c, n] - work[_MINUS_DOT, c, n]
+                    xr_dot = work[_CARRIER, c, n] - alpha * xi - gamma * rho
+                    xr_ddot = work[_CARRIER_RATE, c, n] - alpha * xi_rate - gamma * rho_dot
+                    vel = work[x + 1, c, n]
+                    sliding = vel - xr_dot
+                    work[_SLIDING, c, n] = sliding
+                    u = -robot[_KS + c, n] * sliding + (theta_work[t, 0, n] * xr_ddot + theta_work[t, 1, n] * xr_dot)
+                    u -= kp * (alpha * xi + gamma * rho)
+                    work[kr, c, n] = vel
+                    work[kr + 1, c, n] = (u - theta_work[_THETA, 1, n] * vel) / theta_work[_THETA, 0, n]
+                    s_dot_xr_ddot += xr_ddot * sliding
+                    s_dot_xr_dot += xr_dot * sliding
+                # eq. 20: theta_hat' = -L Y^T s
+                theta_work[ktr, 0, n] = -robot[_GAIN, n] * s_dot_xr_ddot if robot[_ADAPT, n] != 0.0 else 0.0
+                theta_work[ktr, 1, n] = -robot[_GAIN + 1, n] * s_dot_xr_dot if robot[_ADAPT, n] != 0.0 else 0.0
+        if instant:
+            break
         nxt, nxt_t = _Q + _QN - cur, _TH + _TN - cur_t
         for c in range(dim):
             for n in range(n_robots):
@@ -404,7 +373,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
             done = k
             break
         cur, cur_t = nxt, nxt_t
-    for n in range(n_robots):
+    for n in range(0 if instant else n_robots):
         for c in range(dim):
             q[n, c], v[n, c] = work[cur, c, n], work[cur + 1, c, n]
         th[n, 0], th[n, 1] = theta_work[cur_t, 0, n], theta_work[cur_t, 1, n]
@@ -413,26 +382,25 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_
 
 @_jit
 def _terms(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, forms, ks, gain,
-           scalars, work, theta_work, robot, near, pair_constants, f_out, s_out, axes):
+           scalars, work, theta_work, robot, f_rows, near, pair_constants, f_out, s_out, axes):
     """f (N, M) and s (N, dim) at one instant, x_o etc. (1, 1, G, dim), over the whole pair list."""
-    _load_state(q, v, th, theta, work, theta_work, group_of, ks, gain, scalars, robot, axes)
-    n_pairs = _near_pairs(work, _Q, pair_i, pair_j, group_of, scalars, inter, np.inf, 0.0, near, pair_constants, -1,
-                          axes)
-    _rhs(work, theta_work, _Q, _TH, _K, _KT, xo, vo, ao, frames, 0, 0, moving, near, pair_constants, n_pairs, group_of,
-         n_objectives, forms, robot, f_out, s_out, True, axes)
+    _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, q, 0.0, 0.0,
+             False, 0.0, forms, ks, gain, scalars, work, theta_work, robot, f_rows, near, pair_constants, f_out, s_out,
+             True, axes)
     for n in range(q.shape[0]):  # a smaller group's padding: inactive and satisfied (control.groups.PADDED_OBJECTIVE)
-        for m in range(n_objectives[group_of[n]], f_out.shape[1]):
-            f_out[n, m] = -1.0
-
+        for m in range(f_out.shape[1]):
+            f_out[n, m] = f_rows[m, n] if m < n_objectives[group_of[n]] else -1.0
+        for c in range(len(axes)):
+            s_out[n, c] = work[_SLIDING, c, n]
 
 @_jit
 def _metrics(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, forms, ks,
-             gain, scalars, work, theta_work, robot, near, pair_constants, f_out, s_out, screen, near_robots,
+             gain, scalars, work, theta_work, robot, f_rows, near, pair_constants, f_out, s_out, screen, near_robots,
              axes):
     """V of eq. 22, robots inside, nearest pair distance^2 at one instant (as regionform.engine.kernels._metrics)
     of one group (x_o etc. (1, 1, 1, dim)); also fills f_out, s_out and near_robots (robots with some f_l > -screen)."""
     _terms(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, forms, ks, gain,
-           scalars, work, theta_work, robot, near, pair_constants, f_out, s_out, axes)
+           scalars, work, theta_work, robot, f_rows, near, pair_constants, f_out, s_out, axes)
     kp, kij, alpha, gamma, r, adapt = scalars[0, 0], scalars[0, 1], scalars[0, 2], scalars[0, 3], scalars[0, 4], scalars[0, 5]
     dim = len(axes)
     kinetic = estimate = region = spacing = 0.0
@@ -492,9 +460,10 @@ def pack_forms(forms, gains, dim: int):
     return n_objectives, table, ks, gain, scalars
 
 
-def work_buffers(dim: int, n_robots: int):
-    """The buffers :func:`_advance` works in for n_robots: (work, theta_work, robot)."""
-    return np.zeros((_N_WORK, dim, n_robots)), np.zeros((_N_THETA, 2, n_robots)), np.zeros((_N_ROBOT, n_robots))
+def work_buffers(dim: int, n_robots: int, n_objectives: int):
+    """The buffers :func:`_advance` works in for n_robots: (work, theta_work, robot, f_rows)."""
+    return (np.zeros((_N_WORK, dim, n_robots)), np.zeros((_N_THETA, 2, n_robots)), np.zeros((_N_ROBOT, n_robots)),
+            np.zeros((n_objectives, n_robots)))
 
 
 IDENTITY_FRAME = frame_row(None)  # a translating region's frame row, made once

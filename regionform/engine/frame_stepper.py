@@ -269,7 +269,7 @@ class FramePointMassKernel:
         """(work buffers, near pairs, their constants, f, s) of the kernel calls, grown as needed."""
         if self._n != n_robots:
             self._n = n_robots
-            self._work = self._kernels.work_buffers(self.dim, n_robots)
+            self._work = self._kernels.work_buffers(self.dim, n_robots, self.forms.shape[1])
             self._f = np.zeros((n_robots, self.forms.shape[1]))
             self._s = np.zeros((n_robots, self.dim))
             self._near = np.zeros(n_robots, dtype=np.bool_)
@@ -303,7 +303,7 @@ class FramePointMassKernel:
         status, steps, robot, speed = self._kernels._advance(
             q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
-            *self._constants, *buffers, self._axes)
+            *self._constants, *buffers, False, self._axes)
         return int(status), int(steps), int(robot), float(speed)
 
     def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
