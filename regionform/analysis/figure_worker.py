@@ -50,7 +50,8 @@ def wanted() -> bool:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):  # no load average on this platform: count the cores only
         load = 0.0
-    return usable_cores() - load >= 1.5  # one core for the command, at least half of another for the worker
+    cores = usable_cores()
+    return cores > 1 and cores - load >= 1.0  # one core for the command, another free on average
 
 
 class FigureProcess:
