@@ -18,6 +18,14 @@ import ctypes
 import numpy as np
 import pytest
 
+@pytest.fixture(autouse=True)
+def _figures_in_process(monkeypatch):
+    """`regionform run` draws in a second process only when the machine has a core to spare
+    (regionform.analysis.figure_worker.wanted): tests draw in-process whatever the load, so
+    that patching plots works; tests/test_figure_worker.py runs the worker on purpose."""
+    monkeypatch.setenv("REGIONFORM_FIGURE_PROCESS", "0")
+
+
 FMI_STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
 _ABANDONED = []
 

@@ -250,7 +250,7 @@ class FramePointMassKernel:
     def __init__(self, forms, gains, max_speed: float, dim: int, inter=(float("nan"), float("nan"))):
         from . import frame_kernels  # numba; in an FMU, the stable copy (kernels.use_stable_copy)
 
-        self._kernels = frame_kernels
+        self.kernel_module = frame_kernels
         self.dim = int(dim)
         # the kernels take dim as len(axes): a tuple's length is a compile-time constant to numba,
         # so each dimension gets its own machine code with the loops over coordinates unrolled
@@ -269,7 +269,7 @@ class FramePointMassKernel:
         """(work buffers, near pairs, their constants, f, s) of the kernel calls, grown as needed."""
         if self._n != n_robots:
             self._n = n_robots
-            self._work = self._kernels.work_buffers(self.dim, n_robots, self.forms.shape[1])
+            self._work = self.kernel_module.work_buffers(self.dim, n_robots, self.forms.shape[1])
             self._f = np.zeros((n_robots, self.forms.shape[1]))
             self._s = np.zeros((n_robots, self.dim))
             self._near = np.zeros(n_robots, dtype=np.bool_)
@@ -283,7 +283,7 @@ class FramePointMassKernel:
     def _identity_frames(self, shape) -> np.ndarray:
         """Identity frames of shape (K, 3, FRAME_WIDTH), contiguous: a slice of one array kept."""
         if len(self._identity) < shape[0] or self._identity.shape[1:-1] != tuple(shape[1:]):
-            row = self._kernels.IDENTITY_FRAME
+            row = self.kernel_module.IDENTITY_FRAME
             self._identity = np.ascontiguousarray(np.broadcast_to(row, tuple(shape) + row.shape))
         return self._identity[: shape[0]]
 
@@ -300,7 +300,7 @@ class FramePointMassKernel:
         if xo.ndim == 3:  # one group: (K, 3, 1, dim)
             xo, vo, ao = xo[:, :, None, :], vo[:, :, None, :], ao[:, :, None, :]
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
-        status, steps, robot, speed = self._kernels._advance(
+        status, steps, robot, speed = self.kernel_module._advance(
             q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
             *self._constants, *buffers, False, self._axes)
@@ -311,9 +311,9 @@ class FramePointMassKernel:
         of one group; ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
         buffers = self._buffers(len(q), len(pair_i))
         moving = frame.shape[-1] != 0
-        frame = np.ascontiguousarray(frame, dtype=float) if moving else self._kernels.IDENTITY_FRAME
+        frame = np.ascontiguousarray(frame, dtype=float) if moving else self.kernel_module.IDENTITY_FRAME
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float).reshape(1, 1, 1, -1) for a in (xo, vo, ao))
-        value, n_inside, nearest2 = self._kernels._metrics(
+        value, n_inside, nearest2 = self.kernel_module._metrics(
             q, v, th, theta, xo, vo, ao, frame.reshape(1, 1, -1), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, *self._constants, *buffers, float(screen), self._near, self._axes)
         return float(value), int(n_inside), float(nearest2), self._near.copy()
@@ -328,7 +328,7 @@ class FramePointMassKernel:
         kernel's buffers, overwritten by the next call."""
         buffers = self._buffers(len(q), len(pair_i))
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float)[None, None] for a in (xo, vo, ao))
-        self._kernels._terms(q, v, th, theta, xo, vo, ao, self._kernels.IDENTITY_FRAME.reshape(1, 1, -1), False,
+        self.kernel_module._terms(q, v, th, theta, xo, vo, ao, self.kernel_module.IDENTITY_FRAME.reshape(1, 1, -1), False,
                              pair_i, pair_j, self.group_of, self.n_objectives, self.inter, *self._constants, *buffers,
                              self._axes)
         return self._f, self._s

@@ -250,11 +250,13 @@ class CompiledStepper(RK4Stepper):
 
 def compiles_first(stepper, *, stable_copy: bool) -> bool:
     """True when ``stepper`` is a compiled one whose kernels numba has not yet compiled (and
-    cached): its first step then waits for the compiler. A compiled stepper holds its kernel,
-    whose module (kernels.py, frame_kernels.py, unicycle_kernels.py or vessel_kernels.py) has the numba functions."""
+    cached): its first step then waits for the compiler. A compiled stepper holds its kernel:
+    an object of the module with the numba functions (kernels.py, unicycle_kernels.py,
+    vessel_kernels.py), or one that names that module as ``kernel_module`` (frame_kernels.py's)."""
     kernel = getattr(stepper, "_kernel", None)
     if kernel is None:
         return False
     from . import kernels
 
-    return kernels.compile_pending(stable_copy=stable_copy, module=sys.modules[type(kernel).__module__])
+    module = getattr(kernel, "kernel_module", None) or sys.modules[type(kernel).__module__]
+    return kernels.compile_pending(stable_copy=stable_copy, module=module)
