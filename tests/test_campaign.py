@@ -33,6 +33,14 @@ base = "{RING}"
 "robots.count" = [9, 16]
 """
 
+SIX_LONG_RUNS = f"""
+base = "{RING}"
+[grid]
+"controller.kp" = [5.0, 10.0, 20.0]
+"robots.count" = [49, 64]
+"""  # the ring's own 20 s at 1 ms steps: ~0.2 s a run once compiled, long beside the ~1 ms a test
+# takes from reading the journal to a signal (TINY's runs take ~6 ms)
+
 
 def write(tmp_path, text, name="sweep.toml") -> Path:
     path = tmp_path / name
@@ -258,7 +266,7 @@ def test_the_scheduler_address_works_from_the_command_line(tmp_path, cluster):
 
 def test_an_interrupted_campaign_resumes_without_recomputing(tmp_path):
     """Ctrl-C (SIGINT) on the command line, then the same command again."""
-    sweep = write(tmp_path, TINY.replace("[5.0, 10.0]", "[5.0, 10.0, 20.0]").replace("0.5", "1.0"))
+    sweep = write(tmp_path, SIX_LONG_RUNS)
     out = tmp_path / "out"
     command = [sys.executable, "-m", "regionform.cli", "campaign", str(sweep), "--out", str(out), "--workers", "2",
                "--quiet", "--no-figures"]
@@ -291,12 +299,9 @@ def test_an_interrupted_campaign_resumes_without_recomputing(tmp_path):
     assert len(summary) == 6 and set(summary["status"]) == {"complete"}
 
 
-def test_killing_a_worker_still_gives_every_run_exactly_once(tmp_path, cluster):
-    """Last of the cluster tests: its nanny restarts the killed worker, but later tests need not care."""
-    text = TINY.replace("[5.0, 10.0]", "[5.0, 10.0, 20.0]").replace("0.5", "1.0").replace("5e-3", "2e-3")
-    sweep = write(tmp_path, text)
-    out = tmp_path / "out"
-    pids = cluster.run(os.getpid)  # worker address -> pid
+def _campaign_with_a_worker_killed(tmp_path, cluster, out):
+    """Run SIX_LONG_RUNS on ``cluster`` and SIGKILL a worker that the journal shows in a run."""
+    sweep = write(tmp_path, SIX_LONG_RUNS)
     result, problem = {}, []
 
     def go():
@@ -311,27 +316,41 @@ def test_killing_a_worker_still_gives_every_run_exactly_once(tmp_path, cluster):
     deadline = time.monotonic() + BOUNDED
     while victim is None:  # kill a worker in the middle of a run, not between runs
         assert time.monotonic() < deadline, "no run started"
+        time.sleep(0.02)
         started = {e["run_id"]: e["pid"] for e in journal(out) if e["event"] == "start"}
         done = {e["run_id"] for e in journal(out) if e["event"] == "finish"}
         busy = [pid for rid, pid in started.items() if rid not in done]
         victim = busy[0] if busy else None
-        time.sleep(0.02)
     os.kill(victim, signal.SIGKILL)
     thread.join(timeout=4 * BOUNDED)
     assert not thread.is_alive() and not problem, problem
-    frame = result["frame"]
-    events = journal(out)
-    assert victim in pids.values()
-    assert len(frame) == 6 and frame["run_id"].is_unique and set(frame["status"]) == {"complete"}
-    finishes = [e["run_id"] for e in events if e["event"] == "finish"]
-    assert sorted(finishes) == sorted(frame["run_id"])  # each run computed to the end exactly once
-    interrupted = {e["run_id"] for e in events if e["event"] == "start" and e["pid"] == victim} - {
-        e["run_id"] for e in events if e["event"] == "finish" and e["pid"] == victim}
-    assert interrupted  # the killed worker really was in the middle of a run ...
+    return result["frame"], victim
+
+
+def test_killing_a_worker_still_gives_every_run_exactly_once(tmp_path, cluster):
+    """Last of the cluster tests: its nanny restarts the killed worker, but later tests need not care.
+
+    A run may still end between the journal's read and the kill; then that campaign proves
+    nothing about an interrupted run, and it is done again (a new folder), at most three times."""
+    pids = cluster.run(os.getpid)  # worker address -> pid
+    for attempt in range(3):
+        out = tmp_path / f"out{attempt}"
+        frame, victim = _campaign_with_a_worker_killed(tmp_path, cluster, out)
+        events = journal(out)
+        assert victim in pids.values()
+        assert len(frame) == 6 and frame["run_id"].is_unique and set(frame["status"]) == {"complete"}
+        finishes = [e["run_id"] for e in events if e["event"] == "finish"]
+        assert sorted(finishes) == sorted(frame["run_id"])  # each run computed to the end exactly once
+        assert {p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")} == set(frame["run_id"])
+        cluster.wait_for_workers(2, timeout=BOUNDED)
+        interrupted = {e["run_id"] for e in events if e["event"] == "start" and e["pid"] == victim} - {
+            e["run_id"] for e in events if e["event"] == "finish" and e["pid"] == victim}
+        if interrupted:  # the killed worker really was in the middle of a run ...
+            break
+        pids = cluster.run(os.getpid)  # the nanny's new worker
+    assert interrupted, "in three campaigns, every kill came just after the run had ended"
     for rid in interrupted:  # ... which another worker ran again
         assert any(e["event"] == "finish" and e["run_id"] == rid and e["pid"] != victim for e in events)
-    assert {p.name for p in (out / "runs").iterdir() if not p.name.startswith(".")} == set(frame["run_id"])
-    cluster.wait_for_workers(2, timeout=BOUNDED)
 
 
 def test_an_attempt_that_loses_the_race_is_journalled_as_a_duplicate(tmp_path, monkeypatch):

@@ -265,7 +265,9 @@ def free_port() -> int:
 
 def test_a_lost_scheduler_is_one_line_exit_5_and_the_same_command_resumes(tmp_path):
     """A real ``dask scheduler`` SIGKILLed once a run has finished; then a new one at the same address."""
-    (tmp_path / "sweep.toml").write_text(SWEEP)
+    # 5 s runs (~0.4 s each on the numpy path): the other five cannot all end in the ~50 ms
+    # between the first "finish" and the kill, as SWEEP's 0.5 s runs (~40 ms) might
+    (tmp_path / "sweep.toml").write_text(SWEEP.replace('"simulation.stop_time" = 0.5', '"simulation.stop_time" = 5.0'))
     out = tmp_path / "out"
     port = free_port()
     scheduler, address = start_scheduler(tmp_path, port)

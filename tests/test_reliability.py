@@ -405,9 +405,10 @@ def _feed_when_read(fifo: Path, text: str, proc) -> None:
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_run_leaves_nothing_or_a_complete_incomplete_result(tmp_path, signum):
-    # A long run (500 s of simulated time) whose start positions come through a FIFO: once the
+    # A long run (500 s of simulated time at 0.1 ms steps, ~13 s on the compiled path; at 1 ms it
+    # took ~4 s, too close to the 2 s wait) whose start positions come through a FIFO: once the
     # loader reads it the CLI's handlers are installed, and ~2 s later it is simulating.
-    long_run = edit(("stop_time = 0.5", "stop_time = 500.0"),
+    long_run = edit(("stop_time = 0.5", "stop_time = 500.0"), ("step = 1e-3", "step = 1e-4"),
                     ('initial = { kind = "grid", spacing = 0.35, center = [0.0, 0.0] }',
                      'initial = { kind = "file", path = "init.fifo" }'))
     write_files(tmp_path / "case", {"scenario.toml": long_run})
