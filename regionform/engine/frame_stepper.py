@@ -15,7 +15,7 @@ import numpy as np
 
 from ..control.neighbours import nearest_spacing
 from ..control.swarm import VIOLATION_SCREEN
-from .steppers import CompiledStepper, compiled_distances
+from .steppers import CompiledStepper, StageTable, compiled_distances, stage_times
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
@@ -79,6 +79,7 @@ class FrameCompiledStepper(CompiledStepper):
     """Whole RK4 steps of point masses (2-D with any region motion, or 3-D) in one numba call."""
 
     name = "numba"
+    _table_rows = False  # the kernel takes x_o etc. as (K, 3, G, dim)
 
     @staticmethod
     def unsupported_reason(engine) -> str | None:
@@ -99,6 +100,15 @@ class FrameCompiledStepper(CompiledStepper):
         self._kernel = FramePointMassKernel(
             [kernels.quadratic_forms(engine.region, engine.dim)], [engine.gains], engine.max_speed, engine.dim)
         self._distance = compiled_distances([engine.region], engine.dim)
+        self._start_table(engine)
+
+    def _start_table(self, engine) -> None:
+        from . import measure_kernels
+
+        self._table = StageTable()
+        self._sources_of = (None, None, None, None)  # (path, host reference, motion, what they gave)
+        if engine.dim == 2:  # the pair list's check in compiled code (the same floats in the plane)
+            engine.pairs.largest_move = measure_kernels.largest_planar_move
 
     def measure(self, engine, q, v, th, theta) -> dict:
         """V, counts, the violation screen and the exact distance of the robots near the boundary
@@ -107,7 +117,7 @@ class FrameCompiledStepper(CompiledStepper):
 
         if self._distance is None:
             return super().measure(engine, q, v, th, theta)
-        (xo, vo, ao, frame), _ = self._instant_inputs(engine, placement=False)
+        xo, vo, ao, frame = self._instant_kernel_inputs(engine)
         q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
         pairs = engine.pairs
         value, n_inside, nearest2, near = self._kernel.metrics(q, v, th, theta, xo, vo, ao, frame, pairs.i, pairs.j,
@@ -138,6 +148,33 @@ class FrameCompiledStepper(CompiledStepper):
         motion = engine.swarm.motion
         frames = frame_rows(motion, times) if motion is not None else np.empty(np.shape(times) + (0,))
         return xo, vo, ao, frames
+
+    def _table_sources(self, engine):
+        """([x_o's reference code], the coded laws or None) for StageTable, or None when the path
+        or a law has no closed form there (a spline, 3-D)."""
+        frames = engine.swarm.frames
+        path, external, motion = frames.path, frames.external, frames.motion
+        seen = self._sources_of
+        if seen[0] is path and seen[1] is external and seen[2] is motion:  # paths and motions are immutable
+            return seen[3]
+        reference = frames.reference_code()
+        laws = None if motion is None else _coded_laws(motion)
+        sources = None if reference is None or (motion is not None and laws is None) else ([reference], laws)
+        self._sources_of = (path, external, motion, sources)
+        return sources
+
+    def _stages_of_step(self, engine, t: float, h: float, n: int) -> tuple:
+        sources = self._table_sources(engine)
+        if sources is None:
+            return self._stage_inputs(engine, stage_times(t, h, n))
+        return self._table.stages(*sources, t, h, n, rows=self._table_rows)
+
+    def _instant_kernel_inputs(self, engine) -> tuple:
+        """(x_o, x_o', x_o'' (1, dim) or (dim,), the frame row or (0,)) at the engine's time."""
+        sources = self._table_sources(engine)
+        if sources is None:
+            return self._instant_inputs(engine, placement=False)[0]
+        return self._table.instant(*sources, engine.time)
 
     def _instant_inputs(self, engine, placement: bool = True) -> tuple:
         xo, vo, ao = engine.swarm.reference(engine.time)
@@ -183,6 +220,15 @@ class GroupsCompiledStepper(FrameCompiledStepper):
             inter=(swarm.groups.inter_r, swarm.groups.inter_kij))
         self._members_of = None  # the engine's members array group_of was taken for
         self._weights_of = (None, ())  # (view, its per-robot weights of V)
+        self._start_table(engine)
+        # no host steers [[groups]] (GroupsSwarm refuses), so each group's path is for good
+        self._references = [group.frames.reference_code() for group in swarm.members]
+
+    def _stages_of_step(self, engine, t: float, h: float, n: int) -> tuple:
+        if None in self._references:
+            return self._stage_inputs(engine, stage_times(t, h, n))
+        self._use_members(engine)
+        return self._table.stages(self._references, None, t, h, n)
 
     def _stage_inputs(self, engine, times) -> tuple:
         self._use_members(engine)

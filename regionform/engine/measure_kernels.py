@@ -1,6 +1,8 @@
 """Compiled per-output-point work of the compiled paths: the region's frame at many times, the
 exact region distance of measure(), and the metrics of several groups.
 
+- :func:`stage_table`: x_o, x_o', x_o'' of closed-form planar paths (and a host's extrapolated
+  reference) and the region's frame at every RK4 stage time of a communication step, in one call;
 - :func:`frame_table`: the frame values (frame_kernels.FRAME_WIDTH: R, s, Omega, Omega', s'/s,
   (s'/s)') of a turning / scaling region at every stage time of a communication step in one
   call, from the closed-form laws of regionform.motion.region_motion (:data:`LAW_CODES` there), the same
@@ -62,23 +64,74 @@ def _law(code, c, t):
 
 
 @_jit
+def _frame_row(rotation_code, rotation, scale_code, scale, t, row):
+    """row[:] = the FRAME_WIDTH values of regionform.engine.frame_stepper.frame_rows at time t."""
+    theta, omega, omega_dot = _law(rotation_code, rotation, t)
+    if scale_code == 0:
+        s, s_dot, s_ddot = 1.0, 0.0, 0.0
+    else:
+        s, s_dot, s_ddot = _law(scale_code, scale, t)
+    c, sn = math.cos(theta), math.sin(theta)
+    growth = s_dot / s
+    row[0], row[1], row[2], row[3], row[4] = c, -sn, sn, c, s
+    row[5], row[6], row[7], row[8] = omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0
+    row[9], row[10], row[11], row[12] = omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0
+    row[13], row[14] = growth, s_ddot / s - growth * growth
+
+
+@_jit
 def frame_table(times, rotation_code, rotation, scale_code, scale, out):
     """out[k] = the FRAME_WIDTH values of regionform.engine.frame_stepper.frame_rows at times[k] (1-D),
     from the rotation's and the scale's law codes and coefficients (motion.RegionMotion.law_codes)."""
     for k in range(times.shape[0]):
-        t = times[k]
-        theta, omega, omega_dot = _law(rotation_code, rotation, t)
-        if scale_code == 0:
-            s, s_dot, s_ddot = 1.0, 0.0, 0.0
-        else:
-            s, s_dot, s_ddot = _law(scale_code, scale, t)
-        c, sn = math.cos(theta), math.sin(theta)
-        growth = s_dot / s
-        row = out[k]
-        row[0], row[1], row[2], row[3], row[4] = c, -sn, sn, c, s
-        row[5], row[6], row[7], row[8] = omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0
-        row[9], row[10], row[11], row[12] = omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0
-        row[13], row[14] = growth, s_ddot / s - growth * growth
+        _frame_row(rotation_code, rotation, scale_code, scale, times[k], out[k])
+
+
+# closed-form planar paths x_o(t) (regionform.motion.paths: Path.law_code, PATH_CODES there)
+PATH_LINE, PATH_PAPER, PATH_CIRCLE, PATH_EXTRAPOLATED = 1, 2, 3, 4
+
+
+@_jit
+def _path_point(code, c, t):
+    """(x, y, x', y', x'', y'') of a planar path at time t, its own formulas in its own order:
+    line x0 + t v; the paper's start + (t/2, 2 sin(t/2)); circle center + R (cos, sin)(phase +
+    rate t); a host's reference extrapolated from t_c, p + v dt + a dt^2 / 2 (motion.frames)."""
+    if code == 1:
+        return c[0] + t * c[2], c[1] + t * c[3], c[2], c[3], 0.0, 0.0
+    if code == 2:
+        half = 0.5 * t
+        sin_half = math.sin(half)
+        return c[0] + half, c[1] + 2.0 * sin_half, 0.5, math.cos(half), 0.0, -0.5 * sin_half
+    if code == 3:
+        angle = c[3] + c[4] * t
+        rc = c[2] * math.cos(angle)
+        rs = c[2] * math.sin(angle)
+        w = c[4]
+        return c[0] + rc, c[1] + rs, -w * rs, w * rc, -w * w * rc, -w * w * rs
+    dt = t - c[0]
+    return (c[1] + c[3] * dt + 0.5 * c[5] * dt * dt, c[2] + c[4] * dt + 0.5 * c[6] * dt * dt,
+            c[3] + c[5] * dt, c[4] + c[6] * dt, c[5], c[6])
+
+
+@_jit
+def stage_table(t, h, path_codes, paths, rotation_code, rotation, scale_code, scale, xo, vo, ao, frames):
+    """x_o, x_o', x_o'' (xo etc. (K, 3, G, 2)) of G planar paths and, when frames (K, 3, FRAME_WIDTH)
+    has width, the region's frame, at the RK4 stage times of K steps from t: t_k, t_k + h/2,
+    t_k + h with t_k = t + k h (regionform.engine.steppers.stage_times' floats). ``paths[g]``
+    holds group g's coefficients (:func:`_path_point`); h = 0 and K = 1 give the instant t."""
+    half = 0.5 * h
+    moving = frames.shape[2] != 0
+    for k in range(xo.shape[0]):
+        tk = t + k * h
+        for stage in range(3):
+            ts = tk if stage == 0 else (tk + half if stage == 1 else tk + h)
+            for g in range(path_codes.shape[0]):
+                x, y, vx, vy, ax, ay = _path_point(path_codes[g], paths[g], ts)
+                xo[k, stage, g, 0], xo[k, stage, g, 1] = x, y
+                vo[k, stage, g, 0], vo[k, stage, g, 1] = vx, vy
+                ao[k, stage, g, 0], ao[k, stage, g, 1] = ax, ay
+            if moving:
+                _frame_row(rotation_code, rotation, scale_code, scale, ts, frames[k, stage])
 
 
 # exact region distance (regionform.geometry.region_geometry): 0 no compiled form, then these kinds

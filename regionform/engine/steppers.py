@@ -16,8 +16,9 @@ A stepper implements
     the metrics (metrics.METRIC_NAMES) of the active robots, the pair list up to date.
 
 Here: :class:`RK4Stepper` (numpy, every swarm) and :class:`CompiledStepper` (the numba
-point-mass kernel of regionform.engine.kernels, a standalone file the FMU loads by path), and the
-loop every compiled stepper drives its kernel with. The compiled path of moving regions,
+point-mass kernel of regionform.engine.kernels, a standalone file the FMU loads by path), the
+loop every compiled stepper drives its kernel with, and :class:`StageTable`, which gives the
+compiled steppers x_o and the region's frame at every stage time of a step in one call. The compiled path of moving regions,
 3-D point masses and groups is regionform.engine.frame_stepper, the unicycle's are regionform.control.unicycle_control
 and regionform.engine.unicycle_stepper, the vessel's regionform.engine.vessel_stepper; regionform.engine.stepper_registry chooses.
 """
@@ -49,6 +50,71 @@ def stage_times(t: float, h: float, n: int) -> np.ndarray:
     times[:, 1] = tk + 0.5 * h
     times[:, 2] = tk + h
     return times
+
+
+class StageTable:
+    """x_o, x_o', x_o'' of G planar paths (and the region's frame) at the stage times of a
+    communication step in one compiled call (measure_kernels.stage_table), into buffers kept
+    between steps: the floats of stage_times, RegionFrames.reference_samples and
+    frame_stepper.frame_rows, without their dozen numpy calls per step.
+
+    ``references``: one (PATH_CODES kind, coefficients) per group (RegionFrames.reference_code);
+    ``laws``: the rotation's and scale's (code, coefficients, code, coefficients) of a turning or
+    scaling region (frame_stepper's coded laws), or None for a translating one (frames (K, 3, 0)).
+    The arrays returned are the table's buffers, overwritten by its next call.
+    """
+
+    _STILL = (0, np.zeros(0), 0, np.zeros(0))
+
+    def __init__(self):
+        from . import measure_kernels  # numba
+
+        self._fill = measure_kernels.stage_table
+        self._frame_width = measure_kernels.FRAME_WIDTH
+        self._references = None  # the references the code arrays below were made of
+        self._codes = np.zeros(0, dtype=np.intp)
+        self._paths = np.zeros((0, 0))
+        self._layouts = {}  # (K, G, moving) -> (buffers, what the caller gets)
+
+    def _use(self, references) -> None:
+        if references != self._references:
+            width = max(len(coefficients) for _, coefficients in references)
+            self._codes = np.array([code for code, _ in references], dtype=np.intp)
+            self._paths = np.zeros((len(references), width))
+            for g, (_, coefficients) in enumerate(references):
+                self._paths[g, : len(coefficients)] = coefficients
+            self._references = references
+
+    def _layout(self, n: int, groups: int, moving: bool, instant: bool, rows: bool = False) -> tuple:
+        key = (n, groups, moving, instant, rows)
+        if key not in self._layouts:
+            if len(self._layouts) > 8:  # a host varying its communication step: keep the latest few
+                self._layouts.clear()
+            buffers = (*(np.empty((n, 3, groups, 2)) for _ in range(3)),
+                       np.empty((n, 3, self._frame_width if moving else 0)))
+            if instant:  # the first stage of the one step: (G, 2) and (width,)
+                given = (*(b[0, 0] for b in buffers[:3]), buffers[3][0, 0])
+            elif rows:  # (K, 3, 2) for the point-mass kernel of kernels.py
+                given = (*(b[:, :, 0] for b in buffers[:3]), buffers[3])
+            else:
+                given = buffers
+            self._layouts[key] = (buffers, given)
+        return self._layouts[key]
+
+    def stages(self, references, laws, t: float, h: float, n: int, rows: bool = False) -> tuple:
+        """(xo, vo, ao, frames) at t_k, t_k + h/2, t_k + h, k < n: (n, 3, G, 2) each, or (n, 3, 2)
+        with ``rows`` (one group); frames (n, 3, FRAME_WIDTH), or (n, 3, 0) when ``laws`` is None."""
+        self._use(references)
+        buffers, given = self._layout(n, len(references), laws is not None, False, rows)
+        self._fill(t, h, self._codes, self._paths, *(laws or self._STILL), *buffers)
+        return given
+
+    def instant(self, references, laws, t: float) -> tuple:
+        """(xo, vo, ao (G, 2), frame (FRAME_WIDTH,) or (0,)) at time t."""
+        self._use(references)
+        buffers, given = self._layout(1, len(references), laws is not None, True)
+        self._fill(t, 0.0, self._codes, self._paths, *(laws or self._STILL), *buffers)
+        return given
 
 
 def rk4_step(rhs, t, h, q, v, th, theta):
@@ -184,6 +250,7 @@ class CompiledStepper(RK4Stepper):
             engine.pairs.largest_move = measure_kernels.largest_planar_move
         self._still_frame = frame_kernels.IDENTITY_FRAME  # unread: the region translates
         self._one_group = np.zeros(0, dtype=np.intp)
+        self._table = StageTable()
 
     def runs_now(self, swarm) -> bool:
         return not swarm.moving  # the kernel knows no rotating or scaling region
@@ -194,7 +261,7 @@ class CompiledStepper(RK4Stepper):
         if not len(q):
             return
         pairs, dim = engine.pairs, engine.dim
-        stages = self._stage_inputs(engine, stage_times(t, h, n))
+        stages = self._stages_of_step(engine, t, h, n)
 
         def call(done, check):
             return self._kernel.advance(q, v, th, theta, *(stage[done:] for stage in stages), pairs.i, pairs.j,
@@ -208,6 +275,14 @@ class CompiledStepper(RK4Stepper):
     def _stage_inputs(self, engine, times) -> tuple:
         """What the kernel takes per stage time (``times`` (n, 3)): x_o, x_o', x_o''."""
         return engine.swarm.frames.reference_samples(times)
+
+    def _stages_of_step(self, engine, t: float, h: float, n: int) -> tuple:
+        """:meth:`_stage_inputs` at stage_times(t, h, n): one StageTable call when the path has a
+        closed form (RegionFrames.reference_code), else the path's own sampling."""
+        reference = engine.swarm.frames.reference_code()
+        if reference is None:
+            return self._stage_inputs(engine, stage_times(t, h, n))
+        return self._table.stages([reference], None, t, h, n, rows=True)[:3]
 
     def _instant_inputs(self, engine) -> tuple:
         """(the kernel's inputs at the engine's time, the frame Region.distance takes)."""

@@ -21,6 +21,7 @@ class VesselCompiledStepper(FrameCompiledStepper):
     scaling (built in, or turned by a host): the stage inputs are FrameCompiledStepper's."""
 
     name = "numba"
+    _table_rows = True  # the vessel kernel takes x_o etc. as (K, 3, 2)
 
     @staticmethod
     def unsupported_reason(engine) -> str | None:
@@ -43,3 +44,4 @@ class VesselCompiledStepper(FrameCompiledStepper):
         self._kernel = vessel_kernels.VesselKernel(kernels.quadratic_forms(engine.region), engine.gains,
                                                    engine.max_speed)
         self._distance = compiled_distances([engine.region], engine.dim)
+        self._start_table(engine)

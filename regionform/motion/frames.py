@@ -22,6 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ParameterError, RegionformError, did_you_mean, finite_number
+from .paths import PATH_CODES
 from .region_motion import EXTERNAL_MOTION_INPUTS, ExtrapolatedMotion
 
 __all__ = ["Carriers", "RegionFrames", "EXTERNAL_MOTION_INPUTS"]
@@ -73,6 +74,17 @@ class RegionFrames:
             dt = (np.asarray(times, dtype=float) - tc)[..., None]
             xo, vo, ao = p + vel * dt + 0.5 * a * dt * dt, vel + a * dt, np.broadcast_to(a, dt.shape[:-1] + a.shape)
         return tuple(np.ascontiguousarray(x, dtype=float) for x in (xo, vo, ao))
+
+    def reference_code(self):
+        """x_o(t) as it is now in the form the compiled paths evaluate it (regionform.engine.steppers.
+        StageTable): (PATH_CODES kind, coefficients) of the path's closed form, or of a host's
+        extrapolated reference (t_c, p, v, a); None for a spline or outside the plane."""
+        if self.dim != 2:
+            return None
+        if self.external is None:
+            return self.path.law_code
+        tc, p, v, a = self.external
+        return PATH_CODES["extrapolated"], (float(tc), *p.tolist(), *v.tolist(), *a.tolist())
 
     def frame(self, t: float):
         """The region's frame (motion.MotionFrame) at t, or None for a translating region."""

@@ -62,6 +62,9 @@ PATH_KEYS = {  # kind -> (allowed keys, required keys)
     "waypoints": (("points", "times", "speed"), ("points",)),
 }
 PATHS: tuple[str, ...] = tuple(PATH_KEYS)
+# Path.law_code's kinds, the numbers regionform.engine.measure_kernels.stage_table evaluates them by
+# ("extrapolated": a host's reference, regionform.motion.frames.RegionFrames.reference_code)
+PATH_CODES = {"line": 1, "paper": 2, "circle": 3, "extrapolated": 4}
 
 _DIM = 2
 MAX_COORDINATE = 1e9  # m; beyond any arena: a spline through points this far out overflows
@@ -182,6 +185,12 @@ class Path:
     def _sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    @property
+    def law_code(self) -> tuple[int, tuple[float, ...]] | None:
+        """(PATH_CODES kind, coefficients) of a closed form the compiled paths evaluate with
+        this path's own formulas, or None (a spline: sampled by :meth:`sample`)."""
+        return None
+
 
 def _copy_value(value):
     if isinstance(value, list):
@@ -226,6 +235,10 @@ class _PaperPath(Path):
         out[2, :, 1] = -0.5 * sin_half
         return out[0], out[1], out[2]
 
+    @property
+    def law_code(self):
+        return PATH_CODES["paper"], (self._x0, self._y0)
+
 
 class _LinePath(Path):
     """x_o = start + velocity t; ``static`` is the line with zero velocity."""
@@ -251,6 +264,10 @@ class _LinePath(Path):
         position[:, 1] = self._y0 + t * self._vy
         velocity[:, 0], velocity[:, 1] = self._vx, self._vy
         return position, velocity, np.zeros_like(position)
+
+    @property
+    def law_code(self):
+        return PATH_CODES["line"], (self._x0, self._y0, self._vx, self._vy)
 
 
 class _CirclePath(Path):
@@ -284,6 +301,10 @@ class _CirclePath(Path):
         velocity = np.column_stack((-w * rs, w * rc))
         acceleration = np.column_stack((-w * w * rc, -w * w * rs))
         return position, velocity, acceleration
+
+    @property
+    def law_code(self):
+        return PATH_CODES["circle"], (self._cx, self._cy, self._radius, self._phase, self._rate)
 
 
 class _WaypointPath(Path):
