@@ -198,6 +198,24 @@ def test_nearest_spacing_from_pairs_equals_tree(n, seed, extent):
     assert nearest_spacing(positions) == pytest.approx(brute, rel=1e-12)
 
 
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(0, 80), dim=st.integers(2, 3), seed=st.integers(0, 2**31 - 1), extent=st.floats(0.2, 8.0),
+       members_kind=st.sampled_from(["all", "active", "shuffled"]))
+def test_pair_list_is_every_pair_within_cutoff_plus_skin_sorted(n, dim, seed, extent, members_kind):
+    """VerletPairs' list is every pair of members closer than cutoff + skin, as robot numbers
+    i < j sorted lexicographically, whatever order the members come in (all-pairs distances)."""
+    rng = np.random.default_rng(seed)
+    positions = rng.uniform(0.0, extent, (n, dim))
+    members = {"all": np.arange(n), "active": np.flatnonzero(rng.random(n) < 0.7),
+               "shuffled": rng.permutation(n)[: n // 2]}[members_kind]
+    pairs = VerletPairs(0.5, 0.25)
+    pairs.update(positions, None if members_kind == "all" else members)
+    expected = sorted((min(a, b), max(a, b)) for x, a in enumerate(members) for b in members[x + 1:]
+                      if np.sum((positions[a] - positions[b]) ** 2) <= 0.75**2)
+    assert pairs.i.dtype == np.intp and pairs.j.dtype == np.intp
+    assert list(zip(pairs.i.tolist(), pairs.j.tolist())) == expected
+
+
 def test_max_violation_screen_matches_full_distance(monkeypatch):
     monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
     engine = Engine(load_scenario("crescent"))

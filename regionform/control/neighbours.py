@@ -69,14 +69,18 @@ class VerletPairs:
             self.j = np.empty(0, dtype=np.intp)
             return
         tree = cKDTree(self._reference)
-        local = tree.query_pairs(self.cutoff + self.skin, output_type="ndarray")
-        gi = members[local[:, 0]]
-        gj = members[local[:, 1]]
-        lo = np.minimum(gi, gj)
-        hi = np.maximum(gi, gj)
-        order = np.lexsort((hi, lo))
-        self.i = lo[order].astype(np.intp, copy=False)
-        self.j = hi[order].astype(np.intp, copy=False)
+        local = tree.query_pairs(self.cutoff + self.skin, output_type="ndarray").astype(np.intp, copy=False)
+        lo, hi = members[local[:, 0]], members[local[:, 1]]  # query_pairs gives i < j: kept by increasing members
+        if len(members) > 1 and not (members[1:] > members[:-1]).all():
+            lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+        # (i, j) sorted lexicographically as one key i * span + j: a plain sort of unique integers,
+        # a third of np.lexsort's time on two columns
+        span = int(members.max()) + 1
+        key = lo * span
+        key += hi
+        key.sort()
+        self.i = key // span
+        self.j = key - self.i * span
 
     # FMU state: the list is part of the state so a replay sums in the same order.
     def get_state(self) -> dict:

@@ -98,6 +98,7 @@ class Engine:
         self.v = np.array(scenario.initial_velocities, dtype=float)
         self.theta_hat = np.array(scenario.theta_hat0, dtype=float)
         self.active = np.array(scenario.initially_active, dtype=bool)
+        self._substeps = (math.nan, math.nan, 0)  # (a communication step's length, step, its RK4 step count)
         self._refresh_members()
         self._stepper = select_stepper(self)
         self._rk4 = RK4Stepper()  # while the chosen stepper cannot run the swarm (a host turns the region)
@@ -255,7 +256,9 @@ class Engine:
         if not math.isfinite(t) or abs(t - self.time) > 1e-9 * max(1.0, abs(t)):
             raise RegionformError(f"communication point t = {t!r} does not continue from t = {self.time!r}")
         self.swarm.check_step(t, interval)
-        n = substep_count(interval, self.step)
+        if interval != self._substeps[0] or self.step != self._substeps[1]:  # a master's steps have one length
+            self._substeps = (interval, self.step, substep_count(interval, self.step))
+        n = self._substeps[2]
         if n > MAX_SUBSTEPS:
             raise RegionformError(
                 f"communication step {interval!r} s needs {n} RK4 steps of simulation.step = {self.step!r} s; "
@@ -270,7 +273,7 @@ class Engine:
         q, v, th, theta = self.active_state()
         if len(q) == 0:
             return empty_metrics()
-        self.pairs.update(q[:, : self.dim])
+        self.pairs.update(q if q.shape[1] == self.dim else q[:, : self.dim])
         return self.stepper.measure(self, q, v, th, theta)
 
     def lyapunov_rise_bound(self) -> float:

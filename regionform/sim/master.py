@@ -75,6 +75,7 @@ class EngineDriver:
         self._reference = {"reference.use_external": False,
                            **{f"reference.{p}{a}": 0.0 for p in ("", "v", "a") for a in axes}}
         self._reference_keys = [[f"reference.{p}{a}" for a in axes] for p in ("", "v", "a")]
+        self._external_on = True  # the engine's reference is switched off at the first step unless wanted
 
     def set_active(self, active, entry_positions) -> None:
         self.engine.apply_inputs(active, entry_positions)
@@ -105,16 +106,20 @@ class EngineDriver:
         ref = self._reference
         if ref["reference.use_external"]:
             self.engine.set_external_reference(True, *([ref[key] for key in keys] for keys in self._reference_keys))
-        else:
+            self._external_on = True
+        elif self._external_on:  # switched off once; the engine stays on its path until it is switched on again
             self.engine.set_external_reference(False)
+            self._external_on = False
         self.engine.advance(t, h)
 
     def read_positions(self):
         return self.engine.q[:, : self.engine.dim].copy()
 
     def read(self):
+        """(positions, velocities, metrics) now: the arrays are views of the engine's state, valid
+        until the next step (as the fmu driver's, views of its output buffer until the next read)."""
         e = self.engine
-        return e.q[:, : e.dim].copy(), e.v[:, : e.dim].copy(), e.measure()
+        return e.q[:, : e.dim], e.v[:, : e.dim], e.measure()
 
     def read_headings(self):
         """Unicycle headings (rad): the stored coordinate after the point p (regionform.robots.unicycle)."""
@@ -187,8 +192,15 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
         if coupling:
             coupling.open(scenario.start_time)
         bar = _progress_bar(scenario, progress)  # after the FMUs: a failed build or load leaves no bar open
-        # Python floats and bools: stepping through numpy scalars costs more than the loop's own work
+        # Python floats and bools: stepping through numpy scalars costs more than the loop's own work.
+        # Per output point the loop does only what a point needs (the run's cost per robot grows
+        # with whatever it adds here at 20-40 robots): the events' test is one comparison with the
+        # next event's time, the metric columns are paired with their names once.
         times, outputs = points.tolist(), is_output.tolist()
+        last = len(times) - 1
+        metric_columns = list(metrics.items())
+        next_event = events[0].time if events else math.inf
+        read, do_step = driver.read, driver.do_step
         for k, t in enumerate(times):
             if coupling:
                 coupling.exchange(driver)  # Jacobi: every input takes its source's value at t
@@ -197,21 +209,23 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
             # applies inputs in its next doStep, so a row at an event time shows the state
             # before the event on both backends.
             if outputs[k]:
-                pos, vel, m = driver.read()
-                positions[recorded], velocities[recorded] = pos, vel
+                pos, vel, m = read()
+                positions[recorded] = pos
+                velocities[recorded] = vel
                 active_series[recorded] = active
                 if headings is not None:
                     headings[recorded] = driver.read_headings()
-                for name in metrics:
-                    metrics[name][recorded] = m[name]
+                for name, column in metric_columns:
+                    column[recorded] = m[name]
                 if coupling:
                     signals[recorded] = coupling.record()
                 recorded += 1
                 if bar is not None:
                     bar.update(t - scenario.start_time - bar.n)
-            due = [e for e in events if e.time <= t + tol]
-            if due:
+            if next_event <= t + tol:  # the test of the events' own times, below
+                due = [e for e in events if e.time <= t + tol]
                 events = events[len(due):]
+                next_event = events[0].time if events else math.inf
                 entry = driver.read_positions()  # a robot rejoins where it left unless told otherwise
                 for e in due:
                     active[list(e.leave)] = False
@@ -219,10 +233,10 @@ def simulate(scenario, backend: str = "engine", *, fmu_path=None, progress: bool
                     if e.join_positions is not None:
                         entry[list(e.join)] = e.join_positions
                 driver.set_active(active, entry)
-            if k + 1 < len(times):
+            if k < last:
                 # Communication points come from t0 + k h (and event times), never from a running sum.
                 interval = times[k + 1] - t
-                driver.do_step(t, interval)
+                do_step(t, interval)
                 if coupling:
                     coupling.do_step(t, interval)
     except DivergenceError as exc:
