@@ -19,7 +19,7 @@ from scipy.integrate import simpson
 
 from regionform.engine import kernels
 from regionform.engine.core import Engine
-from regionform.errors import DivergenceError
+from regionform.errors import DivergenceError, RegionformError
 from regionform.sim.master import simulate
 from regionform.metrics import lyapunov_increase
 from regionform.scenario.core import load_scenario, parse_scenario
@@ -357,3 +357,25 @@ def test_simulate_reports_a_diverged_run_as_incomplete_without_nan(kernel):
     assert np.all(np.isfinite(result.table()))
     summary = result.summary()
     assert summary["converged"] is False and summary["status"] == "incomplete"
+
+
+def test_rk4_step_counts_follow_the_step_and_refuse_too_many(monkeypatch):
+    """Each communication step runs ceil(interval / step) RK4 steps (within the tolerance) of
+    the engine's step as it is now, however often a length recurs; one needing more than
+    MAX_SUBSTEPS is refused every time, before any step."""
+    engine = Engine(load_scenario("ring", overrides={"simulation.stop_time": 1.0}))
+    counts = []
+    original = engine.stepper.advance
+    monkeypatch.setattr(engine.stepper, "advance", lambda e, t, h, n: (counts.append((h, n)), original(e, t, h, n)))
+    for _ in range(2):
+        with pytest.raises(RegionformError, match="at most"):
+            engine.advance(0.0, 1e300)
+    assert counts == [] and engine.time == 0.0
+    engine.advance(0.0, 0.010000000000000009)  # fmpy's 0.01
+    engine.advance(engine.time, 0.01)
+    engine.step = 5e-4
+    engine.advance(engine.time, 0.01)
+    engine.step = 1e-3
+    engine.advance(engine.time, 0.01)
+    assert [n for _, n in counts] == [10, 10, 20, 10]
+    assert counts[2][0] == 0.01 / 20
