@@ -130,3 +130,22 @@ def test_a_new_host_reference_is_taken_at_once():
     after = table.instant([frames.reference_code()], None, 1.0)[0]
     assert not np.array_equal(before, after)
     np.testing.assert_array_equal(after[0], [5.0, 5.0])
+
+
+def test_sources_follow_the_frames_and_refuse_what_has_no_closed_form():
+    """StageTable.sources: the path's code, then the host's reference once one is set, a spline
+    path or law refused (None: the stepper samples those itself), a motion's laws coded."""
+    table = StageTable()
+    frames = frames_of("paper")
+    assert table.sources(frames) == ([frames.path.law_code], None)
+    frames.set_external_reference(2.0, True, [1.0, 2.0], [0.5, 0.0], [0.0, 0.1])
+    (reference,), laws = table.sources(frames)
+    assert reference == (PATH_CODES["extrapolated"], (2.0, 1.0, 2.0, 0.5, 0.0, 0.0, 0.1)) and laws is None
+    frames.set_external_reference(2.0, False)
+    assert table.sources(frames) == ([frames.path.law_code], None)
+    assert table.sources(RegionFrames(make_path("waypoints", points=[[0, 0], [1, 1]], speed=1.0))) is None
+    turning = RegionFrames(make_path(**PATHS["line"]), make_motion(**LAWS["rate"]))
+    (_,), laws = table.sources(turning)
+    assert laws[0] == 1 and list(laws[1]) == [np.radians(5.0), np.radians(20.0)]
+    spline = make_motion(rotation={"kind": "waypoints", "times": [0.0, 5.0], "values": [0.0, 30.0]})
+    assert table.sources(RegionFrames(make_path(**PATHS["line"]), spline)) is None

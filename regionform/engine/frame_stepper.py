@@ -15,7 +15,7 @@ import numpy as np
 
 from ..control.neighbours import nearest_spacing
 from ..control.swarm import VIOLATION_SCREEN
-from .steppers import CompiledStepper, StageTable, compiled_distances, stage_times
+from .steppers import CompiledStepper, StageTable, coded_laws, compiled_distances, stage_times
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
@@ -29,7 +29,7 @@ def frame_rows(motion, times) -> np.ndarray:
     (motion.RegionMotion.law_codes) are evaluated in one compiled call, the same formulas in
     the same order (libm's cos, sin and exp as Python's math); a waypoint spline law row by row.
     """
-    coded = _coded_laws(motion)
+    coded = coded_laws(motion)
     if coded is not None:
         from . import measure_kernels  # numba, when installed
 
@@ -47,22 +47,6 @@ def frame_rows(motion, times) -> np.ndarray:
                      omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
                      growth, s_ddot / s - growth * growth))
     return np.array(rows, dtype=float).reshape(np.shape(times) + (15,))
-
-
-_CODED_LAWS = [(None, None)]  # (the motion frame_rows saw last, its laws as measure_kernels.frame_table takes them)
-
-
-def _coded_laws(motion):
-    """(rotation code, its coefficients, scale code, its coefficients) of ``motion``'s closed-form
-    laws, or None; kept for the last motion asked about (motions are immutable, and a host's
-    ExtrapolatedMotion is a new object at every change)."""
-    seen, laws = _CODED_LAWS[0]  # one read: another thread may replace the pair
-    if seen is not motion:
-        codes = motion.law_codes
-        laws = None if codes is None else tuple(
-            part for code, coefficients in codes for part in (code, np.array(coefficients, dtype=float)))
-        _CODED_LAWS[0] = (motion, laws)
-    return laws
 
 
 def _point_mass_reason(model) -> str | None:
@@ -106,7 +90,6 @@ class FrameCompiledStepper(CompiledStepper):
         from . import measure_kernels
 
         self._table = StageTable()
-        self._sources_of = (None, None, None, None)  # (path, host reference, motion, what they gave)
         if engine.dim == 2:  # the pair list's check in compiled code (the same floats in the plane)
             engine.pairs.largest_move = measure_kernels.largest_planar_move
 
@@ -149,29 +132,15 @@ class FrameCompiledStepper(CompiledStepper):
         frames = frame_rows(motion, times) if motion is not None else np.empty(np.shape(times) + (0,))
         return xo, vo, ao, frames
 
-    def _table_sources(self, engine):
-        """([x_o's reference code], the coded laws or None) for StageTable, or None when the path
-        or a law has no closed form there (a spline, 3-D)."""
-        frames = engine.swarm.frames
-        path, external, motion = frames.path, frames.external, frames.motion
-        seen = self._sources_of
-        if seen[0] is path and seen[1] is external and seen[2] is motion:  # paths and motions are immutable
-            return seen[3]
-        reference = frames.reference_code()
-        laws = None if motion is None else _coded_laws(motion)
-        sources = None if reference is None or (motion is not None and laws is None) else ([reference], laws)
-        self._sources_of = (path, external, motion, sources)
-        return sources
-
     def _stages_of_step(self, engine, t: float, h: float, n: int) -> tuple:
-        sources = self._table_sources(engine)
+        sources = self._table.sources(engine.swarm.frames)
         if sources is None:
             return self._stage_inputs(engine, stage_times(t, h, n))
         return self._table.stages(*sources, t, h, n, rows=self._table_rows)
 
     def _instant_kernel_inputs(self, engine) -> tuple:
         """(x_o, x_o', x_o'' (1, dim) or (dim,), the frame row or (0,)) at the engine's time."""
-        sources = self._table_sources(engine)
+        sources = self._table.sources(engine.swarm.frames)
         if sources is None:
             return self._instant_inputs(engine, placement=False)[0]
         return self._table.instant(*sources, engine.time)

@@ -52,6 +52,23 @@ def stage_times(t: float, h: float, n: int) -> np.ndarray:
     return times
 
 
+_CODED_LAWS = [(None, None)]  # (the motion coded_laws saw last, its laws as measure_kernels takes them)
+
+
+def coded_laws(motion):
+    """(rotation code, its coefficients, scale code, its coefficients) of ``motion``'s closed-form
+    laws (motion.RegionMotion.law_codes) as measure_kernels' frame functions take them, or None
+    (a waypoint spline); kept for the last motion asked about (motions are immutable, and a
+    host's ExtrapolatedMotion is a new object at every change)."""
+    seen, laws = _CODED_LAWS[0]  # one read: another thread may replace the pair
+    if seen is not motion:
+        codes = motion.law_codes
+        laws = None if codes is None else tuple(
+            part for code, coefficients in codes for part in (code, np.array(coefficients, dtype=float)))
+        _CODED_LAWS[0] = (motion, laws)
+    return laws
+
+
 class StageTable:
     """x_o, x_o', x_o'' of G planar paths (and the region's frame) at the stage times of a
     communication step in one compiled call (measure_kernels.stage_table), into buffers kept
@@ -75,6 +92,21 @@ class StageTable:
         self._codes = np.zeros(0, dtype=np.intp)
         self._paths = np.zeros((0, 0))
         self._layouts = {}  # (K, G, moving) -> (buffers, what the caller gets)
+        self._sources_of = (None, None, None, None)  # (path, host reference, motion, their sources)
+
+    def sources(self, frames):
+        """([reference code], coded laws or None) of one group's RegionFrames as they are now, or
+        None when the path or a law has no closed form here (a spline, 3-D); kept while the path,
+        the host's reference and the motion are the same objects (all three are immutable)."""
+        path, external, motion = frames.path, frames.external, frames.motion
+        seen = self._sources_of
+        if seen[0] is path and seen[1] is external and seen[2] is motion:
+            return seen[3]
+        reference = frames.reference_code()
+        laws = None if motion is None else coded_laws(motion)
+        found = None if reference is None or (motion is not None and laws is None) else ([reference], laws)
+        self._sources_of = (path, external, motion, found)
+        return found
 
     def _use(self, references) -> None:
         if references != self._references:
@@ -279,10 +311,10 @@ class CompiledStepper(RK4Stepper):
     def _stages_of_step(self, engine, t: float, h: float, n: int) -> tuple:
         """:meth:`_stage_inputs` at stage_times(t, h, n): one StageTable call when the path has a
         closed form (RegionFrames.reference_code), else the path's own sampling."""
-        reference = engine.swarm.frames.reference_code()
-        if reference is None:
+        sources = self._table.sources(engine.swarm.frames)  # the region translates (runs_now)
+        if sources is None:
             return self._stage_inputs(engine, stage_times(t, h, n))
-        return self._table.stages([reference], None, t, h, n, rows=True)[:3]
+        return self._table.stages(*sources, t, h, n, rows=True)[:3]
 
     def _instant_inputs(self, engine) -> tuple:
         """(the kernel's inputs at the engine's time, the frame Region.distance takes)."""
