@@ -36,6 +36,28 @@ def advance_both_from(engines, q, v, theta_hat, theta, span: float = 0.02) -> li
     return failures
 
 
+def crossing_calls(engines, q, v, theta_hat, theta, compare, r: float = 0.3, calls: int = 4,
+                   span: float = 0.1) -> list[set]:
+    """Start every engine from the same state and advance them alike, ``calls`` times by ``span``,
+    calling ``compare(*engines)`` after each: the pairs of the last engine within r (in the
+    plane) after each call, so that a test can check that pairs came within r and left."""
+
+    def within_r(engine):
+        d = engine.q[engine.pairs.i, :2] - engine.q[engine.pairs.j, :2]
+        return {(i, j) for i, j, close in zip(engine.pairs.i, engine.pairs.j, (d * d).sum(1) < r * r) if close}
+
+    for engine in engines:
+        engine.q, engine.v, engine.theta_hat, engine.theta = q.copy(), v.copy(), theta_hat.copy(), theta.copy()
+        engine.pairs.invalidate()
+    seen = []
+    for k in range(calls):
+        for engine in engines:
+            engine.advance(span * k, span)
+        seen.append(within_r(engines[-1]))
+        compare(*engines)
+    return seen
+
+
 def host_turns_the_region(engines, steps: int) -> None:
     """Advance every engine 0.02 s, then let a host turn and shrink its region (the FMU's
     reference.angle ... inputs, Engine.set_external_motion) for ``steps`` steps of 0.01 s; each

@@ -25,7 +25,7 @@ from regionform.engine.steppers import CompiledStepper
 from regionform.errors import DivergenceError, ParameterError
 from regionform.control.neighbours import VerletPairs, nearest_spacing
 from regionform.scenario.core import load_scenario
-from kernel_parity import advance_both_from
+from kernel_parity import advance_both_from, crossing_calls
 from kernel_parity import numpy_and_numba_engines as _engines
 
 REPO = Path(__file__).resolve().parent.parent
@@ -137,20 +137,11 @@ def test_pairs_crossing_r_give_the_numpy_paths_floats(monkeypatch):
     th = np.column_stack([rng.uniform(0.5, 1.5, 60), rng.uniform(0.0, 0.5, 60)])
     theta = np.column_stack([rng.uniform(0.5, 2.0, 60), rng.uniform(0.0, 1.0, 60)])
 
-    def within_r(engine):
-        d = engine.q[engine.pairs.i] - engine.q[engine.pairs.j]
-        return {(i, j) for i, j, close in zip(engine.pairs.i, engine.pairs.j, (d * d).sum(1) < 0.09) if close}
-
-    for engine in (slow, fast):
-        engine.q, engine.v, engine.theta_hat, engine.theta = q.copy(), v.copy(), th.copy(), theta.copy()
-        engine.pairs.invalidate()
-    seen = []
-    for k in range(4):
-        for engine in (slow, fast):
-            engine.advance(0.1 * k, 0.1)
-        seen.append(within_r(fast))
+    def same_state(slow, fast):
         for name in ("q", "v", "theta_hat"):
             np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+
+    seen = crossing_calls((slow, fast), q, v, th, theta, same_state)
     assert all(a != b for a, b in zip(seen, seen[1:]))  # pairs came within r and left in every call
 
 

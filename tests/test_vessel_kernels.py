@@ -25,7 +25,8 @@ from regionform.errors import ParameterError
 from regionform.scenario.core import load_scenario, parse_scenario
 from regionform.engine.steppers import RK4Stepper
 from regionform.engine.vessel_stepper import VesselCompiledStepper
-from kernel_parity import advance_both_from, divergence_messages, host_turns_the_region, numpy_and_numba_engines
+from kernel_parity import (advance_both_from, crossing_calls, divergence_messages, host_turns_the_region,
+                           numpy_and_numba_engines)
 
 REPO = Path(__file__).resolve().parent.parent
 RTOL = 1e-12
@@ -134,6 +135,37 @@ def test_random_vessel_swarms_agree_over_one_communication_step(n, seed, spread,
         _close(getattr(fast, name), getattr(slow, name), name)
     if failures[0] is None:
         assert fast.measure() == pytest.approx(slow.measure(), rel=RTOL, abs=RTOL)
+
+
+@needs_numba
+def test_pairs_crossing_r_give_the_numpy_paths_numbers(monkeypatch):
+    """The kernel sums the spacing forces over the near pairs only (within 1.25 r, retaken when a
+    vessel moved 0.45 of the margin: two vessels closing in head-on then close at most 0.9 margin
+    between retakes, so no pair beyond 1.25 r reaches r unseen). Pairs closing in head-on at the
+    same speed from gaps of 1.3 r to 3.3 r, one call per 0.1 s, must give the numpy path's state:
+    a pair skipped while within r would leave far more than round-off (a retake at 0.7 of the
+    margin, or none, fails here)."""
+    rng = np.random.default_rng(7)
+    n_pairs = 32  # along the ring's band (no region force), each pair radial, closing in at 2 m/s
+    angle = 2.0 * np.pi * np.arange(n_pairs) / n_pairs
+    radial = np.column_stack([np.cos(angle), np.sin(angle)])
+    gaps = np.linspace(0.39, 1.0, n_pairs)[:, None]  # within r at different times
+    positions = np.concatenate([(1.25 + 0.5 * gaps) * radial, (1.25 - 0.5 * gaps) * radial])
+    n = len(positions)
+    q = np.column_stack([positions, rng.uniform(-np.pi, np.pi, n)])
+    v = np.column_stack([np.concatenate([-radial, radial]), rng.normal(0.0, 0.5, n)])
+    th = rng.uniform(0.5, 1.5, (n, 9)) * np.asarray(ESTIMATES)
+    theta = rng.uniform(0.5, 2.0, (n, 9)) * np.asarray(ESTIMATES)
+    slow, fast = _engines(vessel_scenario(count=n), monkeypatch)
+
+    def same_state(slow, fast):
+        for name in ("q", "v", "theta_hat"):
+            _close(getattr(fast, name), getattr(slow, name), name)
+
+    seen = crossing_calls((slow, fast), q, v, th, theta, same_state)
+    assert fast.pairs.builds == slow.pairs.builds
+    assert all(a != b for a, b in zip(seen, seen[1:]))  # pairs came within r and left in every call
+    assert len({pair for pair in set().union(*seen) if pair[1] - pair[0] == n_pairs}) >= 10  # head-on ones
 
 
 @needs_numba
