@@ -199,7 +199,8 @@ class Engine:
         if self._all_active:
             return self.q, self.v, self.theta_hat, self.theta
         m = self._members
-        return self.q[m], self.v[m], self.theta_hat[m], self.theta[m]
+        # ndarray.take: the rows of fancy indexing, a quarter of its time (called twice per output point)
+        return self.q.take(m, axis=0), self.v.take(m, axis=0), self.theta_hat.take(m, axis=0), self.theta.take(m, axis=0)
 
     def store_active(self, q, v, th) -> None:
         """Write the active robots' new state (the rows of :meth:`active_state`)."""
