@@ -327,6 +327,42 @@ def _campaign_with_a_worker_killed(tmp_path, cluster, out):
     return result["frame"], victim
 
 
+def test_dask_client_info_logs_stay_quiet_while_a_campaign_runs(tmp_path, cluster, monkeypatch):
+    """dask's client logs a lost connection at INFO with a traceback (distributed.batched); a
+    campaign reports in its own lines, so nothing below WARNING is emitted while it runs, and
+    the logger's level is the user's again afterwards."""
+    import logging
+
+    from distributed import wait as dask_wait
+
+    emitted = []
+
+    class Collect(logging.Handler):
+        def emit(self, record):
+            emitted.append(record)
+
+    def noisy_wait(*args, **kwargs):
+        try:
+            raise ConnectionError("the scheduler went away")
+        except ConnectionError:
+            logging.getLogger("distributed.batched").info("Batched Comm Closed", exc_info=True)
+        logging.getLogger("distributed.batched").warning("a warning still shows")
+        return dask_wait(*args, **kwargs)
+
+    monkeypatch.setattr("distributed.wait", noisy_wait)
+    collect = Collect()
+    logging.getLogger("distributed.batched").addHandler(collect)
+    before = logging.getLogger("distributed").level
+    try:
+        frame = campaign.run(write(tmp_path, TINY), client=cluster, out=tmp_path / "out", figures=False)
+    finally:
+        logging.getLogger("distributed.batched").removeHandler(collect)
+    assert len(frame) == 4 and set(frame["status"]) == {"complete"}
+    messages = {record.getMessage() for record in emitted}
+    assert messages == {"a warning still shows"}  # the INFO and its traceback were never emitted
+    assert logging.getLogger("distributed").level == before
+
+
 def test_killing_a_worker_still_gives_every_run_exactly_once(tmp_path, cluster):
     """Last of the cluster tests: its nanny restarts the killed worker, but later tests need not care.
 

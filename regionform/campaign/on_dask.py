@@ -124,6 +124,11 @@ def run_pending(sweep, todo, run_ids, rows, out, backend, runtime, fmu_dir, clie
     client, to_close = start_client(client, scheduler, workers)
     address = getattr(getattr(client, "scheduler", None), "address", None) or scheduler
     reporter, lost = None, False
+    # dask's client logs a lost connection at INFO with a traceback (distributed.batched): the
+    # campaign says what happened in one line, so below WARNING it stays quiet while it runs
+    client_logs = logging.getLogger("distributed")
+    level = client_logs.level
+    client_logs.setLevel(max(level, logging.WARNING))
     try:
         link = _dashboard(client)
         if progress and link:
@@ -182,6 +187,7 @@ def run_pending(sweep, todo, run_ids, rows, out, backend, runtime, fmu_dir, clie
         if reporter is not None:
             reporter.close()
         _close(to_close, quiet=lost)
+        client_logs.setLevel(level)
     if lost:
         raise SchedulerLost(address)
 
