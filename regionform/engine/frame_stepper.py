@@ -87,8 +87,10 @@ class FrameCompiledStepper(CompiledStepper):
         self._start_table(engine)
 
     def _start_table(self, engine) -> None:
-        from . import measure_kernels
+        from . import frame_kernels, measure_kernels  # numba; in an FMU, the stable copies
 
+        self._measure_kernels = measure_kernels  # measure() uses them at every output point
+        self._still_frame = frame_kernels.IDENTITY_FRAME
         self._table = StageTable()
         if engine.dim == 2:  # the pair list's check in compiled code (the same floats in the plane)
             engine.pairs.largest_move = measure_kernels.largest_planar_move
@@ -96,8 +98,6 @@ class FrameCompiledStepper(CompiledStepper):
     def measure(self, engine, q, v, th, theta) -> dict:
         """V, counts, the violation screen and the exact distance of the robots near the boundary
         in two kernel calls (regions with a compiled distance form; the others as CompiledStepper)."""
-        from . import frame_kernels, measure_kernels
-
         if self._distance is None:
             return super().measure(engine, q, v, th, theta)
         xo, vo, ao, frame = self._instant_kernel_inputs(engine)
@@ -108,11 +108,11 @@ class FrameCompiledStepper(CompiledStepper):
         nearest = math.sqrt(nearest2)
         moving = len(frame) != 0
         positions = np.ascontiguousarray(q[:, : engine.dim])  # q itself for point masses; a vessel's heading dropped
-        still = frame_kernels.IDENTITY_FRAME
+        still = self._still_frame
         if len(getattr(self, "_one_group", ())) != len(q):
             self._one_group = np.zeros(len(q), dtype=np.intp)  # every robot follows the one region
         kinds, geometries = self._distance
-        violation = measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float).reshape(1, -1),
+        violation = self._measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float).reshape(1, -1),
                                                   self._one_group, frame if moving else still, moving,
                                                   self._kernel.objectives, near, kinds, geometries)
         return {
@@ -223,8 +223,7 @@ class GroupsCompiledStepper(FrameCompiledStepper):
     def measure(self, engine, q, v, th, theta) -> dict:
         """The metrics of swarm.swarm_metrics (V with per-pair weights, inter_group_rate), the same
         floats, in two kernel calls on f and s from the stepping kernel (three with the distance)."""
-        from . import frame_kernels, measure_kernels
-
+        measure_kernels = self._measure_kernels
         self._use_members(engine)
         q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
         xo, vo, ao = engine.swarm.references(engine.time)
@@ -239,7 +238,7 @@ class GroupsCompiledStepper(FrameCompiledStepper):
             if len(self._everyone) != len(q):
                 self._everyone = np.ones(len(q), dtype=np.bool_)
             violation = float(measure_kernels.max_violation(
-                positions, xo, self._kernel.group_of, frame_kernels.IDENTITY_FRAME, False, f, self._everyone,
+                positions, xo, self._kernel.group_of, self._still_frame, False, f, self._everyone,
                 *self._distances))
         else:
             violation = view.max_violation(positions, {"xo": xo})

@@ -188,6 +188,9 @@ def compiled_distances(regions, dim: int):
     return np.array([kind for kind, _ in forms], dtype=np.intp), geometries
 
 
+_STATUS_CODES = []  # kernels' STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
+
+
 def run_compiled_steps(engine, q, t: float, h: float, n: int, margin, call) -> None:
     """Drive a compiled kernel over n RK4 steps from t: ``call(done, check)`` advances the
     state in place from step ``done`` and returns (status, steps, local robot, speed) with
@@ -198,8 +201,11 @@ def run_compiled_steps(engine, q, t: float, h: float, n: int, margin, call) -> N
     ``margin()``, and the kernel resumes on the fresh list. A failed guard raises the numpy
     path's DivergenceError (time and robot).
     """
-    from .kernels import STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
+    if not _STATUS_CODES:  # kernels.py imports numba: taken from it once, at the first compiled step
+        from .kernels import STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
 
+        _STATUS_CODES.extend((STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST))
+    STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST = _STATUS_CODES
     pairs, dim = engine.pairs, engine.dim
     done = 0
     check = pairs.reference_positions is not None
