@@ -8,13 +8,13 @@ from regionform.engine.core import Engine
 from regionform.errors import DivergenceError
 
 
-def numpy_and_numba_engines(scenario, monkeypatch, compiled=None):
+def numpy_and_numba_engines(scenario, monkeypatch, compiled=None, **options):
     """(numpy engine, numba engine) of ``scenario``; ``compiled``: the stepper class the numba
-    engine must have chosen."""
+    engine must have chosen; ``options`` go to both Engine()s (skin=...)."""
     monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
-    slow = Engine(scenario)
+    slow = Engine(scenario, **options)
     monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
-    fast = Engine(scenario)
+    fast = Engine(scenario, **options)
     assert (slow.kernel_name, fast.kernel_name) == ("numpy", "numba")
     if compiled is not None:
         assert isinstance(fast.stepper, compiled), type(fast.stepper).__name__

@@ -143,7 +143,7 @@ def test_pairs_crossing_r_give_the_numpy_paths_numbers(monkeypatch):
     vessel moved 0.45 of the margin: two vessels closing in head-on then close at most 0.9 margin
     between retakes, so no pair beyond 1.25 r reaches r unseen). Pairs closing in head-on at the
     same speed from gaps of 1.3 r to 3.3 r, one call per 0.1 s, must give the numpy path's state:
-    a pair skipped while within r would leave far more than round-off (a retake at 0.7 of the
+    a pair skipped while within r would leave far more than round-off (a retake at 0.6 of the
     margin, or none, fails here)."""
     rng = np.random.default_rng(7)
     n_pairs = 32  # along the ring's band (no region force), each pair radial, closing in at 2 m/s
@@ -156,7 +156,9 @@ def test_pairs_crossing_r_give_the_numpy_paths_numbers(monkeypatch):
     v = np.column_stack([np.concatenate([-radial, radial]), rng.normal(0.0, 0.5, n)])
     th = rng.uniform(0.5, 1.5, (n, 9)) * np.asarray(ESTIMATES)
     theta = rng.uniform(0.5, 2.0, (n, 9)) * np.asarray(ESTIMATES)
-    slow, fast = _engines(vessel_scenario(count=n), monkeypatch)
+    # a wide skin: the pair list outlives many retakes of the near pairs
+    slow, fast = numpy_and_numba_engines(vessel_scenario(count=n), monkeypatch, compiled=VesselCompiledStepper,
+                                         skin=1.5)
 
     def same_state(slow, fast):
         for name in ("q", "v", "theta_hat"):
