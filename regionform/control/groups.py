@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.distance import pdist
 
 from ..errors import RegionformError
 from ..motion.frames import RegionFrames
@@ -277,6 +276,8 @@ def separation(positions: np.ndarray, group_of: np.ndarray) -> tuple[float, floa
     positions, inf where there is no such pair. All pairs: for tests and reports."""
     if len(positions) < 2:
         return math.inf, math.inf
+    from scipy.spatial.distance import pdist  # here: for tests and reports, not at start-up
+
     d = pdist(positions)
     i, j = np.triu_indices(len(positions), 1)  # pdist's pair order
     same = group_of[i] == group_of[j]

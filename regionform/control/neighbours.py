@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 class VerletPairs:
@@ -68,6 +67,8 @@ class VerletPairs:
             self.i = np.empty(0, dtype=np.intp)
             self.j = np.empty(0, dtype=np.intp)
             return
+        from scipy.spatial import cKDTree  # here: a run that builds no pair list (a native FMU's) needs no scipy
+
         tree = cKDTree(self._reference)
         local = tree.query_pairs(self.cutoff + self.skin, output_type="ndarray").astype(np.intp, copy=False)
         lo, hi = members[local[:, 0]], members[local[:, 1]]  # query_pairs gives i < j: kept by increasing members
@@ -122,5 +123,7 @@ def nearest_spacing(positions: np.ndarray, pairs: VerletPairs | None = None, pai
         nearest = math.sqrt(float(pair_distance2.min()))
         if nearest < pairs.cutoff:
             return nearest
+    from scipy.spatial import cKDTree
+
     dist, _ = cKDTree(positions).query(positions, k=2)
     return float(dist[:, 1].min())

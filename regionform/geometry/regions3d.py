@@ -39,7 +39,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import ConvexHull
 
 from ..errors import ParameterError
 from .regions import Objective, Region, _check_keys, _number, _vector
@@ -320,6 +319,8 @@ def projected_outline(region, x_o, axes=(0, 1), n_points: int = 2000) -> list[np
     The convex hull of each boundary surface's samples (the outer and the inner ball of a
     shell: the second loop marks the hollow core, which a projection cannot show as a hole).
     """
+    from scipy.spatial import ConvexHull  # here: only drawing a 3-D region needs it
+
     geometry = region._geometry
     if region.dim != DIM3 or not hasattr(geometry, "surfaces"):
         raise ParameterError("region", f"projected_outline needs a 3-D region, got {region.shape!r}")

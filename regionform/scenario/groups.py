@@ -10,14 +10,13 @@ import re
 from typing import Mapping
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..control.groups import SwarmGroups
 from ..errors import ScenarioError
 from ..geometry.shape_registry import SHAPES, make_region
 from ..motion.path_registry import PATHS, make_path
 from .checks import demand_warnings, factory_section
-from .starts import MIN_SEPARATION, _initial_positions
+from .starts import MIN_SEPARATION, _initial_positions, first_close_pair
 
 GROUP_KEYS = ("name", "robots", "count", "region", "path", "controller", "initial")
 GROUP_GAIN_KEYS = ("Ks", "kp", "kij", "kl", "alpha", "gamma", "r", "adaptation_gain")
@@ -193,9 +192,9 @@ def parse_groups(chk, doc, *, n, model, theta, gains, raw_controller, start_time
     if gains["rN"] <= largest:
         chk.fail("controller.rN", f"must exceed the largest minimum distance of the groups ({largest:g}), got "
                                   f"{gains['rN']:g}: every pair closer than its r_ij must be neighbours (eq. 11)")
-    close = cKDTree(positions[:, :dim]).query_pairs(MIN_SEPARATION, output_type="ndarray")
-    if len(close):
-        i, j = sorted(close[0])
+    close = first_close_pair(np.ascontiguousarray(positions[:, :dim]), MIN_SEPARATION)
+    if close is not None:
+        i, j = close
         chk.fail("groups", f"robots {i + 1} and {j + 1} start on top of each other (groups' starts overlap)")
     m_max = max(r.n_objectives for r in regions)
     kl = np.zeros((len(regions), m_max))

@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Mapping
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..motion.paths import MAX_COORDINATE  # beyond any arena; the neighbour search's squared distances overflow
 from .checks import _describe
@@ -18,6 +17,49 @@ MIN_SEPARATION = 1e-3    # closer starts are "on top of each other": the repulsi
 _INITIAL_KEYS = {"grid": ("kind", "spacing", "center"), "random": ("kind", "center", "radius", "min_distance"),
                  "file": ("kind", "path"), "list": ("kind", "positions")}
 
+
+
+# first_close_pair's projection p = x + 0.618 y + 0.414 z: |p_i - p_j| <= 2.03 |x_i - x_j|, and
+# irrational weights keep a grid's rows and columns apart in p (few candidates per robot)
+_PROJECTION = np.array([1.0, 0.6180339887498949, 0.41421356237309515])
+_CANDIDATES_PER_BLOCK = 1 << 22  # pairs compared at once: bounded memory even for piled-up starts
+
+
+def first_close_pair(points: np.ndarray, limit: float) -> tuple[int, int] | None:
+    """(i, j), i < j: the first pair in (i, j) order of the rows of ``points`` (N, dim) at most
+    ``limit`` apart, or None. numpy only (no scipy at start-up): the rows sorted by a projection,
+    each compared with those within 2.03 ``limit`` of it there."""
+    n, dim = points.shape
+    if n < 2:
+        return None
+    weights = _PROJECTION[:dim]
+    key = points @ weights
+    order = np.argsort(key, kind="stable")
+    ordered = key[order]
+    # the window also covers the projection's rounding (coordinates up to MAX_COORDINATE)
+    reach = limit * float(weights.sum()) + 1e-12 * max(1.0, float(np.abs(ordered).max()))
+    after = np.searchsorted(ordered, ordered + reach, side="right") - np.arange(n) - 1
+    best = None
+    start = 0
+    while start < n:  # blocks of sorted rows, so that each compares a bounded number of pairs
+        stop = start + 1
+        while stop < n and after[start:stop + 1].sum() <= _CANDIDATES_PER_BLOCK:
+            stop = min(n, start + 2 * (stop - start))
+        counts = after[start:stop]
+        total = int(counts.sum())
+        if total:
+            first = np.repeat(np.arange(start, stop), counts)
+            second = first + 1 + np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+            a, b = order[first], order[second]
+            apart = points[a] - points[b]
+            close = np.einsum("pk,pk->p", apart, apart) <= limit * limit
+            if close.any():
+                lo, hi = np.minimum(a, b)[close], np.maximum(a, b)[close]
+                k = np.lexsort((hi, lo))[0]
+                if best is None or (lo[k], hi[k]) < best:
+                    best = (int(lo[k]), int(hi[k]))
+        start = stop
+    return best
 
 
 def _grid(n: int, spacing: float, center: np.ndarray) -> np.ndarray:
@@ -70,6 +112,8 @@ def _random_disc(chk, key, n, center, radius, min_distance, rng) -> np.ndarray:
             rho, phi = radius * np.sqrt(rng.random(batch)), 2 * np.pi * rng.random(batch)
             cand = center + np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=1)
         if min_distance > 0:
+            from scipy.spatial import cKDTree  # here: only random starts need it, not every run's start-up
+
             if len(placed):
                 cand = cand[~np.isfinite(cKDTree(placed).query(cand, distance_upper_bound=min_distance)[0])]
             pairs = cKDTree(cand).query_pairs(min_distance, output_type="ndarray")
@@ -155,9 +199,9 @@ def _initial_positions(chk, spec, n, dim, default_center, seed, base_dir):
         bad = int(np.flatnonzero(wild)[0])
         chk.fail(key, f"robot {bad + 1} starts at {xy[bad].tolist()}: not a finite position within "
                       f"{MAX_COORDINATE:g} m of the origin")
-    pairs = cKDTree(xy).query_pairs(MIN_SEPARATION, output_type="ndarray")
-    if len(pairs):
-        i, j = np.sort(pairs, axis=1)[np.lexsort((pairs.max(axis=1), pairs.min(axis=1)))[0]]
+    pair = first_close_pair(xy, MIN_SEPARATION)
+    if pair is not None:
+        i, j = pair
         chk.fail(key, f"robots {i + 1} and {j + 1} are on top of each other ({math.dist(xy[i], xy[j]):.2g} m "
                       f"apart, at least {MIN_SEPARATION:g} m needed)")
     return xy, raw
