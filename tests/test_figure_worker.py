@@ -94,7 +94,9 @@ def test_wanted_needs_a_spare_core(monkeypatch):
     monkeypatch.setattr(figure_worker, "usable_cores", lambda: 2)
     monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (0.2, 0.0, 0.0))
     assert figure_worker.wanted()
-    monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (1.2, 0.0, 0.0))
+    monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (1.2, 0.0, 0.0))  # the last command's load
+    assert figure_worker.wanted()
+    monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (1.6, 0.0, 0.0))
     assert not figure_worker.wanted()
     monkeypatch.setattr(figure_worker, "usable_cores", lambda: 1)
     monkeypatch.setattr(figure_worker.os, "getloadavg", lambda: (0.0, 0.0, 0.0))

@@ -41,9 +41,11 @@ def usable_cores() -> int:
 
 
 def wanted() -> bool:
-    """True when a second process can draw alongside this one: not switched off, and a core to
-    spare besides the command's own (usable cores less the load average of the last minute).
-    On a busy machine the worker's own imports would only add to the queue."""
+    """True when a second process can draw alongside this one: not switched off, and at least
+    half a core to spare besides the command's own (usable cores less the load average of the
+    last minute, which counts the user's previous commands for a while). Measured on 2 cores
+    (the 20 s native ring): 0.72x the wall time of drawing in-process when idle, 0.97x with the
+    other core busy; on a saturated machine the worker's own imports would only add to the queue."""
     if os.environ.get(ENV_SWITCH, "1").strip() == "0":
         return False
     try:
@@ -51,7 +53,7 @@ def wanted() -> bool:
     except (AttributeError, OSError):  # no load average on this platform: count the cores only
         load = 0.0
     cores = usable_cores()
-    return cores > 1 and cores - load >= 1.0  # one core for the command, another free on average
+    return cores > 1 and cores - load >= 0.5  # one core for the command, half another free on average
 
 
 class FigureProcess:
