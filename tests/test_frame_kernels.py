@@ -136,7 +136,7 @@ def test_divergence_in_space_is_reported_alike(monkeypatch):
 
 def test_frame_rows_are_the_motion_frames():
     """The kernel's frame values are motion.RegionMotion.frame's, float for float."""
-    from regionform.engine.frame_stepper import frame_rows
+    from regionform.engine.steppers import frame_rows
     from regionform.motion.region_motion import make_motion
 
     motion = make_motion(rotation={"kind": "sinusoid", "amplitude": 40.0, "period": 3.0},
@@ -166,7 +166,7 @@ _LAWS = {
 def test_frame_rows_of_every_law_are_the_motion_frames_bit_for_bit(law):
     """Closed-form laws go through the compiled frame table, splines row by row: both give
     motion.RegionMotion.frame's floats, the sign of every zero included."""
-    from regionform.engine.frame_stepper import frame_rows
+    from regionform.engine.steppers import frame_rows
     from regionform.motion.region_motion import ExtrapolatedMotion, make_motion
 
     motion = (ExtrapolatedMotion(0.3, 0.3, 1.5, -0.5, 1.1, -0.2, 0.1) if law == "host"
@@ -196,7 +196,7 @@ def test_compiled_max_violation_is_region_distance(shape, moving):
     """measure_kernels' exact distance (the compiled measure()) against Region.distance on points
     in, on and around the region, static and turned / scaled: equal to round-off (libm's pow and
     hypot where numpy may use its own), 0 exactly where the region contains the point."""
-    from regionform.engine.frame_stepper import frame_rows
+    from regionform.engine.steppers import frame_rows
     from regionform.engine.steppers import compiled_distance
     from regionform.motion.region_motion import make_motion
     from regionform.geometry.shape_registry import make_region

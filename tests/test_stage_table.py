@@ -1,6 +1,6 @@
 """The compiled stage inputs (regionform.engine.steppers.StageTable, measure_kernels.stage_table)
 against what they replace: stage_times, the path's own sampling and scalar calls, and
-frame_stepper.frame_rows. Bit for bit (the sign of every zero included), since the compiled
+steppers.frame_rows. Bit for bit (the sign of every zero included), since the compiled
 paths must give the numpy path's numbers."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from regionform.engine import measure_kernels
-from regionform.engine.frame_stepper import frame_rows
+from regionform.engine.steppers import frame_rows
 from regionform.engine.steppers import StageTable, stage_times
 from regionform.motion.frames import RegionFrames
 from regionform.motion.path_registry import make_path
@@ -149,3 +149,26 @@ def test_sources_follow_the_frames_and_refuse_what_has_no_closed_form():
     assert laws[0] == 1 and list(laws[1]) == [np.radians(5.0), np.radians(20.0)]
     spline = make_motion(rotation={"kind": "waypoints", "times": [0.0, 5.0], "values": [0.0, 30.0]})
     assert table.sources(RegionFrames(make_path(**PATHS["line"]), spline)) is None
+
+
+def test_splines_are_sampled_by_the_path_and_the_motion_themselves():
+    """StageTable.of_step / instant_of: a spline path or law has no closed form here, so the
+    table hands back the path's and the motion's own sampling (the steppers' one call)."""
+    from regionform.engine.steppers import sampled_stage_inputs
+
+    spline_path = make_path("waypoints", points=[[0, 0], [1, 2], [3, 1]], speed=0.5)
+    spline_law = make_motion(rotation={"kind": "waypoints", "times": [0.0, 5.0], "values": [0.0, 30.0]})
+    for frames in (RegionFrames(spline_path), RegionFrames(spline_path, make_motion(**LAWS["rate"])),
+                   RegionFrames(make_path(**PATHS["line"]), spline_law)):
+        table = StageTable()
+        got = table.of_step(frames, 1.3, 1e-3, 7)
+        for a, b in zip(got, sampled_stage_inputs(frames, stage_times(1.3, 1e-3, 7))):
+            np.testing.assert_array_equal(bits(a), bits(b))
+        xo, vo, ao, row = table.instant_of(frames, 2.2)
+        for a, b in zip((xo, vo, ao), frames.reference(2.2)):
+            np.testing.assert_array_equal(bits(a), bits(b))
+        expected_row = np.empty(0) if frames.motion is None else frame_rows(frames.motion, 2.2)
+        np.testing.assert_array_equal(bits(row), bits(expected_row))
+    coded = RegionFrames(make_path(**PATHS["paper"]), make_motion(**LAWS["rate"]))  # closed forms: the table
+    for a, b in zip(StageTable().of_step(coded, 1.3, 1e-3, 7), sampled_stage_inputs(coded, stage_times(1.3, 1e-3, 7))):
+        np.testing.assert_array_equal(bits(np.reshape(a, np.shape(b))), bits(b))

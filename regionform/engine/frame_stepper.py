@@ -15,38 +15,10 @@ import numpy as np
 
 from ..control.neighbours import nearest_spacing
 from ..control.swarm import VIOLATION_SCREEN
-from .steppers import CompiledStepper, StageTable, coded_laws, compiled_distances, stage_times
+from .steppers import CompiledStepper, StageTable, compiled_distances, frame_rows, sampled_stage_inputs, stage_times
 
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
-
-
-def frame_rows(motion, times) -> np.ndarray:
-    """The kernel's frame values (frame_kernels.FRAME_WIDTH) at each time, shape times.shape + (width,).
-
-    The same floats as motion.RegionMotion.frame: R(theta) from math.cos / math.sin,
-    Omega = omega J, Omega' = omega' J, s'/s and (s'/s)' = s''/s - (s'/s)^2. Closed-form laws
-    (motion.RegionMotion.law_codes) are evaluated in one compiled call, the same formulas in
-    the same order (libm's cos, sin and exp as Python's math); a waypoint spline law row by row.
-    """
-    coded = coded_laws(motion)
-    if coded is not None:
-        from . import measure_kernels  # numba, when installed
-
-        flat = np.ascontiguousarray(times, dtype=float).reshape(-1)
-        out = np.empty((flat.shape[0], 15))
-        measure_kernels.frame_table(flat, *coded, out)
-        return out.reshape(np.shape(times) + (15,))
-    rows = []
-    for t in np.asarray(times, dtype=float).ravel().tolist():
-        theta, omega, omega_dot = motion.angle(t)
-        s, s_dot, s_ddot = motion.scale(t)
-        c, sn = math.cos(theta), math.sin(theta)
-        growth = s_dot / s
-        rows.append((c, -sn, sn, c, s, omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0,
-                     omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
-                     growth, s_ddot / s - growth * growth))
-    return np.array(rows, dtype=float).reshape(np.shape(times) + (15,))
 
 
 def _point_mass_reason(model) -> str | None:
@@ -127,23 +99,14 @@ class FrameCompiledStepper(CompiledStepper):
         return True  # built-in and host-driven frames alike
 
     def _stage_inputs(self, engine, times) -> tuple:
-        xo, vo, ao = engine.swarm.frames.reference_samples(times)
-        motion = engine.swarm.motion
-        frames = frame_rows(motion, times) if motion is not None else np.empty(np.shape(times) + (0,))
-        return xo, vo, ao, frames
+        return sampled_stage_inputs(engine.swarm.frames, times)
 
     def _stages_of_step(self, engine, t: float, h: float, n: int) -> tuple:
-        sources = self._table.sources(engine.swarm.frames)
-        if sources is None:
-            return self._stage_inputs(engine, stage_times(t, h, n))
-        return self._table.stages(*sources, t, h, n, rows=self._table_rows)
+        return self._table.of_step(engine.swarm.frames, t, h, n, rows=self._table_rows)
 
     def _instant_kernel_inputs(self, engine) -> tuple:
         """(x_o, x_o', x_o'' (1, dim) or (dim,), the frame row or (0,)) at the engine's time."""
-        sources = self._table.sources(engine.swarm.frames)
-        if sources is None:
-            return self._instant_inputs(engine, placement=False)[0]
-        return self._table.instant(*sources, engine.time)
+        return self._table.instant_of(engine.swarm.frames, engine.time)
 
     def _instant_inputs(self, engine, placement: bool = True) -> tuple:
         xo, vo, ao = engine.swarm.reference(engine.time)

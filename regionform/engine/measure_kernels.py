@@ -65,7 +65,7 @@ def _law(code, c, t):
 
 @_jit
 def _frame_row(rotation_code, rotation, scale_code, scale, t, row):
-    """row[:] = the FRAME_WIDTH values of regionform.engine.frame_stepper.frame_rows at time t."""
+    """row[:] = the FRAME_WIDTH values of regionform.engine.steppers.frame_rows at time t."""
     theta, omega, omega_dot = _law(rotation_code, rotation, t)
     if scale_code == 0:
         s, s_dot, s_ddot = 1.0, 0.0, 0.0
@@ -81,7 +81,7 @@ def _frame_row(rotation_code, rotation, scale_code, scale, t, row):
 
 @_jit
 def frame_table(times, rotation_code, rotation, scale_code, scale, out):
-    """out[k] = the FRAME_WIDTH values of regionform.engine.frame_stepper.frame_rows at times[k] (1-D),
+    """out[k] = the FRAME_WIDTH values of regionform.engine.steppers.frame_rows at times[k] (1-D),
     from the rotation's and the scale's law codes and coefficients (motion.RegionMotion.law_codes)."""
     for k in range(times.shape[0]):
         _frame_row(rotation_code, rotation, scale_code, scale, times[k], out[k])

@@ -18,7 +18,8 @@ A stepper implements
 Here: :class:`RK4Stepper` (numpy, every swarm) and :class:`CompiledStepper` (the numba
 point-mass kernel of regionform.engine.kernels, a standalone file the FMU loads by path), the
 loop every compiled stepper drives its kernel with, and :class:`StageTable`, which gives the
-compiled steppers x_o and the region's frame at every stage time of a step in one call. The compiled path of moving regions,
+compiled steppers x_o and the region's frame at every stage time of a step in one call
+(the region frames of :func:`frame_rows` sampled by the motion otherwise). The compiled path of moving regions,
 3-D point masses and groups is regionform.engine.frame_stepper, the unicycle's are regionform.control.unicycle_control
 and regionform.engine.unicycle_stepper, the vessel's regionform.engine.vessel_stepper; regionform.engine.stepper_registry chooses.
 """
@@ -69,11 +70,48 @@ def coded_laws(motion):
     return laws
 
 
+def frame_rows(motion, times) -> np.ndarray:
+    """The kernel's frame values (frame_kernels.FRAME_WIDTH) at each time, shape times.shape + (width,).
+
+    The same floats as motion.RegionMotion.frame: R(theta) from math.cos / math.sin,
+    Omega = omega J, Omega' = omega' J, s'/s and (s'/s)' = s''/s - (s'/s)^2. Closed-form laws
+    (motion.RegionMotion.law_codes) are evaluated in one compiled call, the same formulas in
+    the same order (libm's cos, sin and exp as Python's math); a waypoint spline law row by row.
+    """
+    coded = coded_laws(motion)
+    if coded is not None:
+        from . import measure_kernels  # numba, when installed
+
+        flat = np.ascontiguousarray(times, dtype=float).reshape(-1)
+        out = np.empty((flat.shape[0], 15))
+        measure_kernels.frame_table(flat, *coded, out)
+        return out.reshape(np.shape(times) + (15,))
+    rows = []
+    for t in np.asarray(times, dtype=float).ravel().tolist():
+        theta, omega, omega_dot = motion.angle(t)
+        s, s_dot, s_ddot = motion.scale(t)
+        c, sn = math.cos(theta), math.sin(theta)
+        growth = s_dot / s
+        rows.append((c, -sn, sn, c, s, omega * 0.0, omega * -1.0, omega * 1.0, omega * 0.0,
+                     omega_dot * 0.0, omega_dot * -1.0, omega_dot * 1.0, omega_dot * 0.0,
+                     growth, s_ddot / s - growth * growth))
+    return np.array(rows, dtype=float).reshape(np.shape(times) + (15,))
+
+
+def sampled_stage_inputs(frames, times) -> tuple:
+    """x_o, x_o', x_o'' (times.shape + (dim,)) and the frame rows (or times.shape + (0,) for a
+    translating region) at ``times``, by the path's and the motion's own sampling."""
+    xo, vo, ao = frames.reference_samples(times)
+    motion = frames.motion
+    rows = frame_rows(motion, times) if motion is not None else np.empty(np.shape(times) + (0,))
+    return xo, vo, ao, rows
+
+
 class StageTable:
     """x_o, x_o', x_o'' of G planar paths (and the region's frame) at the stage times of a
     communication step in one compiled call (measure_kernels.stage_table), into buffers kept
     between steps: the floats of stage_times, RegionFrames.reference_samples and
-    frame_stepper.frame_rows, without their dozen numpy calls per step.
+    frame_rows, without their dozen numpy calls per step.
 
     ``references``: one (PATH_CODES kind, coefficients) per group (RegionFrames.reference_code);
     ``laws``: the rotation's and scale's (code, coefficients, code, coefficients) of a turning or
@@ -107,6 +145,23 @@ class StageTable:
         found = None if reference is None or (motion is not None and laws is None) else ([reference], laws)
         self._sources_of = (path, external, motion, found)
         return found
+
+    def of_step(self, frames, t: float, h: float, n: int, rows: bool = False) -> tuple:
+        """(xo, vo, ao, frames) of one group's RegionFrames at stage_times(t, h, n): :meth:`stages`
+        when the path and the motion have closed forms, else :func:`sampled_stage_inputs`."""
+        sources = self.sources(frames)
+        if sources is None:
+            return sampled_stage_inputs(frames, stage_times(t, h, n))
+        return self.stages(*sources, t, h, n, rows=rows)
+
+    def instant_of(self, frames, t: float) -> tuple:
+        """(xo, vo, ao, the frame row or (0,)) of one group's RegionFrames at time t: :meth:`instant`
+        when the path and the motion have closed forms, else their own scalar calls."""
+        sources = self.sources(frames)
+        if sources is not None:
+            return self.instant(*sources, t)
+        xo, vo, ao = frames.reference(t)
+        return xo, vo, ao, np.empty(0) if frames.motion is None else frame_rows(frames.motion, t)
 
     def _use(self, references) -> None:
         if references != self._references:
@@ -317,10 +372,7 @@ class CompiledStepper(RK4Stepper):
     def _stages_of_step(self, engine, t: float, h: float, n: int) -> tuple:
         """:meth:`_stage_inputs` at stage_times(t, h, n): one StageTable call when the path has a
         closed form (RegionFrames.reference_code), else the path's own sampling."""
-        sources = self._table.sources(engine.swarm.frames)  # the region translates (runs_now)
-        if sources is None:
-            return self._stage_inputs(engine, stage_times(t, h, n))
-        return self._table.stages(*sources, t, h, n, rows=True)[:3]
+        return self._table.of_step(engine.swarm.frames, t, h, n, rows=True)[:3]  # translating (runs_now)
 
     def _instant_inputs(self, engine) -> tuple:
         """(the kernel's inputs at the engine's time, the frame Region.distance takes)."""

@@ -18,8 +18,7 @@ from ..control.neighbours import nearest_spacing
 from ..control.swarm import VIOLATION_SCREEN
 from ..control.unicycle_control import UnicycleStepper, _record, refresh_point_velocity, state_commands
 from ..robots.unicycle import pose_from_point
-from .frame_stepper import frame_rows
-from .steppers import StageTable, compiled_distances, run_compiled_steps, stage_times
+from .steppers import StageTable, compiled_distances, frame_rows, run_compiled_steps
 
 
 class UnicycleCompiledStepper(UnicycleStepper):
@@ -81,14 +80,7 @@ class UnicycleCompiledStepper(UnicycleStepper):
             return
         pose = pose_from_point(q, theta[:, 0])
         margin = 1.5 * self._speed_limit(theta) * h  # unicycle_control.speed_limit's float, compiled
-        sources = self._table.sources(engine.swarm.frames)
-        if sources is not None:
-            xo, vo, _, frames = self._table.stages(*sources, t, h, n, rows=True)
-        else:  # a spline path or law: sampled by the path and the motion themselves
-            times = stage_times(t, h, n)
-            xo, vo, _ = engine.swarm.frames.reference_samples(times)
-            motion = engine.swarm.motion
-            frames = frame_rows(motion, times) if motion is not None else np.empty(times.shape + (0,))
+        xo, vo, _, frames = self._table.of_step(engine.swarm.frames, t, h, n, rows=True)
         applied, stage_max = self._kernel.buffers(len(q))
         stage_max[:] = 0.0
         pairs = engine.pairs
