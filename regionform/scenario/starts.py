@@ -39,12 +39,12 @@ def first_close_pair(points: np.ndarray, limit: float) -> tuple[int, int] | None
     # the window also covers the projection's rounding (coordinates up to MAX_COORDINATE)
     reach = limit * float(weights.sum()) + 1e-12 * max(1.0, float(np.abs(ordered).max()))
     after = np.searchsorted(ordered, ordered + reach, side="right") - np.arange(n) - 1
+    upto = np.cumsum(after)  # candidates of the sorted rows before each one's end
     best = None
     start = 0
-    while start < n:  # blocks of sorted rows, so that each compares a bounded number of pairs
-        stop = start + 1
-        while stop < n and after[start:stop + 1].sum() <= _CANDIDATES_PER_BLOCK:
-            stop = min(n, start + 2 * (stop - start))
+    while start < n:  # blocks of sorted rows, each comparing a bounded number of pairs (one row at least)
+        before = int(upto[start - 1]) if start else 0
+        stop = max(start + 1, int(np.searchsorted(upto, before + _CANDIDATES_PER_BLOCK, side="right")))
         counts = after[start:stop]
         total = int(counts.sum())
         if total:
