@@ -98,7 +98,6 @@ class Engine:
         self.v = np.array(scenario.initial_velocities, dtype=float)
         self.theta_hat = np.array(scenario.theta_hat0, dtype=float)
         self.active = np.array(scenario.initially_active, dtype=bool)
-        self._substep_counts, self._counted_step = {}, math.nan  # communication step -> its RK4 steps of that step
         self._refresh_members()
         self._stepper = select_stepper(self)
         self._rk4 = RK4Stepper()  # while the chosen stepper cannot run the swarm (a host turns the region)
@@ -257,20 +256,11 @@ class Engine:
         if not math.isfinite(t) or abs(t - self.time) > 1e-9 * max(1.0, abs(t)):
             raise RegionformError(f"communication point t = {t!r} does not continue from t = {self.time!r}")
         self.swarm.check_step(t, interval)
-        # A master's steps take a few lengths (t_{k+1} - t_k differs in the last bits): their
-        # counts, each checked once, are kept for the step they were counted with.
-        if self.step != self._counted_step:
-            self._substep_counts, self._counted_step = {}, self.step
-        n = self._substep_counts.get(interval)
-        if n is None:
-            n = substep_count(interval, self.step)
-            if n > MAX_SUBSTEPS:
-                raise RegionformError(
-                    f"communication step {interval!r} s needs {n} RK4 steps of simulation.step = {self.step!r} s; "
-                    f"at most {MAX_SUBSTEPS} per step")
-            if len(self._substep_counts) >= 16:  # a host varying its step: keep the latest lengths
-                self._substep_counts.clear()
-            self._substep_counts[interval] = n
+        n = substep_count(interval, self.step)
+        if n > MAX_SUBSTEPS:
+            raise RegionformError(
+                f"communication step {interval!r} s needs {n} RK4 steps of simulation.step = {self.step!r} s; "
+                f"at most {MAX_SUBSTEPS} per step")
         self.stepper.advance(self, t, interval / n, n)
         self.time = t + interval
 
