@@ -300,6 +300,39 @@ def test_falls_back_when_numba_is_missing_or_model_unsupported(monkeypatch):
         assert "quadratic" in kernels.unsupported_reason(make_model("point_mass"), object())
 
 
+_BLAS_AFTER_THE_KERNELS = """
+import sys
+import numpy as np
+import regionform
+from regionform.engine.core import Engine
+import numba
+
+@numba.njit
+def product(a, b):
+    return np.dot(a, b)
+
+engine = Engine(regionform.load_scenario("ring", overrides={"robots.count": 4}))
+engine.advance(engine.time, 0.01)
+engine.measure()
+from numba.np import arraymath, linalg  # loaded by the engine's first kernel call, probe answered
+a = np.arange(6.0).reshape(2, 3)
+before = "scipy.linalg" in sys.modules
+ok = np.array_equal(product(a, a.T), a @ a.T)
+print(before, arraymath._HAVE_BLAS, arraymath.ensure_blas is linalg.ensure_blas, ok, "scipy.linalg" in sys.modules)
+"""
+
+
+@needs_numba
+def test_numba_finds_its_blas_when_a_function_needs_it(tmp_path):
+    """The engine answers numba's start-up probe for a BLAS without importing scipy.linalg
+    (stepper_registry.load_numpy_lowerings_without_blas_probe); numba's own ensure_blas stays in
+    place and imports it when np.dot compiles (a fresh process: the probe runs once per interpreter)."""
+    done = subprocess.run([sys.executable, "-c", _BLAS_AFTER_THE_KERNELS], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False", "True", "True", "True", "True"], done.stdout + done.stderr
+
+
 # ----------------------------------------------------------------------------- the FMU
 
 @pytest.fixture(scope="module")

@@ -102,16 +102,17 @@ def test_a_pair_list_of_some_members_is_the_trees():
 def test_the_papers_ring_needs_no_scipy(tmp_path, kernel):
     """The pair list and the spacing metric of a 100-robot ring come from the sweep: scipy.spatial's
     import (0.3 s) is left to the runs that use it (random starts, a 3-D outline, a swarm so dense
-    that close_pairs asks the tree). numba itself imports scipy's top, which is cheap."""
+    that close_pairs asks the tree). numba itself imports scipy's top, which is cheap, and not
+    scipy.linalg, which regionform.engine.kernels leaves to numba's first BLAS function."""
     code = ("import sys, regionform\n"
             "s = regionform.load_scenario('ring', overrides={'simulation.stop_time': 0.5})\n"
             "r = regionform.simulate(s, 'engine')\n"
-            "print(r.status, 'scipy.spatial' in sys.modules)\n")
+            "print(r.status, 'scipy.spatial' in sys.modules, 'scipy.linalg' in sys.modules)\n")
     env = dict(os.environ, REGIONFORM_KERNEL=kernel)
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, env=env,
                          timeout=600)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split()[-2:] == ["complete", "False"], out.stdout + out.stderr
+    assert out.stdout.split()[-3:] == ["complete", "False", "False"], out.stdout + out.stderr
 
 
 def test_the_nearest_distance_of_far_apart_clusters_and_of_nan():

@@ -5,9 +5,14 @@ run the swarm (the point-mass kernel, or the frame kernel: moving regions, 3-D p
 several groups; the vessel's kernel for Fossen's vessel, :data:`MODEL_COMPILED_STEPPERS`). A
 kinematic robot model (no eq. 1) has its own steppers, listed in :data:`KINEMATIC_STEPPERS`.
 ``REGIONFORM_KERNEL=numpy|numba`` forces a path; numba then fails loudly if it cannot run.
+Choosing also readies numba's start-up without its scipy.linalg import
+(:func:`load_numpy_lowerings_without_blas_probe`).
 """
 
 from __future__ import annotations
+
+import importlib.util
+import sys
 
 from ..control.unicycle_control import UnicycleStepper
 from ..errors import ParameterError, did_you_mean
@@ -29,6 +34,8 @@ def select_stepper(engine):
     swarm, else numpy RK4."""
     from . import kernels  # imports numba when installed
 
+    if kernels.AVAILABLE:
+        load_numpy_lowerings_without_blas_probe()  # before any kernel compiles or loads from its cache
     wanted = kernels.requested_kernel()
     if wanted not in kernels.KERNEL_CHOICES:
         hint = did_you_mean(wanted, kernels.KERNEL_CHOICES)
@@ -49,3 +56,31 @@ def select_stepper(engine):
     if reason is not None and wanted == "numba":
         raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
     return compiled(engine) if reason is None else numpy_stepper()
+
+
+def load_numpy_lowerings_without_blas_probe() -> None:
+    """Import numba's numpy lowerings (numba.np.arraymath) without its probe for a BLAS.
+
+    At its first compile or cache load numba imports numba.np.arraymath, which imports
+    scipy.linalg (0.12-0.17 s, a quarter of a ring run's start-up) only to learn whether np.dot
+    could use a BLAS; every function that does use one calls numba.np.linalg.ensure_blas again
+    when it compiles, and that imports scipy.linalg then. So the probe is answered "yes" here
+    when scipy is installed (it is a dependency of regionform), and arraymath keeps the real
+    ensure_blas afterwards. Without scipy the probe runs as numba wrote it.
+    """
+    if "numba.np.arraymath" in sys.modules or importlib.util.find_spec("scipy") is None:
+        return
+    try:
+        from numba.np import linalg
+    except ImportError:  # numba's layout changed: let it probe
+        return
+    probe = getattr(linalg, "ensure_blas", None)
+    if probe is None:
+        return
+    linalg.ensure_blas = lambda: None
+    try:
+        from numba.np import arraymath
+    finally:
+        linalg.ensure_blas = probe
+    if getattr(arraymath, "ensure_blas", None) is not None:
+        arraymath.ensure_blas = probe
