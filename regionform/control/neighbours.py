@@ -157,7 +157,7 @@ class VerletPairs:
             return
         first, second = close_pairs(self._reference, self.cutoff + self.skin, self.compiled_sweep)
         lo, hi = members[first], members[second]  # i < j: kept by increasing members
-        if len(members) > 1 and not (members[1:] > members[:-1]).all():
+        if not (members[1:] > members[:-1]).all():  # members given out of order: each pair as (smaller, larger)
             lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
         # (i, j) sorted lexicographically as one key i * span + j: a plain sort of unique integers,
         # a third of np.lexsort's time on two columns
