@@ -1,4 +1,4 @@
-"""The native runtime's planar regions and paths (fmu_src/native_model/rf_geometry.c, rf_paths.c)
+"""The native runtime's planar regions and paths (fmu_src/native_model/rf_geometry.c, rf_distance.c, rf_paths.c)
 against the Python library they mirror: the objectives of eq. (3) as kernels.quadratic_forms
 returns them, Region.distance, Path.__call__ and the validators' one-line messages.
 
@@ -31,7 +31,7 @@ from regionform.scenario.core import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 SOURCES = REPO / "fmu_src" / "native_model"
-C_FILES = ("rf_geometry.c", "rf_paths.c")
+C_FILES = ("rf_geometry.c", "rf_distance.c", "rf_paths.c")
 FLAGS = ["-O2", "-ffp-contract=off", "-std=c99", "-Wall", "-Wextra", "-Werror"]
 WAYPOINTS_CODE = PATH_CODES["waypoints"]
 

@@ -241,6 +241,14 @@ def test_build_command_and_run_command(tmp_path, monkeypatch, capsys):
     assert len(list((tmp_path / "dist").glob("regionform_native_n9_*.fmu"))) == 1
 
 
+def test_every_c_file_of_the_model_folder_is_compiled():
+    """A C file split off another one must join the build (the shared library is linked with
+    undefined symbols allowed, so a forgotten file fails only when the host loads it)."""
+    in_folder = sorted(p.name for p in native_build.model_dir().glob("*.c"))
+    assert in_folder == sorted(native_build.MODEL_SOURCES)
+    assert native_build.GENERATED_SOURCE not in in_folder
+
+
 def test_links_no_python_and_declares_its_sources(native_fmu, tmp_path):
     folder = hostlib.extract_fmu(native_fmu, tmp_path / "fmu")
     library = next((folder / "binaries" / "linux64").glob("*.so"))

@@ -41,6 +41,9 @@
 /* Finite stand-in for "no pair" in the min_spacing output (regionform.fmi.variables). */
 #define RF_NO_PAIR_SPACING 1e300
 
+/* The work buffers of 2 n numbers each that rf_engine.c's stepping uses (its enum names them). */
+#define RF_WORK_BUFFERS 26
+
 enum { RF_OK = 0, RF_ERROR = 1, RF_DIVERGED = 2 };
 
 /* Constants of the controller and the integrator (the FMU's simulation.* and controller.*). */
@@ -76,7 +79,7 @@ typedef struct {
     int n_members;
     int *members;
     double *cq, *cv, *cth, *ctheta;
-    double *work;                             /* 26 buffers of 2 n (rf_engine.c) */
+    double *work;                             /* RF_WORK_BUFFERS buffers of 2 n (rf_engine.c) */
 
     /* Verlet pair list over the members: within rN + skin, sorted i < j */
     double skin;

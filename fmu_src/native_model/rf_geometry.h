@@ -37,7 +37,7 @@ typedef struct {
 
 /* Objective l: f_l(d) = d^T A_l d + b_l . d + c_l with d = x - x_o - offset_l, i.e. exactly
  * what regionform.engine.kernels.quadratic_forms(region) returns for the same region (same order of
- * objectives, same values). The fields after "constant" are private to rf_geometry.c. */
+ * objectives, same values). The fields after "constant" are private to rf_geometry.c and rf_distance.c. */
 typedef struct {
     int n;                                   /* number of objectives */
     double offset[RF_MAX_OBJECTIVES][2];

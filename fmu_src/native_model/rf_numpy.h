@@ -1,6 +1,6 @@
 /* numpy's rounding in C: the few sums through which regionform computes the region objectives
  * (eq. 3) and distances, in numpy's order, so that the C results agree with the Python library
- * bit for bit. Header-only (static inline); private to rf_geometry.c.
+ * bit for bit. Header-only (static inline); private to rf_geometry.c and rf_distance.c.
  *
  * Where the Python code goes through numpy's BLAS (matmul, 1-D dot, the norm of one vector),
  * OpenBLAS on x86-64 sums the products with fused multiply-adds, one after the other; the C99
@@ -27,6 +27,13 @@ static inline double rf_blas_dot2(double a0, double a1, double b0, double b1)
 static inline double rf_blas_norm2(double x, double y)
 {
     return sqrt(rf_blas_dot2(x, y, x, y));
+}
+
+/* regions._rotate for one point: p @ [[c, s], [-s, c]] (a BLAS matmul) */
+static inline void rf_blas_rotate(const double p[2], double c, double s, double out[2])
+{
+    out[0] = rf_blas_dot2(p[0], p[1], c, -s);
+    out[1] = rf_blas_dot2(p[0], p[1], s, c);
 }
 
 /* np.dot(a, b) of n <= 8 entries (BLAS ddot) */

@@ -31,8 +31,8 @@ from .fmu_files import _fmu_src_dir, default_values, documentation_html, install
 from .model_description import guid_of, model_description_xml
 from .variables import MAX_OBJECTIVES, PATH_CODES, SHAPE_CODES, fmu_variables, parameters_from_scenario
 
-MODEL_SOURCES = ("rf_engine.c", "rf_pairs.c", "rf_geometry.c", "rf_paths.c", "rf_values.c", "rf_state.c",
-                 "rf_fmi2.c")
+MODEL_SOURCES = ("rf_engine.c", "rf_engine_setup.c", "rf_pairs.c", "rf_geometry.c", "rf_distance.c", "rf_paths.c",
+                 "rf_values.c", "rf_state.c", "rf_fmi2.c")
 GENERATED_SOURCE = "rf_model_data.c"
 GENERATION_TOOL_MARK = "(native runtime)"
 WIN64_CC = "x86_64-w64-mingw32-gcc"  # Debian: gcc-mingw-w64-x86-64
