@@ -1,8 +1,8 @@
 /* The swarm engine's cold part (see rf_engine.h): its buffers, its constants, the initial state,
  * robots joining and leaving, and the host's region reference - what runs between steps, never
- * inside one. Mirrors regionform.engine.core (Engine.__init__, Engine.start, Engine.apply_inputs,
- * Engine.set_external_reference). The stepping itself (eqs. 8-20, RK4, the divergence guard) and
- * the metrics are in rf_engine.c. */
+ * inside one. Mirrors regionform.engine.core (Engine.__init__: buffers, constants and the initial
+ * state; Engine.apply_inputs; Engine.set_external_reference). The stepping itself (eqs. 1 and
+ * 8-20, RK4, the divergence guard), x_o(t) and the metrics are in rf_engine.c. */
 #include "rf_engine.h"
 
 #include <math.h>
