@@ -66,11 +66,11 @@ STATUS_NOT_FINITE = 2
 STATUS_TOO_FAST = 3
 
 # work buffers, each (2, N): the x components of all robots, then the y components
-_QS, _VS, _TS, _K = 0, 1, 2, 3          # stage state; k1..k4 of q, v, theta_hat at 3 + 3 * stage + {0, 1, 2}
-_Q, _V, _TH, _QN, _VN, _TN = 15, 16, 17, 18, 19, 20  # state and candidate next state (swapped each step)
-_THETA, _PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 21, 22, 23, 24, 25
-_XI, _RATE_A, _RATE_B = 26, 27, 28      # sums over the objectives (eqs. 8, 31-32)
-_NEAR_REFERENCE, _N_WORK = 29, 30       # positions where the near pairs were taken
+_QS, _TS, _K = 0, 1, 2                  # stage q, theta_hat; k1..k4 of q, v, theta_hat at 2 + 3 * stage + {0, 1, 2}
+_Q, _V, _TH, _QN, _VN, _TN = 14, 15, 16, 17, 18, 19  # state and candidate next state (swapped each step)
+_THETA, _PLUS, _MINUS, _PLUS_DOT, _MINUS_DOT = 20, 21, 22, 23, 24
+_XI, _RATE_A, _RATE_B = 25, 26, 27      # sums over the objectives (eqs. 8, 31-32)
+_NEAR_REFERENCE, _N_WORK = 28, 29       # positions where the near pairs were taken
 _NEAR_MARGIN = 0.25                     # near pairs: within (1 + this) r
 
 
@@ -119,8 +119,8 @@ def _jit(function):
 
 @_jit
 def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, n_pairs, offsets, hessians, linear,
-         constants, kl, ks, gain, scalars, kq, kv, kt, work, f_out, s_out, record):
-    """Derivatives of (q, v, theta_hat) of all robots at one stage (eqs. 1, 8-20); arrays (2, N).
+         constants, kl, ks, gain, scalars, kv, kt, work, f_out, s_out, record):
+    """Derivatives of v and theta_hat of all robots at one stage (eqs. 1, 8-20; q' = v); arrays (2, N).
 
     Each robot's numbers come from the numpy path's operations in its order; robots are the
     inner loops (per objective, then for eqs. 14-20) so that they are computed several at once.
@@ -187,7 +187,6 @@ def _rhs(x, vel, th, theta, xo0, xo1, vo0, vo1, ao0, ao1, pair_i, pair_j, n_pair
         u1 = -ks1 * s1 + (th[0, n] * xr_ddot1 + th[1, n] * xr_dot1)
         u0 -= kp * (alpha * xi0 + gamma * rho0)
         u1 -= kp * (alpha * xi1 + gamma * rho1)
-        kq[0, n], kq[1, n] = v0, v1
         kv[0, n] = (u0 - theta[1, n] * v0) / theta[0, n]
         kv[1, n] = (u1 - theta[1, n] * v1) / theta[0, n]
         # eq. 20: theta_hat' = -L Y^T s
@@ -246,9 +245,8 @@ def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, 
     The state is worked on as (2, N) columns in ``work`` and written back on return.
     """
     n_robots = q.shape[0]
-    half = 0.5 * h
-    sixth = h / 6.0
-    qs, vs, ts = work[_QS], work[_VS], work[_TS]
+    half, sixth = 0.5 * h, h / 6.0
+    qs, ts = work[_QS], work[_TS]
     cq, cv, ct = work[_Q], work[_V], work[_TH]
     nq, nv, nt = work[_QN], work[_VN], work[_TN]
     true_theta, near_reference = work[_THETA], work[_NEAR_REFERENCE]
@@ -271,28 +269,30 @@ def _advance(q, v, th, theta, xo, vo, ao, pair_i, pair_j, reference, half_skin, 
                 status, done = STATUS_REBUILD, k
                 break
         for stage in range(4):
+            # k of q = stage velocity, written into kq (stage 0: cv): _rhs's last loop then vectorises
             kq, kv, kt = work[_K + 3 * stage], work[_K + 3 * stage + 1], work[_K + 3 * stage + 2]
             if stage == 0:
                 sq, sv, st = cq, cv, ct
             else:
                 factor = h if stage == 3 else half
-                pq, pv, pt = work[_K + 3 * stage - 3], work[_K + 3 * stage - 2], work[_K + 3 * stage - 1]
+                pq = cv if stage == 1 else work[_K + 3 * stage - 3]
+                pv, pt = work[_K + 3 * stage - 2], work[_K + 3 * stage - 1]
                 for c in range(2):
                     for n in range(n_robots):
                         qs[c, n] = cq[c, n] + factor * pq[c, n]
-                        vs[c, n] = cv[c, n] + factor * pv[c, n]
+                        kq[c, n] = cv[c, n] + factor * pv[c, n]
                         ts[c, n] = ct[c, n] + factor * pt[c, n]
-                sq, sv, st = qs, vs, ts
+                sq, sv, st = qs, kq, ts
             n_near = _near_pairs(sq, pair_i, pair_j, reach2, slack2, near, near_reference, n_near)
             when = 0 if stage == 0 else (2 if stage == 3 else 1)
             _rhs(sq, sv, st, true_theta, xo[k, when, 0], xo[k, when, 1], vo[k, when, 0], vo[k, when, 1],
                  ao[k, when, 0], ao[k, when, 1], near[0], near[1], n_near, offsets, hessians, linear, constants,
-                 kl, ks, gain, scalars, kq, kv, kt, work, f_out, s_out, False)
+                 kl, ks, gain, scalars, kv, kt, work, f_out, s_out, False)
         for c in range(2):
             for n in range(n_robots):
-                nq[c, n] = cq[c, n] + sixth * (work[3, c, n] + 2.0 * (work[6, c, n] + work[9, c, n]) + work[12, c, n])
-                nv[c, n] = cv[c, n] + sixth * (work[4, c, n] + 2.0 * (work[7, c, n] + work[10, c, n]) + work[13, c, n])
-                nt[c, n] = ct[c, n] + sixth * (work[5, c, n] + 2.0 * (work[8, c, n] + work[11, c, n]) + work[14, c, n])
+                nq[c, n] = cq[c, n] + sixth * (cv[c, n] + 2.0 * (work[5, c, n] + work[8, c, n]) + work[11, c, n])
+                nv[c, n] = cv[c, n] + sixth * (work[3, c, n] + 2.0 * (work[6, c, n] + work[9, c, n]) + work[12, c, n])
+                nt[c, n] = ct[c, n] + sixth * (work[4, c, n] + 2.0 * (work[7, c, n] + work[10, c, n]) + work[13, c, n])
         status, robot, speed = _guard(nq, nv, nt, max_speed)
         if status != STATUS_DONE:
             done = k
@@ -314,7 +314,7 @@ def _metrics(q, v, th, theta, reference, pair_i, pair_j, offsets, hessians, line
     work[_Q][:, :], work[_V][:, :], work[_TH][:, :], work[_THETA][:, :] = q.T, v.T, th.T, theta.T
     _rhs(work[_Q], work[_V], work[_TH], work[_THETA], reference[0, 0], reference[0, 1], reference[1, 0],
          reference[1, 1], reference[2, 0], reference[2, 1], pair_i, pair_j, pair_i.shape[0], offsets, hessians,
-         linear, constants, kl, ks, gain, scalars, work[3], work[4], work[5], work, f_out, s_out, True)
+         linear, constants, kl, ks, gain, scalars, work[_K + 1], work[_K + 2], work, f_out, s_out, True)
     kp, kij, alpha, gamma, r, adapt = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     kinetic = estimate = region = spacing = 0.0
     n_inside = 0
