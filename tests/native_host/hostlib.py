@@ -32,8 +32,12 @@ EXIT_STATUS_BASE = 10  # + fmi2Status
 
 
 def clean_environment(**extra: str) -> dict[str, str]:
-    """PATH only (no PYTHONPATH, LD_PRELOAD, VIRTUAL_ENV...), plus ``extra``."""
-    environment = {"PATH": os.environ["PATH"]}
+    """PATH only (no PYTHONPATH, LD_PRELOAD, VIRTUAL_ENV...), plus ``extra``; without the bin
+    folder of the venv running the tests, which an activated venv puts first: an embedded
+    Python finds its prefix through PATH, and would then start in that venv already."""
+    venv_bin = Path(sys.prefix, "bin") if sys.prefix != sys.base_prefix else None
+    folders = [f for f in os.environ["PATH"].split(os.pathsep) if venv_bin is None or Path(f) != venv_bin]
+    environment = {"PATH": os.pathsep.join(folders)}
     environment.update(extra)
     return environment
 
