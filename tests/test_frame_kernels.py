@@ -185,6 +185,7 @@ _DISTANCE_REGIONS = {
     "ring": {"shape": "ring", "r1": 0.8, "r2": 1.7, "center": [0.3, -0.2]},
     "circle": {"shape": "circle", "radius": 1.0},
     "ellipse": {"shape": "ellipse", "a": 2.0, "b": 1.2, "angle": 30.0, "center": [0.4, 0.1]},
+    "crescent": {"shape": "crescent", "r1": 1.5, "r2": 1.1, "offset": [0.7, 0.3]},
     "shell": {"shape": "spherical_shell", "r1": 0.8, "r2": 1.6},
 }
 

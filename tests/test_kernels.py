@@ -8,6 +8,7 @@ twice, with REGIONFORM_KERNEL=numpy and =numba, and asks for agreement within 1e
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -218,14 +219,16 @@ def test_max_violation_screen_matches_full_distance(monkeypatch):
 
 @needs_numba
 @pytest.mark.parametrize("name, overrides", [
-    ("ring", {}), ("ring", {"region": {"shape": "circle", "radius": 1.2}}), ("ellipse", {})])
+    ("ring", {}), ("ring", {"region": {"shape": "circle", "radius": 1.2}}), ("crescent", {}),
+    ("crescent", {"region": {"shape": "crescent", "r1": 2.0, "r2": 0.6, "offset": [0.5, 0.4]}}), ("ellipse", {})])
 def test_compiled_max_violation_is_region_distance_to_the_bit(name, overrides, monkeypatch):
-    """The compiled path's max_violation (the exact distance in a kernel for discs and rings)
-    is Region.distance's largest value over every robot, bit for bit, at every output point."""
+    """The compiled path's max_violation (the exact distance in a kernel for discs, rings and
+    crescents, the second one a hole inside the disc: no crossings) is Region.distance's largest
+    value over every robot, bit for bit, at every output point."""
     monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
     engine = Engine(load_scenario(name, overrides=overrides))
     assert isinstance(engine.stepper, CompiledStepper)
-    assert (engine.stepper._distance is not None) == (name == "ring")
+    assert (engine.stepper._distance is not None) == (name != "ellipse")
     outside = 0
     for k in range(60):
         engine.advance(0.01 * k, 0.01)
@@ -233,6 +236,39 @@ def test_compiled_max_violation_is_region_distance_to_the_bit(name, overrides, m
         assert engine.measure()["max_violation"] == full
         outside += full > 0
     assert outside > 30  # the grid start lies partly outside: there is a distance to compare
+
+
+@needs_numba
+@settings(max_examples=40, deadline=None)
+@given(r1=st.floats(0.5, 3.0), hole=st.floats(0.1, 1.2), offset=st.tuples(st.floats(-2.5, 2.5), st.floats(-2.5, 2.5)),
+       seed=st.integers(0, 2**31 - 1))
+def test_compiled_crescent_distance_is_region_distance_to_the_bit(r1, hole, offset, seed):
+    """measure_kernels' crescent (two circles crossing, or an off-centre hole inside the disc) gives
+    Region.distance's floats for every point, outside, inside and on either arc (a static frame)."""
+    from regionform.engine.steppers import compiled_distance
+    from regionform.geometry.shape_registry import make_region
+    from regionform.engine import frame_kernels, measure_kernels
+
+    r2 = hole * r1
+    if math.hypot(*offset) == 0.0 or math.hypot(*offset) - r2 >= r1:
+        return  # concentric (an annulus) or a hole outside the disc: not a crescent
+    try:
+        region = make_region(shape="crescent", r1=r1, r2=r2, offset=list(offset))
+    except regionform.RegionformError:  # a hole covering the disc
+        return
+    kind, geometry = compiled_distance(region, 2)
+    assert kind == measure_kernels.DISTANCE_CRESCENT
+    xo = np.array([0.3, -0.7])
+    rng = np.random.default_rng(seed)
+    points = xo + rng.uniform(-1.5 * r1 - 1, 1.5 * r1 + 1, (200, 2))
+    f = region.evaluate(points, xo)[0]
+    expected = region.distance(points, xo)
+    still, one = frame_kernels.frame_row(None), np.zeros(1, np.intp)
+    for k in range(len(points)):
+        got = measure_kernels.max_violation(np.ascontiguousarray(points[k:k + 1]), xo[None, :], one, still, False,
+                                            np.ascontiguousarray(f[k:k + 1]), np.ones(1, np.bool_), np.array([kind]),
+                                            geometry[None, :])
+        assert got == expected[k], (points[k], got, expected[k])
 
 
 @needs_numba

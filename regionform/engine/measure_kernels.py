@@ -137,7 +137,7 @@ def stage_table(t, h, path_codes, paths, rotation_code, rotation, scale_code, sc
 
 
 # exact region distance (regionform.geometry.region_geometry): 0 no compiled form, then these kinds
-DISTANCE_NONE, DISTANCE_BALLS, DISTANCE_ELLIPSE = 0, 1, 2
+DISTANCE_NONE, DISTANCE_BALLS, DISTANCE_ELLIPSE, DISTANCE_CRESCENT = 0, 1, 2, 3
 _NEWTON_STEPS = 60  # as region_geometry._ellipse_distance
 
 
@@ -167,6 +167,37 @@ def _ellipse_distances(u, v, a, b, out):
             break
     for k in range(n):
         out[k] = math.hypot(u[k] - a2 * u[k] / (t[k] + a2), v[k] - b2 * v[k] / (t[k] + b2))
+
+
+@_jit
+def _radial_point(p0, p1, c0, c1, radius):
+    """c + radius (p - c) / |p - c| (region_geometry._unit: (1, 0) for p = c), in numpy's order."""
+    u0, u1 = p0 - c0, p1 - c1
+    length = math.sqrt(u0 * u0 + u1 * u1)
+    if length > 0:
+        u0, u1 = u0 / length, u1 / length
+    else:
+        u0, u1 = 1.0, 0.0
+    return c0 + radius * u0, c1 + radius * u1
+
+
+@_jit
+def _crescent_distance(p0, p1, geometry):
+    """region_geometry._Discs.distance of one point p (= x - x_o) for two circles that cross
+    or nest off-centre (the crescent): the nearer of each arc's radial projection, where it lies
+    on the arc, and the arcs' ends (the circles' crossings); numpy's operations in its order."""
+    r1, r2, c10, c11, c20, c21 = geometry[0], geometry[1], geometry[2], geometry[3], geometry[4], geometry[5]
+    best = math.inf
+    o0, o1 = _radial_point(p0, p1, c10, c11, r1)
+    if math.sqrt((o0 - c20) * (o0 - c20) + (o1 - c21) * (o1 - c21)) >= r2 * (1 - 1e-12):
+        best = min(best, math.sqrt((p0 - o0) * (p0 - o0) + (p1 - o1) * (p1 - o1)))
+    i0, i1 = _radial_point(p0, p1, c20, c21, r2)
+    if math.sqrt((i0 - c10) * (i0 - c10) + (i1 - c11) * (i1 - c11)) <= r1 * (1 + 1e-12):
+        best = min(best, math.sqrt((p0 - i0) * (p0 - i0) + (p1 - i1) * (p1 - i1)))
+    for m in range(int(geometry[6])):
+        x0, x1 = geometry[7 + 2 * m], geometry[8 + 2 * m]
+        best = min(best, math.sqrt((p0 - x0) * (p0 - x0) + (p1 - x1) * (p1 - x1)))
+    return best
 
 
 @_jit
@@ -211,6 +242,9 @@ def _group_violation(q, rows, xo, frame, moving, f, kind, geometry):
             if not math.isnan(geometry[1]):
                 gap = max(gap, geometry[1] - rho)
             distance[k] = gap
+    elif kind == DISTANCE_CRESCENT:  # geometry: r1, r2, c1, c2, number of crossings, the crossings
+        for k in range(n):
+            distance[k] = _crescent_distance(p[k, 0], p[k, 1], geometry)
     else:  # ellipse: a, b, cos and sin of -angle, centre
         u, v = np.empty(n), np.empty(n)
         for k in range(n):

@@ -220,13 +220,14 @@ def rk4_step(rhs, t, h, q, v, th, theta):
 
 def compiled_distance(region, dim: int):
     """(measure_kernels' distance kind, its coefficients) of ``region``'s exact distance, or None
-    when it has no compiled form (crescent, polygons, primitives, boxes, ...)."""
+    when it has no compiled form (polygons, primitives, boxes, ...)."""
     from . import measure_kernels
 
     form = region.distance_form() if hasattr(region, "distance_form") else None
-    if form is None or (form[0] == "ellipse" and dim != 2):
+    if form is None or (form[0] in ("ellipse", "crescent") and dim != 2):
         return None
-    kind = {"balls": measure_kernels.DISTANCE_BALLS, "ellipse": measure_kernels.DISTANCE_ELLIPSE}[form[0]]
+    kind = {"balls": measure_kernels.DISTANCE_BALLS, "ellipse": measure_kernels.DISTANCE_ELLIPSE,
+            "crescent": measure_kernels.DISTANCE_CRESCENT}[form[0]]
     return kind, np.array(form[1], dtype=float)
 
 
@@ -344,11 +345,12 @@ class CompiledStepper(RK4Stepper):
 
         self._kernel = kernels.PointMassKernel(engine.region, engine.gains, engine.max_speed)
         distance = compiled_distances([engine.region], engine.dim)
-        # Only the radial gap of discs and annuli takes Region.distance's operations in its order
-        # (its numbers to the last bit); the ellipse's Newton iteration starts from numpy's matrix
-        # product (~1e-12 apart), so a static ellipse keeps Region.distance.
-        radial = distance is not None and distance[0][0] == measure_kernels.DISTANCE_BALLS
-        self._distance = distance if radial else None
+        # The radial gap of discs and annuli and a crescent's arcs and crossings take Region.distance's
+        # operations in its order (its numbers to the last bit); the ellipse's Newton iteration starts
+        # from numpy's matrix product (~1e-12 apart), so a static ellipse keeps Region.distance.
+        exact = distance is not None and distance[0][0] in (measure_kernels.DISTANCE_BALLS,
+                                                           measure_kernels.DISTANCE_CRESCENT)
+        self._distance = distance if exact else None
         self._max_violation = measure_kernels.max_violation
         compile_pair_list(engine.pairs, engine.dim)
         self._still_frame = frame_kernels.IDENTITY_FRAME  # unread: the region translates

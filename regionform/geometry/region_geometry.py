@@ -136,11 +136,14 @@ class _Discs:
                 self.crossings = np.array([base + side, base - side])
 
     def distance_form(self):
-        """("balls", (r_out, r_in or NaN, *centre)) for a disc or an annulus (the radial gap), None
-        for a crescent (frame_kernels' compiled distance)."""
+        """The compiled measure()'s form of :meth:`distance` (engine.measure_kernels):
+        ("balls", (r_out, r_in or NaN, *centre)) for a disc or an annulus (the radial gap);
+        ("crescent", (r1, r2, *c1, *c2, number of crossings, *crossings, zero-padded)) otherwise."""
         if self.c2 is None or np.array_equal(self.c1, self.c2):
             return "balls", (self.r1, math.nan if self.c2 is None else self.r2, *self.c1)
-        return None
+        crossings = np.zeros((2, DIM))
+        crossings[: len(self.crossings)] = self.crossings
+        return "crescent", (self.r1, self.r2, *self.c1, *self.c2, float(len(self.crossings)), *crossings.ravel())
 
     def distance(self, p):
         if self.c2 is None or np.array_equal(self.c1, self.c2):

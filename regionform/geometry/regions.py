@@ -238,7 +238,7 @@ class Region:
 
     def distance_form(self):
         """(kind, coefficients) of :meth:`distance` for the compiled metrics (frame_kernels:
-        "balls" for discs, annuli, balls and shells, "ellipse"), or None for other shapes."""
+        "balls" for discs, annuli, balls and shells, "crescent", "ellipse"), or None for other shapes."""
         form = getattr(self._geometry, "distance_form", None)
         return None if form is None else form()
 
