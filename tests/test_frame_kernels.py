@@ -7,6 +7,8 @@ breathing ring), the metrics to 1e-12 relative.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -284,3 +286,42 @@ def test_fmu_start_loads_the_frame_kernel_from_its_stable_copy(tmp_path):
     assert Path(path) == kernels.stable_source_path(tmp_path / "cache", Path(frame_kernels.__file__))
     assert Path(path).read_bytes() == Path(frame_kernels.__file__).read_bytes()
     assert int(hits) >= 1 and int(misses) == 0
+
+
+def test_kept_views_follow_the_arrays_and_keep_only_contiguous_floats():
+    from regionform.engine.frame_stepper import kept_views
+
+    kept, made = [], []
+    make = lambda a: made.append(a) or a.reshape(1, -1)  # noqa: E731
+    buffer = np.zeros(3)
+    first = kept_views(kept, (buffer,), make)
+    buffer[:] = 1.0, 2.0, 3.0  # written in place, as the stage table does
+    again = kept_views(kept, (buffer,), make)
+    assert again is first and len(made) == 1
+    np.testing.assert_array_equal(again, [[1.0, 2.0, 3.0]])
+    strided = np.zeros(6)[::2]  # np.ascontiguousarray would copy it: never kept
+    kept_views(kept, (strided,), make)
+    kept_views(kept, (strided,), make)
+    assert len(made) == 3
+
+
+@needs_numba
+def test_metrics_on_kept_table_buffers_equal_metrics_on_fresh_copies():
+    from regionform.control.swarm import VIOLATION_SCREEN
+
+    engine = Engine(regionform.load_scenario("rotating_ellipse", overrides={"robots.count": 9}))
+    stepper, kernel = engine.stepper, engine.stepper._kernel
+    assert isinstance(stepper, FrameCompiledStepper)
+    fresh_kernel = copy.copy(kernel)  # the same buffers, its own kept views
+    fresh_kernel._instant = []
+    for k in range(4):  # the table's buffers are rewritten at every time: the kept views must follow them
+        engine.advance(0.05 * k, 0.05)
+        state = [np.ascontiguousarray(a, dtype=float) for a in engine.active_state()]
+        pairs = engine.pairs
+        inputs = stepper._instant_kernel_inputs(engine)
+        kept = kernel.metrics(*state, *inputs, pairs.i, pairs.j, VIOLATION_SCREEN)
+        assert len(kernel._instant) == 5 and kernel._instant[0] is inputs[0]  # the same buffers at every k
+        kept = kept[:3] + (kept[3].copy(),)
+        fresh = fresh_kernel.metrics(*state, *(a.copy() for a in inputs), pairs.i, pairs.j, VIOLATION_SCREEN)
+        assert kept[:3] == fresh[:3]
+        np.testing.assert_array_equal(kept[3], fresh[3])

@@ -22,6 +22,18 @@ from .steppers import (CompiledStepper, StageTable, compile_pair_list, compiled_
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
 
 
+def kept_views(kept: list, arrays: tuple, make) -> tuple:
+    """make(*arrays), remembered in ``kept`` while ``arrays`` are the same objects, when all are
+    contiguous float arrays: then make's reshapes are views that follow what is written into them
+    (the stage table's buffers, the same at every output point), so they are made once."""
+    if len(kept) == len(arrays) + 1 and all(a is b for a, b in zip(kept, arrays)):
+        return kept[-1]
+    made = make(*arrays)
+    if all(type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous for a in arrays):
+        kept[:] = (*arrays, made)
+    return made
+
+
 def _point_mass_reason(model) -> str | None:
     from . import kernels  # its AVAILABLE is the one switch of the compiled paths
 
@@ -64,6 +76,8 @@ class FrameCompiledStepper(CompiledStepper):
 
         self._measure_kernels = measure_kernels  # measure() uses them at every output point
         self._still_frame = frame_kernels.IDENTITY_FRAME
+        self._one_group = np.zeros(0, dtype=np.intp)
+        self._violation_inputs = []  # kept_views of measure()
         self._table = StageTable()
         compile_pair_list(engine.pairs, engine.dim)
 
@@ -73,20 +87,21 @@ class FrameCompiledStepper(CompiledStepper):
         if self._distance is None:
             return super().measure(engine, q, v, th, theta)
         xo, vo, ao, frame = self._instant_kernel_inputs(engine)
-        q, v, th, theta = (np.ascontiguousarray(a, dtype=float) for a in (q, v, th, theta))
+        contiguous = np.ascontiguousarray
+        q, v, th, theta = contiguous(q, dtype=float), contiguous(v, dtype=float), contiguous(th, dtype=float), \
+            contiguous(theta, dtype=float)
         pairs = engine.pairs
         value, n_inside, nearest2, near = self._kernel.metrics(q, v, th, theta, xo, vo, ao, frame, pairs.i, pairs.j,
                                                                VIOLATION_SCREEN)
         nearest = math.sqrt(nearest2)
         moving = len(frame) != 0
-        positions = np.ascontiguousarray(q[:, : engine.dim])  # q itself for point masses; a vessel's heading dropped
-        still = self._still_frame
-        if len(getattr(self, "_one_group", ())) != len(q):
+        positions = contiguous(q[:, : engine.dim])  # q itself for point masses; a vessel's heading dropped
+        if len(self._one_group) != len(q):
             self._one_group = np.zeros(len(q), dtype=np.intp)  # every robot follows the one region
         kinds, geometries = self._distance
-        violation = self._measure_kernels.max_violation(positions, np.ascontiguousarray(xo, dtype=float).reshape(1, -1),
-                                                  self._one_group, frame if moving else still, moving,
-                                                  self._kernel.objectives, near, kinds, geometries)
+        xo_row, frame = kept_views(self._violation_inputs, (xo, frame), self._violation_views)
+        violation = self._measure_kernels.max_violation(positions, xo_row, self._one_group, frame, moving,
+                                                        self._kernel.objectives, near, kinds, geometries)
         return {
             "V": value,
             "max_violation": float(violation),
@@ -94,6 +109,10 @@ class FrameCompiledStepper(CompiledStepper):
             "n_inside": n_inside,
             "n_active": len(q),
         }
+
+    def _violation_views(self, xo, frame) -> tuple:
+        """x_o (1, dim) and the frame row (the identity for a translating region) as max_violation takes them."""
+        return np.ascontiguousarray(xo, dtype=float).reshape(1, -1), frame if len(frame) else self._still_frame
 
     def runs_now(self, swarm) -> bool:
         return True  # built-in and host-driven frames alike
@@ -241,6 +260,7 @@ class FramePointMassKernel:
         self._pairs = np.zeros((2, 0), dtype=np.intp)  # the near pairs (i, j) and their (r_ij^2, k_ij)
         self._pair_constants = np.zeros((2, 0))
         self._identity = np.empty((0, 3, frame_kernels.FRAME_WIDTH))  # the longest run of identity frames yet
+        self._instant = []  # kept_views of metrics()
 
     def _buffers(self, n_robots: int, n_pairs: int) -> tuple:
         """(work buffers, near pairs, their constants, f, s) of the kernel calls, grown as needed."""
@@ -276,24 +296,31 @@ class FramePointMassKernel:
             frames = self._identity_frames(frames.shape[:-1])
         if xo.ndim == 3:  # one group: (K, 3, 1, dim)
             xo, vo, ao = xo[:, :, None, :], vo[:, :, None, :], ao[:, :, None, :]
-        xo, vo, ao = (np.ascontiguousarray(a, dtype=float) for a in (xo, vo, ao))
+        contiguous = np.ascontiguousarray
         status, steps, robot, speed = self.kernel_module._advance(
-            q, v, th, theta, xo, vo, ao, np.ascontiguousarray(frames), moving, pair_i, pair_j, self.group_of,
+            q, v, th, theta, contiguous(xo, dtype=float), contiguous(vo, dtype=float), contiguous(ao, dtype=float),
+            contiguous(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
             *self._constants, *buffers, False, self._axes)
         return int(status), int(steps), int(robot), float(speed)
 
     def metrics(self, q, v, th, theta, xo, vo, ao, frame, pair_i, pair_j, screen: float):
-        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen)
-        of one group; ``frame`` (FRAME_WIDTH,), or empty for a translating region."""
+        """(V, robots inside, nearest pair distance^2 or inf, mask of robots with some f_l > -screen:
+        the kernel's buffer, overwritten by the next call) of one group; ``frame`` (FRAME_WIDTH,), or
+        empty for a translating region."""
         buffers = self._buffers(len(q), len(pair_i))
+        instant = kept_views(self._instant, (xo, vo, ao, frame), self._instant_views)
+        value, n_inside, nearest2 = self.kernel_module._metrics(
+            q, v, th, theta, *instant, pair_i, pair_j, self.group_of, self.n_objectives, self.inter,
+            *self._constants, *buffers, float(screen), self._near, self._axes)
+        return float(value), int(n_inside), float(nearest2), self._near
+
+    def _instant_views(self, xo, vo, ao, frame) -> tuple:
+        """x_o, x_o', x_o'' (1, 1, 1, dim), the frame row (1, 1, FRAME_WIDTH) and moving, as _metrics takes them."""
         moving = frame.shape[-1] != 0
         frame = np.ascontiguousarray(frame, dtype=float) if moving else self.kernel_module.IDENTITY_FRAME
-        xo, vo, ao = (np.ascontiguousarray(a, dtype=float).reshape(1, 1, 1, -1) for a in (xo, vo, ao))
-        value, n_inside, nearest2 = self.kernel_module._metrics(
-            q, v, th, theta, xo, vo, ao, frame.reshape(1, 1, -1), moving, pair_i, pair_j, self.group_of,
-            self.n_objectives, self.inter, *self._constants, *buffers, float(screen), self._near, self._axes)
-        return float(value), int(n_inside), float(nearest2), self._near.copy()
+        return (*(np.ascontiguousarray(a, dtype=float).reshape(1, 1, 1, -1) for a in (xo, vo, ao)),
+                frame.reshape(1, 1, -1), moving)
 
     @property
     def objectives(self) -> np.ndarray:

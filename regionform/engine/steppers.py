@@ -369,8 +369,9 @@ class CompiledStepper(RK4Stepper):
         stages = self._stages_of_step(engine, t, h, n)
 
         def call(done, check):
-            return self._kernel.advance(q, v, th, theta, *(stage[done:] for stage in stages), pairs.i, pairs.j,
-                                        pairs.reference_positions, 0.5 * pairs.skin, h, check)
+            steps = stages if not done else tuple(stage[done:] for stage in stages)  # done > 0 after a rebuild
+            return self._kernel.advance(q, v, th, theta, *steps, pairs.i, pairs.j, pairs.reference_positions,
+                                        0.5 * pairs.skin, h, check)
 
         try:
             run_compiled_steps(engine, q, t, h, n, lambda: speed_bound(v, dim) * h, call)
