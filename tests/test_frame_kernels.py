@@ -245,8 +245,8 @@ def test_shapes_without_a_compiled_distance_say_so():
     from regionform.engine.steppers import compiled_distance
     from regionform.geometry.shape_registry import make_region
 
-    assert compiled_distance(make_region("crescent", r1=1.8, r2=1.1, offset=[-0.8, -0.8]), 2) is None
     assert compiled_distance(make_region("square", side=2.0), 2) is None
+    assert compiled_distance(make_region("triangle", vertices=[[0, 0], [2, 0], [0, 2]]), 2) is None
 
 
 _CACHE_PROBE = """

@@ -127,21 +127,19 @@ def _guard(work, theta_work, x, t, max_speed, axes):
 
 
 @_jit
-def _advance(q, v, th, theta, xo, vo, ao, frames, motion, pair_i, pair_j, group_of, n_objectives, inter, reference,
+def _advance(q, v, th, theta, xo, vo, ao, frames, moving, pair_i, pair_j, group_of, n_objectives, inter, reference,
              half_skin, h, check_first, max_speed, forms, ks, gain, scalars, work, theta_work, robot, f_rows, near,
              pair_constants, f_out, s_out, instant, axes):
     """Up to len(xo) RK4 steps in place; xo[k] (3, G, dim) and frames[k] (3, FRAME_WIDTH) at t_k, t_k + h/2,
     t_k + h. The pair-list check, the near pairs and the guard are regionform.engine.kernels._advance's.
     Returns (status, steps done, local robot or -1, speed). The state is worked on as (dim, N)
-    rows of ``work`` and written back on return. ``motion``: (1,) when the region turns or scales (the
-    frames are read), () when it translates. ``instant``: no step, f (N, M) and s (N, dim) of
+    rows of ``work`` and written back on return. ``instant``: no step, f (N, M) and s (N, dim) of
     the state at xo[0, 0] over the whole pair list into f_out, s_out (what measure() reads).
 
     The whole step loop is this one function: numba counts references to arrays with atomic
     operations wherever an array is handed to a function or a view is made, which took a
     quarter to a third of the time of 30 robots (perf); so neither happens in the loop."""
     n_robots, dim = q.shape[0], len(axes)
-    moving = len(motion) != 0  # like dim, a constant of each compiled variant: no branch in the loops over robots
     half, sixth = 0.5 * h, h / 6.0
     _load_state(q, v, th, theta, work, theta_work, group_of, ks, gain, scalars, robot, axes)
     # near pairs: within r + margin (the largest r_ij); while no robot moved 0.45 margin since they
@@ -182,13 +180,13 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, motion, pair_i, pair_j, group_
             # the near pairs at work[x] (dim, N), in the list's order, with each one's r_ij^2 and k_ij (its
             # group's, or the inter-group ones: regionform.control.groups), taken anew when some robot
             # moved more than sqrt(slack2) since: the only pairs that can be within r_ij
-            n_away = 0  # a count, not a flag: LLVM vectorises an integer sum, not an or of bools
+            away = n_near < 0
             for n in range(work.shape[2]):
                 moved2 = 0.0
                 for c in range(len(axes)):
                     moved2 += (work[x, c, n] - work[_NEAR_REFERENCE, c, n]) * (work[x, c, n] - work[_NEAR_REFERENCE, c, n])
-                n_away += moved2 > slack2
-            if n_near < 0 or n_away > 0:
+                away |= moved2 > slack2
+            if away:
                 n_near = 0
                 for p in range(pair_i.shape[0]):
                     i, j = pair_i[p], pair_j[p]
@@ -310,7 +308,7 @@ def _advance(q, v, th, theta, xo, vo, ao, frames, motion, pair_i, pair_j, group_
                         if moving:
                             q0, q1 = (q0 * r00 + q1 * r01) / s, (q0 * r10 + q1 * r11) / s
                         f_rows[m, n] = f if mine else f_rows[m, n]
-                        w = kl * (0.0 if 0.0 > f else f)  # max(f, 0.0), as numba's max: no call in the loop
+                        w = kl * max(f, 0.0)
                         dv0, dv1, dv2 = work[_DV, 0, n], work[_DV, 1, n], work[_DV, last, n]
                         fdot = (0.0 + q0 * dv0) + q1 * dv1
                         if three:

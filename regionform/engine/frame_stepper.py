@@ -18,10 +18,6 @@ from ..control.swarm import VIOLATION_SCREEN
 from .steppers import (CompiledStepper, StageTable, compile_pair_list, compiled_distances, frame_rows,
                        sampled_stage_inputs, stage_times)
 
-# the kernels' ``motion``: a tuple whose length (a compile-time constant to numba) says whether the region
-# turns or scales, so that each case gets its own machine code without that branch in its loops
-MOTION, STILL = (1,), ()
-
 # the compiled path's point-mass models: M = m I, C = 0, D = d I, theta = (m, d) (eq. 1)
 POINT_MASS_MODELS = {"point_mass": 2, "point_mass_3d": 3}
 
@@ -303,7 +299,7 @@ class FramePointMassKernel:
         contiguous = np.ascontiguousarray
         status, steps, robot, speed = self.kernel_module._advance(
             q, v, th, theta, contiguous(xo, dtype=float), contiguous(vo, dtype=float), contiguous(ao, dtype=float),
-            contiguous(frames), MOTION if moving else STILL, pair_i, pair_j, self.group_of,
+            contiguous(frames), moving, pair_i, pair_j, self.group_of,
             self.n_objectives, self.inter, reference, float(half_skin), float(h), bool(check_first), self.max_speed,
             *self._constants, *buffers, False, self._axes)
         return int(status), int(steps), int(robot), float(speed)
@@ -324,7 +320,7 @@ class FramePointMassKernel:
         moving = frame.shape[-1] != 0
         frame = np.ascontiguousarray(frame, dtype=float) if moving else self.kernel_module.IDENTITY_FRAME
         return (*(np.ascontiguousarray(a, dtype=float).reshape(1, 1, 1, -1) for a in (xo, vo, ao)),
-                frame.reshape(1, 1, -1), MOTION if moving else STILL)
+                frame.reshape(1, 1, -1), moving)
 
     @property
     def objectives(self) -> np.ndarray:
@@ -336,7 +332,7 @@ class FramePointMassKernel:
         kernel's buffers, overwritten by the next call."""
         buffers = self._buffers(len(q), len(pair_i))
         xo, vo, ao = (np.ascontiguousarray(a, dtype=float)[None, None] for a in (xo, vo, ao))
-        self.kernel_module._terms(q, v, th, theta, xo, vo, ao, self.kernel_module.IDENTITY_FRAME.reshape(1, 1, -1), STILL,
+        self.kernel_module._terms(q, v, th, theta, xo, vo, ao, self.kernel_module.IDENTITY_FRAME.reshape(1, 1, -1), False,
                              pair_i, pair_j, self.group_of, self.n_objectives, self.inter, *self._constants, *buffers,
                              self._axes)
         return self._f, self._s
