@@ -354,7 +354,9 @@ from numba.np import arraymath, linalg  # loaded by the engine's first kernel ca
 a = np.arange(6.0).reshape(2, 3)
 before = "scipy.linalg" in sys.modules
 ok = np.array_equal(product(a, a.T), a @ a.T)
-print(before, arraymath._HAVE_BLAS, arraymath.ensure_blas is linalg.ensure_blas, ok, "scipy.linalg" in sys.modules)
+numbas_own = all(f.__module__ == "numba.np.linalg" and f.__name__ == "ensure_blas"
+                 for f in (arraymath.ensure_blas, linalg.ensure_blas))
+print(before, arraymath._HAVE_BLAS, numbas_own, ok, "scipy.linalg" in sys.modules)
 """
 
 

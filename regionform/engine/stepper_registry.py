@@ -5,7 +5,7 @@ run the swarm (the point-mass kernel, or the frame kernel: moving regions, 3-D p
 several groups; the vessel's kernel for Fossen's vessel, :data:`MODEL_COMPILED_STEPPERS`). A
 kinematic robot model (no eq. 1) has its own steppers, listed in :data:`KINEMATIC_STEPPERS`.
 ``REGIONFORM_KERNEL=numpy|numba`` forces a path; numba then fails loudly if it cannot run.
-Choosing also readies numba's start-up without its scipy.linalg import
+Choosing a compiled stepper also readies numba's start-up without its scipy.linalg import
 (:func:`load_numpy_lowerings_without_blas_probe`).
 """
 
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import threading
 
 from ..control.unicycle_control import UnicycleStepper
 from ..errors import ParameterError, did_you_mean
@@ -27,6 +28,7 @@ KINEMATIC_STEPPERS = {"unicycle": (UnicycleStepper, UnicycleCompiledStepper)}
 COMPILED_STEPPERS = (CompiledStepper, FrameCompiledStepper, GroupsCompiledStepper)
 # eq. 1 models with compiled steppers of their own (in order of preference) in place of COMPILED_STEPPERS
 MODEL_COMPILED_STEPPERS = {"vessel": (VesselCompiledStepper,)}
+_BLAS_PROBE_LOCK = threading.Lock()
 
 
 def select_stepper(engine):
@@ -34,8 +36,6 @@ def select_stepper(engine):
     swarm, else numpy RK4."""
     from . import kernels  # imports numba when installed
 
-    if kernels.AVAILABLE:
-        load_numpy_lowerings_without_blas_probe()  # before any kernel compiles or loads from its cache
     wanted = kernels.requested_kernel()
     if wanted not in kernels.KERNEL_CHOICES:
         hint = did_you_mean(wanted, kernels.KERNEL_CHOICES)
@@ -55,7 +55,10 @@ def select_stepper(engine):
                 reason, compiled = None, other
     if reason is not None and wanted == "numba":
         raise ParameterError(kernels.KERNEL_ENV, f"numba was asked for, but {reason}")
-    return compiled(engine) if reason is None else numpy_stepper()
+    if reason is not None:
+        return numpy_stepper()
+    load_numpy_lowerings_without_blas_probe()  # before any kernel compiles or loads from its cache
+    return compiled(engine)
 
 
 def load_numpy_lowerings_without_blas_probe() -> None:
@@ -68,19 +71,22 @@ def load_numpy_lowerings_without_blas_probe() -> None:
     when scipy is installed (it is a dependency of regionform), and arraymath keeps the real
     ensure_blas afterwards. Without scipy the probe runs as numba wrote it.
     """
-    if "numba.np.arraymath" in sys.modules or importlib.util.find_spec("scipy") is None:
+    if "numba.np.arraymath" in sys.modules:
         return
-    try:
-        from numba.np import linalg
-    except ImportError:  # numba's layout changed: let it probe
-        return
-    probe = getattr(linalg, "ensure_blas", None)
-    if probe is None:
-        return
-    linalg.ensure_blas = lambda: None
-    try:
-        from numba.np import arraymath
-    finally:
-        linalg.ensure_blas = probe
-    if getattr(arraymath, "ensure_blas", None) is not None:
-        arraymath.ensure_blas = probe
+    with _BLAS_PROBE_LOCK:  # two engines built at once in two threads: one swap, the real probe kept
+        if "numba.np.arraymath" in sys.modules or importlib.util.find_spec("scipy") is None:
+            return
+        try:
+            from numba.np import linalg
+        except ImportError:  # numba's layout changed: let it probe
+            return
+        probe = getattr(linalg, "ensure_blas", None)
+        if probe is None:
+            return
+        linalg.ensure_blas = lambda: None
+        try:
+            from numba.np import arraymath
+        finally:
+            linalg.ensure_blas = probe
+        if getattr(arraymath, "ensure_blas", None) is not None:
+            arraymath.ensure_blas = probe
