@@ -32,6 +32,9 @@ CASES = {
     # a translating region without a compiled distance: measure() keeps Region.distance
     "still_ellipse": ("unicycle_ring", {"simulation.stop_time": 1.0, "region": {
         "shape": "ellipse", "a": 1.0, "b": 0.6, "angle": 0.0}}),
+    # a translating crescent: measure()'s compiled distance of its arcs and crossings
+    "still_crescent": ("unicycle_ring", {"simulation.stop_time": 1.0, "region": {
+        "shape": "crescent", "r1": 0.8, "r2": 0.45, "offset": [0.5, 0.2]}}),
     # some robots take no part: the commands, metrics and wheel speeds of the active ones
     "some_inactive": ("unicycle_tight", {"simulation.stop_time": 1.0, "robots.inactive": [2, 9, 17]}),
 }

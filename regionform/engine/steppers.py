@@ -244,6 +244,19 @@ def compiled_distances(regions, dim: int):
     return np.array([kind for kind, _ in forms], dtype=np.intp), geometries
 
 
+def exact_compiled_distance(region, dim: int):
+    """:func:`compiled_distances` of ``region`` alone when, in a translating frame, it gives
+    Region.distance's numbers to the last bit - the radial gap of discs and annuli, a crescent's
+    arcs and crossings: Region.distance's operations in its order - else None. The ellipse's
+    Newton iteration starts from numpy's matrix product (~1e-12 apart), so a static ellipse
+    keeps Region.distance in the steppers whose measure() must be the numpy path's."""
+    from . import measure_kernels
+
+    distance = compiled_distances([region], dim)
+    exact = (measure_kernels.DISTANCE_BALLS, measure_kernels.DISTANCE_CRESCENT)
+    return distance if distance is not None and distance[0][0] in exact else None
+
+
 _STATUS_CODES = []  # kernels' STATUS_NOT_FINITE, STATUS_REBUILD, STATUS_TOO_FAST
 
 
@@ -344,13 +357,7 @@ class CompiledStepper(RK4Stepper):
         from . import frame_kernels, kernels, measure_kernels
 
         self._kernel = kernels.PointMassKernel(engine.region, engine.gains, engine.max_speed)
-        distance = compiled_distances([engine.region], engine.dim)
-        # The radial gap of discs and annuli and a crescent's arcs and crossings take Region.distance's
-        # operations in its order (its numbers to the last bit); the ellipse's Newton iteration starts
-        # from numpy's matrix product (~1e-12 apart), so a static ellipse keeps Region.distance.
-        exact = distance is not None and distance[0][0] in (measure_kernels.DISTANCE_BALLS,
-                                                           measure_kernels.DISTANCE_CRESCENT)
-        self._distance = distance if exact else None
+        self._distance = exact_compiled_distance(engine.region, engine.dim)
         self._max_violation = measure_kernels.max_violation
         compile_pair_list(engine.pairs, engine.dim)
         self._still_frame = frame_kernels.IDENTITY_FRAME  # unread: the region translates

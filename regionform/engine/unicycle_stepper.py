@@ -18,7 +18,7 @@ from ..control.neighbours import nearest_pair_distance
 from ..control.swarm import VIOLATION_SCREEN
 from ..control.unicycle_control import UnicycleStepper, _record, refresh_point_velocity, state_commands
 from ..robots.unicycle import pose_from_point
-from .steppers import StageTable, compile_pair_list, compiled_distances, frame_rows, run_compiled_steps
+from .steppers import StageTable, compile_pair_list, exact_compiled_distance, frame_rows, run_compiled_steps
 
 
 class UnicycleCompiledStepper(UnicycleStepper):
@@ -45,10 +45,7 @@ class UnicycleCompiledStepper(UnicycleStepper):
                                                        engine.max_speed)
         self._metric_terms = unicycle_kernels.metric_terms
         self._speed_limit = unicycle_kernels.speed_limit
-        distance = compiled_distances([engine.region], 2)
-        # Only the radial gap of discs and annuli of a translating region takes Region.distance's
-        # operations in its order (steppers.CompiledStepper); the others keep Region.distance.
-        self._distance = distance if distance is not None and distance[0][0] == measure_kernels.DISTANCE_BALLS else None
+        self._distance = exact_compiled_distance(engine.region, 2)  # used while the region translates
         self._max_violation = measure_kernels.max_violation
         self._one_group = np.zeros(0, dtype=np.intp)
         compile_pair_list(engine.pairs, 2)  # the points are planar
